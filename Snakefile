@@ -1,0 +1,20 @@
+# deepfepe: the DeepFEPE ablation pipeline. The one source of truth for the DAG.
+#   snakemake -c2 reports/tables.tex                                      (default profile)
+#   snakemake -c2 reports/tables.tex --configfile workflow/params/ci.yaml (minutes)
+# Rules live in workflow/rules/*.smk, grouped by stage; each calls one `deepfepe <stage>` command.
+
+configfile: "params.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/data.smk"
+include: "workflow/rules/correspondences.smk"
+include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/report.smk"
+
+
+rule all:
+    input:
+        "reports/tables.tex",
+        "reports/metrics.json",
+    default_target: True

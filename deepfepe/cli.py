@@ -1,0 +1,275 @@
+"""`deepfepe <stage> ...`: one console command whose subcommands are the pipeline stages.
+
+Stage commands are thin: parse arguments, load and validate parameters, call the library, write
+outputs atomically. Snakemake rules call exactly these commands.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+CONFIG_HELP = ("parameter files merged in order (default: params.yaml); the same files Snakemake takes "
+               "with --configfile, e.g. params.yaml workflow/params/ci.yaml")
+
+
+class UserError(Exception):
+    """An error the user can fix; printed as one line without a traceback."""
+
+
+def _params(args: argparse.Namespace) -> dict[str, Any]:
+    from deepfepe.config import load_params
+
+    return load_params(args.configfile)
+
+
+def _threads(n: int) -> None:
+    """Hold torch and OpenCV to the job's thread budget (Snakemake's `threads`)."""
+    import cv2
+    import torch
+
+    torch.set_num_threads(max(1, n))
+    cv2.setNumThreads(max(1, n))
+
+
+def _check_choice(value: str, choices: Sequence[str], what: str) -> None:
+    if value not in choices:
+        raise UserError(f"unknown {what} {value!r}; defined in the parameters: {', '.join(choices)}")
+
+
+# --- stages ---------------------------------------------------------------------------------
+def cmd_render(args: argparse.Namespace) -> None:
+    from deepfepe.data.synth import render_sequence
+
+    p = _params(args)
+    _check_choice(args.domain, list(p["domains"]), "domain")
+    dom = p["domains"][args.domain]
+    all_seqs = [s for split in ("train", "val", "test") for s in dom["splits"][split]]
+    _check_choice(args.sequence, all_seqs, f"sequence of domain {args.domain}")
+    out = render_sequence(p, args.domain, args.sequence, progress=not args.quiet)
+    print(f"wrote {out.parent.parent / 'sequences' / args.sequence} and {out}")
+
+
+def cmd_cache(args: argparse.Namespace) -> None:
+    from deepfepe.features.correspondences import FEATURES, build_cache
+
+    p = _params(args)
+    _check_choice(args.features, list(FEATURES), "features")
+    _check_choice(args.domain, list(p["domains"]), "domain")
+    _check_choice(args.split, ["train", "val", "test"], "split")
+    out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet)
+    print(f"wrote {out}")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from deepfepe.evaluate.pose_eval import estimate_pairs, summarize
+    from deepfepe.io import atomic_path, write_json
+
+    p = _params(args)
+    _check_choice(args.variant, list(p["variants"]), "variant")
+    df = estimate_pairs(p, args.variant, args.cache, progress=not args.quiet)
+    metrics = summarize(df, p["evaluation"])
+    metrics.update(variant=args.variant, domain=args.domain, cache=str(args.cache))
+    with atomic_path(args.pairs) as tmp:
+        df.to_csv(tmp, index=False, float_format="%.10g")
+    write_json(args.metrics, metrics)
+    h = metrics["headline"]
+    print(f"{args.variant} on {args.domain}: " + ", ".join(f"{k}={v:.3f}" for k, v in h.items()))
+
+
+def cmd_vo(args: argparse.Namespace) -> None:
+    from deepfepe.evaluate.vo import evaluate_vo
+    from deepfepe.io import write_json
+
+    p = _params(args)
+    out = Path(args.out)
+    result = evaluate_vo(p, args.pairs, out.parent)
+    write_json(out, result)
+    for s, m in result.items():
+        print(f"seq {s}: t_err {m['t_err_percent']:.3f} %, r_err {m['r_err_deg_per_100m']:.3f} deg/100m over {m['num_segments']} segments")
+
+
+def cmd_correspondences(args: argparse.Namespace) -> None:
+    from deepfepe.evaluate.correspondence_quality import correspondence_quality
+    from deepfepe.io import write_json
+
+    p = _params(args)
+    m = correspondence_quality(args.cache, p["evaluation"]["epipolar_thresholds_px"])
+    write_json(args.out, m)
+    print(f"{args.cache}: " + ", ".join(f"<{k}px {v:.3f}" for k, v in m["inlier_ratio"].items()) + f", matches mean {m['matches_mean']:.1f}")
+
+
+def cmd_tables(args: argparse.Namespace) -> None:
+    from deepfepe.io import write_json, write_text
+    from deepfepe.report.tables import collect, headline_metrics, render_tables
+
+    p = _params(args)
+    pose, vo, corr = collect(p)
+    write_text(args.out, render_tables(p, pose, vo, corr))
+    write_json(args.metrics, headline_metrics(p, pose, vo, corr))
+    print(f"wrote {args.out} and {args.metrics}")
+
+
+def _parse_intrinsics(text: str) -> "Any":
+    import numpy as np
+
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UserError(f"--intrinsics: expected four numbers fx,fy,cx,cy, got {text!r}") from None
+    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
+        raise UserError(f"--intrinsics: expected fx,fy,cx,cy with fx, fy > 0, got {text!r}")
+    fx, fy, cx, cy = vals
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def cmd_estimate(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from deepfepe.data.kitti import KittiLayoutError, read_image
+    from deepfepe.features.correspondences import make_extractor
+    from deepfepe.geometry import rotation_angle
+    from deepfepe.pose.classical import get_estimator
+
+    p = _params(args)
+    _check_choice(args.variant, list(p["variants"]), "variant")
+    K = _parse_intrinsics(args.intrinsics)
+    try:
+        img1, img2 = read_image(Path(args.image1)), read_image(Path(args.image2))
+    except KittiLayoutError as exc:
+        raise UserError(str(exc)) from None
+    v = p["variants"][args.variant]
+    ex = make_extractor(p, v["features"])
+    k1, k2 = ex.detect(img1), ex.detect(img2)
+    m = ex.match(k1, k2)
+    est = get_estimator(v["pose"])(m.pts1, m.pts2, K, K, p["estimators"][v["pose"]])
+    import torch
+
+    out = {
+        "variant": args.variant,
+        "ok": est.ok,
+        "R": est.R.tolist() if est.ok else None,
+        "t": est.t.tolist() if est.ok else None,
+        "rotation_angle_deg": float(rotation_angle(torch.as_tensor(est.R))) if est.ok else None,
+        "keypoints": [len(k1.xy), len(k2.xy)],
+        "matches": int(len(m.ratio)),
+        "inliers": int(est.inliers),
+        "convention": "X2 = R X1 + t: R, t map camera-1 coordinates to camera-2 coordinates; t has unit norm",
+    }
+    print(json.dumps(out, indent=2))
+    if not est.ok:
+        print(f"estimation failed: {len(m.ratio)} matches (need at least 8 consistent ones)", file=sys.stderr)
+        sys.exit(3)
+
+
+def cmd_kitti_metric(args: argparse.Namespace) -> None:
+    from deepfepe.data.kitti_poses import KittiFormatError
+    from deepfepe.evaluate.odometry import kitti_metric_files
+
+    lengths = [float(x) for x in args.lengths.split(",")] if args.lengths else None
+    kw = {"lengths": lengths} if lengths else {}
+    try:
+        m = kitti_metric_files(args.gt_poses, args.est_poses, step=args.step, align=not args.no_align, **kw)
+    except (KittiFormatError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    m = {k: v for k, v in m.items() if k != "per_length"} | {"per_length": {f"{k:g}": v for k, v in m["per_length"].items()}}
+    print(json.dumps(m, indent=2, default=float))
+
+
+# --- parser ---------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="deepfepe", description="DeepFEPE ablation pipeline: stage commands.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="<stage>")
+
+    def stage(name: str, func: Callable, help_: str, description: str) -> argparse.ArgumentParser:
+        sp = sub.add_parser(name, help=help_, description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp.add_argument("--configfile", nargs="+", default=["params.yaml"], metavar="FILE", help=CONFIG_HELP)
+        sp.add_argument("--threads", type=int, default=int(os.environ.get("DEEPFEPE_THREADS", "1")), help="CPU threads (torch, OpenCV)")
+        sp.add_argument("--quiet", action="store_true", help="no progress bar")
+        sp.set_defaults(func=func)
+        return sp
+
+    sp = stage("render", cmd_render, "render one sequence of a domain in KITTI layout",
+               "Reads: params (domains.<domain>.render, splits).\n"
+               "Writes: <root>/sequences/<seq>/{image_2/*.png,calib.txt,times.txt} and <root>/poses/<seq>.txt\n"
+               "(root = domains.<domain>.root); the pose file is written last, atomically.")
+    sp.add_argument("--domain", required=True)
+    sp.add_argument("--sequence", required=True)
+
+    sp = stage("cache", cmd_cache, "match consecutive frames of a split into the HDF5 correspondence cache",
+               "Reads: the KITTI-layout sequences of <domain>/<split> and params features.<features>.\n"
+               "Writes: --out, one HDF5 file (schema in deepfepe/data/cache.py and the README).")
+    sp.add_argument("--features", required=True)
+    sp.add_argument("--domain", required=True)
+    sp.add_argument("--split", required=True)
+    sp.add_argument("--out", required=True)
+
+    sp = stage("evaluate", cmd_evaluate, "estimate and score the pose of every pair of a cache for one variant",
+               "Reads: --cache (test split of --domain), params variants.<variant>, estimators, evaluation.\n"
+               "Writes: --pairs (CSV: per-pair estimates and errors) and --metrics (JSON: inlier ratios at\n"
+               "evaluation.thresholds_deg, mean, median, headline numbers).")
+    sp.add_argument("--variant", required=True)
+    sp.add_argument("--domain", required=True)
+    sp.add_argument("--cache", required=True)
+    sp.add_argument("--pairs", required=True)
+    sp.add_argument("--metrics", required=True)
+
+    sp = stage("vo", cmd_vo, "visual odometry of one variant on the test sequences (KITTI metric)",
+               "Reads: --pairs (the evaluate stage's CSV on evaluation.vo.domain) and the ground-truth poses.\n"
+               "Writes: --out (JSON per sequence: t_err %, r_err deg/100m) and <seq>.txt KITTI trajectories beside it.")
+    sp.add_argument("--pairs", required=True)
+    sp.add_argument("--out", required=True)
+
+    sp = stage("correspondences", cmd_correspondences, "epipolar quality of cached matches (Table VII)",
+               "Reads: --cache. Writes: --out (JSON: fractions under evaluation.epipolar_thresholds_px, match counts).")
+    sp.add_argument("--cache", required=True)
+    sp.add_argument("--out", required=True)
+
+    sp = stage("tables", cmd_tables, "write the paper's Tables II-VII from the metrics files",
+               "Reads: data/<profile>/eval/**/{metrics,vo}.json and correspondence metrics of the listed variants.\n"
+               "Writes: --out (LaTeX, default reports/tables.tex) and --metrics (reports/metrics.json).")
+    sp.add_argument("--out", default="reports/tables.tex")
+    sp.add_argument("--metrics", default="reports/metrics.json")
+
+    sp = stage("estimate", cmd_estimate, "relative pose of any image pair",
+               "Reads: two images (any size, colour or grey, any format OpenCV decodes).\n"
+               "Prints: JSON with R (3x3), t (unit 3-vector), rotation angle (deg), keypoint/match/inlier counts.\n"
+               "Convention: X2 = R X1 + t, i.e. R, t map points from camera-1 to camera-2 coordinates.\n"
+               "Exit status 3 when no pose could be estimated.")
+    sp.add_argument("image1")
+    sp.add_argument("image2")
+    sp.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels of both images")
+    sp.add_argument("--variant", default="Si-MAGSAC")
+
+    sp = sub.add_parser("kitti-metric", help="KITTI odometry metric between two KITTI pose files",
+                        description="Reads: GT_POSES and EST_POSES (KITTI poses/XX.txt format, same number of rows).\n"
+                                    "Prints: JSON with t_err_percent, r_err_deg_per_100m, num_segments, per-length values.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sp.add_argument("gt_poses")
+    sp.add_argument("est_poses")
+    sp.add_argument("--lengths", default="", help="comma-separated segment lengths in metres (default 100,...,800)")
+    sp.add_argument("--step", type=int, default=10, help="frames between segment starts")
+    sp.add_argument("--no-align", action="store_true", help="skip the Sim(3) Umeyama alignment")
+    sp.set_defaults(func=cmd_kitti_metric, threads=1)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    from deepfepe.config import ConfigError
+    from deepfepe.data.cache import CacheError
+    from deepfepe.data.kitti import KittiLayoutError
+
+    args = build_parser().parse_args(argv)
+    try:
+        _threads(args.threads)
+        args.func(args)
+    except (UserError, ConfigError, CacheError, KittiLayoutError, FileNotFoundError) as exc:
+        print(f"deepfepe {args.command}: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,200 @@
+"""Parameters: merge params.yaml with profile overlays, validate, and expose typed views.
+
+Every stage command and the Snakefile go through :func:`load_params` (or :func:`validate` on a
+dict Snakemake already merged), so a bad edit stops the run before any job starts, with a
+message that names the key and what was expected.
+"""
+from __future__ import annotations
+
+import copy
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import jsonschema
+import yaml
+
+# The paper's symbols (Table I); report tables may name these before the variant exists.
+PAPER_VARIANTS = (
+    "Si-Ran", "Sp-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p",
+    "Sp-Df-f-end", "Sp-Df-p-end", "Sp-Df-fp-end",
+)
+
+
+class ConfigError(ValueError):
+    """A parameter file is missing, unreadable or violates the schema."""
+
+
+@lru_cache(maxsize=1)
+def schema() -> dict[str, Any]:
+    """The JSON schema of the merged parameters (``workflow/schemas/params.schema.yaml``)."""
+    text = resources.files("deepfepe.config").joinpath("params.schema.yaml").read_text()
+    return yaml.safe_load(text)
+
+
+def deep_merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
+    """Merge ``overlay`` into a copy of ``base``: mappings merge key by key, anything else replaces.
+
+    This is the same rule Snakemake applies to ``--configfile`` overlays.
+    """
+    out = copy.deepcopy(dict(base))
+    for key, value in overlay.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read one YAML mapping with the safe loader, with errors that name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"parameter file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of parameters at the top level, got {type(data).__name__}")
+    return data
+
+
+def _key_path(error: jsonschema.ValidationError) -> str:
+    parts = [str(p) for p in error.absolute_path]
+    return ".".join(parts) if parts else "<top level>"
+
+
+def _describe(error: jsonschema.ValidationError) -> str:
+    """One line naming the key, what was found and what the schema expects."""
+    key = _key_path(error)
+    found = error.instance
+    if error.validator == "additionalProperties":
+        extra = sorted(set(found) - set(error.schema.get("properties", {}))) if isinstance(found, dict) else []
+        allowed = ", ".join(sorted(error.schema.get("properties", {})))
+        return f"{key}: unknown key(s) {', '.join(map(repr, extra))}; allowed keys: {allowed}"
+    if error.validator == "type":
+        hint = ""
+        if isinstance(found, str) and error.validator_value in ("number", "integer"):
+            hint = " (write floats like 1.0e-4: YAML reads 1e-4 as a string)"
+        return f"{key}: expected {error.validator_value}, got {type(found).__name__} {found!r}{hint}"
+    if error.validator == "enum":
+        return f"{key}: {found!r} is not one of {error.validator_value}"
+    if error.validator == "required":
+        return f"{key}: {error.message}"
+    if error.validator == "propertyNames":
+        return f"{key}: invalid name: {error.message}"
+    return f"{key}: {error.message}"
+
+
+def _check_semantics(p: Mapping[str, Any]) -> list[str]:
+    """Cross-field rules the schema cannot express; returns problems as 'key: message' lines."""
+    problems: list[str] = []
+    for name, dom in p["domains"].items():
+        if dom["source"] == "disk" and "root" not in dom:
+            problems.append(f"domains.{name}.root: required when source is 'disk' (the folder holding sequences/ and poses/)")
+        if dom["source"] == "render" and "root" in dom:
+            problems.append(f"domains.{name}.root: only for source 'disk'; rendered data always goes to data/<profile>/scenes/{name}")
+        if dom["source"] == "render":
+            if "render" not in dom:
+                problems.append(f"domains.{name}.render: required when source is 'render'")
+                continue
+            r = dom["render"]
+            h, w = r["image_size"]
+            if h % 8 or w % 8:
+                problems.append(f"domains.{name}.render.image_size: {h}x{w} must be divisible by 8 (SuperPoint cells)")
+            for split, seqs in dom["splits"].items():
+                if seqs and r["frames"][split] < 2:
+                    problems.append(f"domains.{name}.render.frames.{split}: needs at least 2 frames for pairs")
+            for group in ("motion", "scene", "appearance"):
+                for key, val in r[group].items():
+                    if isinstance(val, list) and len(val) == 2 and all(isinstance(v, (int, float)) for v in val) and val[0] > val[1]:
+                        problems.append(f"domains.{name}.render.{group}.{key}: range {val} must be [low, high] with low <= high")
+        seen: dict[str, str] = {}
+        for split, seqs in dom["splits"].items():
+            for s in seqs:
+                if s in seen:
+                    problems.append(f"domains.{name}.splits.{split}: sequence {s!r} is also in split {seen[s]!r}")
+                seen[s] = split
+        for s in dom.get("trajectory_files", {}):
+            if s not in seen:
+                problems.append(f"domains.{name}.trajectory_files.{s}: no split lists sequence {s!r}")
+    ev = p["evaluation"]
+    for key in ("thresholds_deg", "epipolar_thresholds_px"):
+        vals = ev[key]
+        if list(vals) != sorted(vals):
+            problems.append(f"evaluation.{key}: thresholds must be in increasing order, got {vals}")
+    for key in ("rotation_threshold_deg", "translation_threshold_deg"):
+        if ev[key] not in ev["thresholds_deg"]:
+            problems.append(f"evaluation.{key}: {ev[key]} must be one of evaluation.thresholds_deg {ev['thresholds_deg']}")
+    if list(ev["vo"]["lengths_m"]) != sorted(ev["vo"]["lengths_m"]):
+        problems.append(f"evaluation.vo.lengths_m: must be increasing, got {ev['vo']['lengths_m']}")
+    for d in ev["domains"]:
+        if d not in p["domains"]:
+            problems.append(f"evaluation.domains: unknown domain {d!r}; defined: {sorted(p['domains'])}")
+        elif not p["domains"][d]["splits"]["test"]:
+            problems.append(f"evaluation.domains: domain {d!r} has no test sequences")
+    if ev["vo"]["domain"] not in ev["domains"]:
+        problems.append(f"evaluation.vo.domain: {ev['vo']['domain']!r} must be one of evaluation.domains {ev['domains']}")
+    for key in ("source_domain", "target_domain"):
+        if p["report"][key] not in ev["domains"]:
+            problems.append(f"report.{key}: {p['report'][key]!r} must be one of evaluation.domains {ev['domains']}")
+    variants = p["variants"]
+    for name, v in variants.items():
+        if v["init"] != "none" and v["init"] not in variants:
+            problems.append(f"variants.{name}.init: names variant {v['init']!r}, which is not defined")
+        if v["pose"] in ("ransac", "magsac") and (v["loss"] != "none" or v["end_to_end"]):
+            problems.append(f"variants.{name}: a {v['pose']} variant trains nothing: loss must be 'none' and end_to_end false")
+    known = set(PAPER_VARIANTS) | set(variants)
+    for table, names in p["report"]["tables"].items():
+        for n in names:
+            if n not in known:
+                problems.append(f"report.tables.{table}: unknown variant {n!r}; defined: {sorted(variants)}")
+    return problems
+
+
+def validate(params: Mapping[str, Any], source: str = "parameters") -> dict[str, Any]:
+    """Validate merged parameters; raise :class:`ConfigError` listing every problem found.
+
+    Args:
+        params: the merged mapping (params.yaml plus overlays).
+        source: names the files in the message.
+    Returns:
+        The same parameters as a plain dict.
+    """
+    validator = jsonschema.Draft202012Validator(schema())
+    errors = sorted(validator.iter_errors(params), key=lambda e: list(map(str, e.absolute_path)))
+    problems = [_describe(e) for e in errors]
+    if not problems:
+        problems = _check_semantics(params)
+    if problems:
+        lines = "\n  ".join(problems)
+        raise ConfigError(f"invalid {source}:\n  {lines}")
+    return dict(params)
+
+
+def load_params(configfiles: Iterable[str | Path] = ("params.yaml",)) -> dict[str, Any]:
+    """Read, merge (in order) and validate parameter files; the first is usually params.yaml."""
+    files = list(configfiles)
+    if not files:
+        raise ConfigError("no parameter file given")
+    merged: dict[str, Any] = {}
+    for f in files:
+        merged = deep_merge(merged, read_yaml(f))
+    return validate(merged, source=" + ".join(map(str, files)))
+
+
+def variant_names(params: Mapping[str, Any]) -> list[str]:
+    """Variant names in params.yaml order."""
+    return list(params["variants"])
+
+
+def sequences(params: Mapping[str, Any], domain: str, split: str) -> list[str]:
+    """Sequence ids of one split of one domain."""
+    try:
+        return list(params["domains"][domain]["splits"][split])
+    except KeyError:
+        raise ConfigError(f"unknown domain/split {domain!r}/{split!r}; domains: {sorted(params['domains'])}") from None

@@ -1,0 +1,87 @@
+"""The `evaluate` stage: estimate the pose of every test pair and score it against ground truth.
+
+Errors (degrees): rotation = angle of R_est R_gt^T; translation = angle between the estimated
+and true translation directions (sign included, so a flipped t costs 180). A pair the estimator
+fails on gets ``evaluation.failure_error_deg`` for both, and is counted in ``n_failed``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from deepfepe.data.cache import CorrespondenceCache
+from deepfepe.geometry import rotation_error_deg, translation_error_deg
+from deepfepe.pose.classical import get_estimator
+
+POSE_COLUMNS = [f"R{i}{j}" for i in range(3) for j in range(3)] + ["t0", "t1", "t2"]
+
+
+def pose_errors(R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation-direction errors in degrees. (P,3,3),(P,3) x2 -> (P,), (P,)."""
+    as_t = lambda a: torch.as_tensor(np.asarray(a, np.float64))
+    r = rotation_error_deg(as_t(R_est), as_t(R_gt)).numpy()
+    t = translation_error_deg(as_t(t_est), as_t(t_gt)).numpy()
+    return r, t
+
+
+def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Path, progress: bool = True) -> pd.DataFrame:
+    """Run a classical variant's estimator on every pair of a cache file.
+
+    Returns:
+        One row per pair: seq, frame1, frame2, n_matches, n_valid, inliers, failed, the
+        estimated pose (R00..R22, t0..t2) and rot_err_deg, trans_err_deg.
+    """
+    v = params["variants"][variant]
+    estimator = get_estimator(v["pose"])
+    est_params = params["estimators"][v["pose"]]
+    rows = []
+    with CorrespondenceCache(cache_path) as cache:
+        bar = tqdm(total=len(cache), desc=f"evaluate {variant}", disable=not progress, mininterval=2.0)
+        for b in cache.batches(256):
+            for i in range(len(b["seq"])):
+                m = b["valid"][i]
+                e = estimator(b["pts1"][i][m], b["pts2"][i][m], b["K1"][i], b["K2"][i], est_params)
+                rows.append({"seq": b["seq"][i], "frame1": int(b["frame1"][i]), "frame2": int(b["frame2"][i]),
+                             "n_matches": int(b["n_matches"][i]), "n_valid": int(m.sum()), "inliers": e.inliers,
+                             "failed": int(not e.ok), **dict(zip(POSE_COLUMNS, np.concatenate([e.R.ravel(), e.t]))),
+                             "_R_gt": b["R"][i], "_t_gt": b["t"][i]})
+                bar.update(1)
+        bar.close()
+    df = pd.DataFrame(rows)
+    if df.empty:
+        raise ValueError(f"{cache_path}: no pairs to evaluate")
+    R_est = df[POSE_COLUMNS[:9]].to_numpy().reshape(-1, 3, 3)
+    t_est = df[POSE_COLUMNS[9:]].to_numpy()
+    r, t = pose_errors(R_est, t_est, np.stack(df["_R_gt"]), np.stack(df["_t_gt"]))
+    fail = df["failed"].to_numpy() == 1
+    fe = float(params["evaluation"]["failure_error_deg"])
+    df["rot_err_deg"] = np.where(fail, fe, r)
+    df["trans_err_deg"] = np.where(fail, fe, t)
+    return df.drop(columns=["_R_gt", "_t_gt"])
+
+
+def summarize(df: pd.DataFrame, ev: Mapping[str, Any]) -> dict[str, Any]:
+    """Inlier ratios at every threshold, mean and median of both errors, plus the headline six."""
+    out: dict[str, Any] = {"n_pairs": int(len(df)), "n_failed": int(df["failed"].sum())}
+    for name, col in (("rotation", "rot_err_deg"), ("translation", "trans_err_deg")):
+        e = df[col].to_numpy()
+        out[name] = {
+            "inlier_ratio": {f"{th:g}": float(np.mean(e < th)) for th in ev["thresholds_deg"]},
+            "mean": float(np.mean(e)),
+            "median": float(np.median(e)),
+        }
+    rt, tt = f"{ev['rotation_threshold_deg']:g}", f"{ev['translation_threshold_deg']:g}"
+    out["headline"] = {
+        f"rot_inlier_{rt}": out["rotation"]["inlier_ratio"][rt],
+        "rot_mean": out["rotation"]["mean"],
+        "rot_median": out["rotation"]["median"],
+        f"trans_inlier_{tt}": out["translation"]["inlier_ratio"][tt],
+        "trans_mean": out["translation"]["mean"],
+        "trans_median": out["translation"]["median"],
+    }
+    return out

@@ -1,0 +1,55 @@
+"""The `cache` stage: match consecutive frames of a split and store them in the HDF5 cache."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+from tqdm import tqdm
+
+from deepfepe.data.cache import CacheWriter, PairRecord
+from deepfepe.data.kitti import load_sequence
+from deepfepe.data.kitti_poses import relative_poses
+from deepfepe.features.sift import Sift, fixed_size
+from deepfepe.paths import domain_root
+
+FEATURES = ("sift",)
+
+
+def make_extractor(params: Mapping[str, Any], features: str) -> Sift:
+    """The feature extractor/matcher named by a variant's ``features``."""
+    if features == "sift":
+        return Sift(params["features"]["sift"])
+    raise ValueError(f"unknown features {features!r}; available: {FEATURES}")
+
+
+def build_cache(params: Mapping[str, Any], features: str, domain: str, split: str, out: str | Path, progress: bool = True) -> Path:
+    """Extract and match features on every consecutive frame pair of a split.
+
+    Each frame is described once and reused for the pair before and after it.
+
+    Returns:
+        The written cache file ``out``.
+    """
+    dom = params["domains"][domain]
+    seqs = [load_sequence(domain_root(params, domain), s) for s in dom["splits"][split]]
+    n_pairs = sum(max(0, len(s) - 1) for s in seqs)
+    fparams = params["features"][features]
+    n_max = int(fparams["max_matches"])
+    extractor = make_extractor(params, features)
+    attrs = {"features": features, "feature_params": dict(fparams), "domain": domain, "split": split}
+    with CacheWriter(out, n_pairs, n_max, attrs) as w:
+        bar = tqdm(total=n_pairs, desc=f"cache {features}/{domain}/{split}", disable=not progress, mininterval=2.0)
+        for s in seqs:
+            R, t = relative_poses(s.poses)
+            prev = extractor.detect(s.image(0)) if len(s) else None
+            h, wd = s.image_size
+            for i in range(len(s) - 1):
+                cur = extractor.detect(s.image(i + 1))
+                m = extractor.match(prev, cur)
+                p1, p2, score, valid = fixed_size(m, n_max)
+                w.add(PairRecord(p1, p2, score, valid, len(m.ratio), s.K, s.K, R[i], t[i], s.seq, i, i + 1, (h, wd)))
+                prev = cur
+                bar.update(1)
+        bar.close()
+    return Path(out)

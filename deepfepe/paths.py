@@ -1,0 +1,44 @@
+"""Where each stage writes, as patterns shared by the Snakefile and the stage commands.
+
+Everything generated for a profile lives under ``data/<profile>/`` (the rendered scenes' roots
+are parameters), so profiles never overwrite each other; reports go to ``reports/``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+PATTERNS = {
+    "scene_poses": "{data}/scenes/{domain}/poses/{seq}.txt",
+    "scene_seq": "{data}/scenes/{domain}/sequences/{seq}",
+    "cache": "{data}/cache/{features}/{domain}/{split}.h5",
+    "pairs": "{data}/eval/{variant}/{domain}/pairs.csv",
+    "metrics": "{data}/eval/{variant}/{domain}/metrics.json",
+    "vo": "{data}/eval/{variant}/vo/vo.json",
+    "correspondences": "{data}/eval/correspondences/{features}/{domain}.json",
+    "tables": "reports/tables.tex",
+    "report_metrics": "reports/metrics.json",
+}
+
+
+def data_dir(params: Mapping[str, Any]) -> str:
+    """``data/<profile>``."""
+    return f"data/{params['profile']}"
+
+
+def path(params: Mapping[str, Any], kind: str, **fields: str) -> Path:
+    """One concrete path, e.g. ``path(p, 'metrics', variant='Si-Ran', domain='synth-kitti')``."""
+    return Path(PATTERNS[kind].format(data=data_dir(params), **fields))
+
+
+def features_of(params: Mapping[str, Any], variant: str) -> str:
+    """The correspondence cache a variant reads (its features)."""
+    return str(params["variants"][variant]["features"])
+
+
+def domain_root(params: Mapping[str, Any], domain: str) -> Path:
+    """Root of a domain's KITTI layout: ``data/<profile>/scenes/<domain>`` when rendered, else ``root``."""
+    dom = params["domains"][domain]
+    if dom["source"] == "render":
+        return Path(data_dir(params)) / "scenes" / domain
+    return Path(dom["root"])

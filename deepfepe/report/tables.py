@@ -1,0 +1,212 @@
+"""The `tables` stage: the paper's Tables II-VII as LaTeX, built only from metrics files.
+
+Table layouts follow the paper: II/IV learned-feature models, III/V SIFT-based models (source
+and target domain), VI visual odometry per test sequence, VII correspondence quality. Which
+variants each table lists is ``report.tables``; rows appear for the variants that are defined
+(and evaluated). The best value of each column is bold (highest inlier ratio, lowest error).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+from deepfepe import paths
+from deepfepe.io import read_json
+
+Row = tuple[str, list[float]]
+
+
+def row_label(params: Mapping[str, Any], variant: str) -> str:
+    """Paper-style label: Base(X) for classical baselines, Ours(X) for end-to-end models."""
+    v = params["variants"][variant]
+    if v["pose"] in ("ransac", "magsac"):
+        return f"Base({variant})"
+    if v["end_to_end"]:
+        return f"Ours({variant})"
+    return variant
+
+
+def _fmt(x: float, digits: int = 3) -> str:
+    return "--" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def _tex(s: str) -> str:
+    return s.replace("_", r"\_").replace("%", r"\%")
+
+
+def _bold_best(rows: Sequence[Row], better: Sequence[str], digits: int = 3) -> list[list[str]]:
+    """Format a table body; ``better[k]`` is 'max' or 'min' for column k (ties all bold)."""
+    cells = [[_fmt(v, digits) for v in vals] for _, vals in rows]
+    if len(rows) < 2:
+        return cells
+    for k, how in enumerate(better):
+        col = [vals[k] for _, vals in rows if vals[k] is not None and not math.isnan(vals[k])]
+        if not col:
+            continue
+        # Compare the printed values so a bold cell never looks equal to a plain one.
+        best = max(col) if how == "max" else min(col)
+        for i, (_, vals) in enumerate(rows):
+            if vals[k] is not None and _fmt(vals[k], digits) == _fmt(best, digits):
+                cells[i][k] = rf"\textbf{{{cells[i][k]}}}"
+    return cells
+
+
+def _body(rows: Sequence[Row], better: Sequence[str], ncols: int, empty_note: str, digits: int = 3) -> str:
+    if not rows:
+        return rf"\multicolumn{{{ncols}}}{{l}}{{\emph{{{empty_note}}}}} \\" + "\n"
+    cells = _bold_best(rows, better, digits)
+    return "".join(f"{_tex(label)} & " + " & ".join(c) + r" \\ \hline" + "\n" for (label, _), c in zip(rows, cells))
+
+
+def _domain_words(params: Mapping[str, Any], domain: str) -> str:
+    d = params["domains"][domain]
+    return f"rendered {domain}" if d["source"] == "render" else f"{domain} (real data from {d['root']})"
+
+
+def _n_pairs(metrics: Mapping[str, Any], domain: str) -> int | None:
+    counts = {m[domain]["n_pairs"] for m in metrics.values() if domain in m}
+    return counts.pop() if len(counts) == 1 else None
+
+
+def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
+    parts = []
+    classical = [v for v in variants if params["variants"][v]["pose"] in ("ransac", "magsac")]
+    if classical:
+        parts.append(", ".join(classical) + " train nothing (classical estimators)")
+    return "; ".join(parts) + "." if parts else ""
+
+
+def _caption(params: Mapping[str, Any], title: str, domain: str, variants: Sequence[str], n_pairs: int | None, extra: str = "") -> str:
+    seeds = ", ".join(map(str, params["seeds"]))
+    pairs = f"{n_pairs} test pairs" if n_pairs is not None else "test pairs"
+    text = (rf"\textbf{{{title}}} Data: {_domain_words(params, domain)}, {pairs}; profile \texttt{{{params['profile']}}}; "
+            rf"seed(s) {seeds}. {_training_words(params, variants)} {extra}")
+    return _tex(text).strip()
+
+
+POSE_HEADER = r"""    \begin{{tabular}}{{lllllll}}
+        \toprule
+        \multirow{{2}}{{*}}{{{models}}} & \multicolumn{{6}}{{c}}{{{dataset} - error (deg.): inlier ratio$\uparrow$, mean$\downarrow$, median$\downarrow$}} \\
+        \cmidrule(r){{2-7}}
+        {{}} & \multicolumn{{3}}{{c}}{{Rotation (deg.)}} & \multicolumn{{3}}{{c}}{{Translation (deg.)}} \\
+        {{}} & {rt}$\uparrow$ & Mean.$\downarrow$ & Med.$\downarrow$ & {tt}$\uparrow$ & Mean.$\downarrow$ & Med.$\downarrow$ \\
+        \midrule
+"""
+
+
+def pose_table(params: Mapping[str, Any], metrics: Mapping[str, Mapping[str, Any]], table: str, domain: str, title: str, label: str) -> str:
+    """Tables II-V: one row per listed variant evaluated on ``domain``."""
+    ev = params["evaluation"]
+    rt, tt = f"{ev['rotation_threshold_deg']:g}", f"{ev['translation_threshold_deg']:g}"
+    names = [v for v in params["report"]["tables"][table] if v in params["variants"] and domain in metrics.get(v, {})]
+    rows: list[Row] = []
+    for v in names:
+        h = metrics[v][domain]["headline"]
+        rows.append((row_label(params, v), [h[f"rot_inlier_{rt}"], h["rot_mean"], h["rot_median"], h[f"trans_inlier_{tt}"], h["trans_mean"], h["trans_median"]]))
+    better = ["max", "min", "min", "max", "min", "min"]
+    out = [r"\begin{table}[ht]", r"    \scriptsize", r"    \centering",
+           POSE_HEADER.format(models=f"{params['report']['source_domain']} models", dataset=_tex(domain), rt=rt, tt=tt).rstrip("\n")]
+    out.append(_body(rows, better, 7, f"no variant of this table is defined in params.yaml yet").rstrip("\n"))
+    out += [r"        \bottomrule", r"    \end{tabular}",
+            rf"\caption{{\label{{{label}}} {_caption(params, title, domain, names, _n_pairs({v: metrics[v] for v in names}, domain))}}}",
+            r"\end{table}"]
+    return "\n".join(out) + "\n"
+
+
+def vo_table(params: Mapping[str, Any], vo: Mapping[str, Mapping[str, Any]]) -> str:
+    """Table VI: t_err (%) and r_err (deg/100 m) per test sequence of the VO domain."""
+    dom = params["evaluation"]["vo"]["domain"]
+    seqs = list(params["domains"][dom]["splits"]["test"])
+    names = [v for v in params["report"]["tables"]["vo"] if v in params["variants"] and v in vo]
+    rows: list[Row] = []
+    for v in names:
+        vals: list[float] = []
+        for s in seqs:
+            vals += [vo[v][s]["t_err_percent"], vo[v][s]["r_err_deg_per_100m"]]
+        rows.append((row_label(params, v), vals))
+    n = 1 + 2 * len(seqs)
+    head_seq = " & ".join(rf"\multicolumn{{2}}{{c}}{{Seq. {_tex(s)}}}" for s in seqs)
+    head_cols = " & ".join([r"$t_{err}(\%)$ & $r_{err}(^\circ / 100m)$"] * len(seqs))
+    lengths = ", ".join(f"{x:g}" for x in params["evaluation"]["vo"]["lengths_m"])
+    path_len = ""
+    if names:
+        path_len = "Ground-truth path lengths: " + ", ".join(f"{s}: {vo[names[0]][s]['path_length_m']:.0f} m" for s in seqs) + "."
+    extra = (f"Unit-norm translation per step, Sim(3) Umeyama alignment, KITTI metric over segments of {lengths} m "
+             f"starting every {params['evaluation']['vo']['step_frames']} frames. {path_len}")
+    out = [r"\begin{table}[h]", r"    \scriptsize", r"    \centering", rf"    \begin{{tabular}}{{{'l' * n}}}", r"        \toprule",
+           rf"        \multirow{{2}}{{*}}{{Methods}} & {head_seq} \\", rf"        {{}} & {head_cols} \\", r"        \midrule",
+           _body(rows, ["min"] * (n - 1), n, "no variant of this table is defined in params.yaml yet").rstrip("\n"),
+           r"        \bottomrule", r"    \end{tabular}",
+           rf"\caption{{\label{{tab:exp_kitti_metric}} {_caption(params, 'Visual odometry.', dom, names, None, extra)}}}",
+           r"\end{table}"]
+    return "\n".join(out) + "\n"
+
+
+def correspondence_table(params: Mapping[str, Any], corr: Mapping[str, Mapping[str, Any]]) -> str:
+    """Table VII: epipolar-distance inlier ratios and match counts on the source domain."""
+    dom = params["report"]["source_domain"]
+    ths = [f"{t:g}" for t in params["evaluation"]["epipolar_thresholds_px"]]
+    names = [v for v in params["report"]["tables"]["correspondences"] if v in params["variants"] and paths.features_of(params, v) in corr]
+    rows: list[Row] = []
+    for v in names:
+        c = corr[paths.features_of(params, v)]
+        rows.append((v, [c["inlier_ratio"][t] for t in ths] + [c["matches_mean"], c["matches_median"]]))
+    n = 3 + len(ths)
+    extra = ("Fraction of matches whose symmetric epipolar distance (sum of both directions, pixels) to the ground-truth "
+             "fundamental matrix is below each threshold, averaged over pairs; mean and median number of matches per pair.")
+    n_pairs = {c["n_pairs"] for c in corr.values()}
+    out = [r"\begin{table}[h]", r"    \scriptsize", r"    \centering", rf"    \begin{{tabular}}{{{'l' * n}}}", r"        \toprule",
+           rf"        \multirow{{2}}{{*}}{{}} & \multicolumn{{{n - 1}}}{{c}}{{{_tex(dom)} - epipolar distance (pixels), number of matches: mean / med.}} \\",
+           rf"        {_tex(dom)} models & " + " & ".join(ths) + r" & Mean & Med. \\", r"        \midrule",
+           _body(rows, ["max"] * len(ths) + ["max", "max"], n, "no variant of this table is defined in params.yaml yet").rstrip("\n"),
+           r"        \bottomrule", r"    \end{tabular}",
+           rf"\caption{{\label{{tab:exp_sp_epiDist}} {_caption(params, 'Correspondence quality.', dom, names, n_pairs.pop() if len(n_pairs) == 1 else None, extra)}}}",
+           r"\end{table}"]
+    return "\n".join(out) + "\n"
+
+
+def collect(params: Mapping[str, Any]) -> tuple[dict, dict, dict]:
+    """Read every evaluated variant's metrics: pose {variant: {domain: m}}, vo {variant: {seq: m}}, corr {features: m}."""
+    pose: dict[str, dict[str, Any]] = {}
+    vo: dict[str, dict[str, Any]] = {}
+    corr: dict[str, Any] = {}
+    listed = set().union(*map(set, params["report"]["tables"].values()))
+    for v in params["variants"]:
+        if v not in listed:
+            continue
+        pose[v] = {d: read_json(paths.path(params, "metrics", variant=v, domain=d)) for d in params["evaluation"]["domains"]}
+        if v in params["report"]["tables"]["vo"]:
+            vo[v] = read_json(paths.path(params, "vo", variant=v))
+        if v in params["report"]["tables"]["correspondences"]:
+            f = paths.features_of(params, v)
+            corr[f] = read_json(paths.path(params, "correspondences", features=f, domain=params["report"]["source_domain"]))
+    return pose, vo, corr
+
+
+def headline_metrics(params: Mapping[str, Any], pose: Mapping, vo: Mapping, corr: Mapping) -> dict[str, Any]:
+    """reports/metrics.json: headline numbers per variant and domain (for `dvc metrics show`)."""
+    out: dict[str, Any] = {}
+    for v, doms in pose.items():
+        out[v] = {d: dict(m["headline"], n_pairs=m["n_pairs"], n_failed=m["n_failed"]) for d, m in doms.items()}
+        if v in vo:
+            out[v]["vo"] = {s: {"t_err_percent": m["t_err_percent"], "r_err_deg_per_100m": m["r_err_deg_per_100m"]} for s, m in vo[v].items()}
+    out["correspondences"] = {f: {"inlier_ratio": m["inlier_ratio"], "matches_mean": m["matches_mean"]} for f, m in corr.items()}
+    return out
+
+
+def render_tables(params: Mapping[str, Any], pose: Mapping, vo: Mapping, corr: Mapping) -> str:
+    """The whole reports/tables.tex document body (Tables II-VII)."""
+    src, tgt = params["report"]["source_domain"], params["report"]["target_domain"]
+    parts = [
+        "% Generated by `deepfepe tables` from the pipeline's metrics files; do not edit.\n"
+        "\\documentclass{article}\n\\usepackage{booktabs}\n\\usepackage{multirow}\n\\begin{document}\n",
+        pose_table(params, pose, "learned", src, "Pose estimation, learned-feature models, source domain.", "tab:exp_ablation_kitti-kit-ours"),
+        pose_table(params, pose, "sift", src, "Pose estimation, SIFT-based models, source domain.", "tab:exp_ablation_kitti-kit-base"),
+        pose_table(params, pose, "learned", tgt, "Pose estimation, learned-feature models, target domain (cross-dataset).", "tab:exp_ablation_kitti-apo-ours"),
+        pose_table(params, pose, "sift", tgt, "Pose estimation, SIFT-based models, target domain (cross-dataset).", "tab:exp_ablation_kitti-apo-base"),
+        vo_table(params, vo),
+        correspondence_table(params, corr),
+        "\\end{document}\n",
+    ]
+    return "\n".join(parts)

@@ -1,0 +1,149 @@
+# deepfepe parameters: the `default` profile (a 2-core laptop CPU, embedded rendered data).
+# Overlays in workflow/params/{ci,paper}.yaml are merged on top of this file, key by key, by
+# `snakemake --configfile workflow/params/ci.yaml` and by every `deepfepe <stage> --configfile ...`.
+# The merged result is validated against workflow/schemas/params.schema.yaml at start-up.
+# Floats are written with a dot and an exponent sign (1.0e-4): PyYAML reads 1e-4 as a string.
+
+profile: default
+seeds: [0]
+
+# Threads a stage may use (torch, OpenCV); Snakemake passes each rule's `threads` instead.
+threads: 1
+
+domains:
+  # Source domain: rendered KITTI stand-in (train / val / long test sequences).
+  synth-kitti:
+    source: render            # render: written to data/<profile>/scenes/<domain>; disk: needs `root` (real KITTI)
+    splits:
+      train: ["00", "01", "02", "03"]
+      val: ["04"]
+      test: ["09", "10"]
+    render:
+      seed: 11
+      frames: {train: 200, val: 80, test: 520}
+      image_size: [128, 416]           # height, width (both divisible by 8)
+      intrinsics: [241.0, 241.0, 207.5, 63.5]   # fx, fy, cx, cy in pixels (KITTI 1241x376 scaled)
+      supersample: 2                    # anti-aliasing: rays per pixel along each axis
+      camera_height: 1.65               # metres above the road
+      max_depth: 90.0                   # metres; farther geometry is culled (sky beyond)
+      motion:
+        speed_mean: 0.88                # metres per frame on straights (KITTI seq 00 mean over all frames: 0.82)
+        speed_std: 0.18
+        turn_probability: 0.014         # chance per straight frame that a turn starts
+        turn_angle_deg: [30.0, 95.0]    # total heading change of one turn
+        turn_rate_deg: [2.5, 4.6]       # peak yaw change per frame during a turn
+        yaw_jitter_deg: 0.2             # per-frame yaw noise on straights
+        pitch_std_deg: 0.2              # stationary pitch oscillation of the car body
+        roll_std_deg: 0.12
+        height_jitter: 0.01             # metres
+      scene:
+        road_half_width: [3.5, 5.0]     # metres from the camera path to the curb, left side
+        right_curb: [1.8, 2.6]          # metres from the camera path to the right curb
+        setback: [6.0, 10.0]            # facade distance from the camera path
+        building_length: [8.0, 26.0]
+        building_gap: [0.0, 7.0]
+        building_height: [5.0, 18.0]
+        car_spacing: [8.0, 30.0]        # metres between parked cars along each side
+        clearance: 0.75                 # objects are dropped where another stretch of road passes closer than their own offset minus this (turns, loops)
+      appearance:
+        facade_textures: [brick, text, page, coffee, chelsea, astronaut, rocket, coins, clock, hubble_deep_field]
+        ground_textures: [gravel, grass]
+        sidewalk_textures: [brick, gravel]
+        texture_scale: [2.0, 6.0]       # metres covered by one texture tile
+        exposure: 1.0
+        gamma: 1.0
+        noise_std: 1.5                  # gray levels (0..255) of Gaussian sensor noise
+        sun_elevation_deg: 40.0
+    trajectory_files: {}                # optional {sequence: KITTI poses file} driving the camera
+  # Target domain (test only): another camera, height, textures, exposure, noise and speed.
+  synth-apollo:
+    source: render
+    splits:
+      train: []
+      val: []
+      test: ["00", "01"]
+    render:
+      seed: 23
+      frames: {train: 0, val: 0, test: 160}
+      image_size: [192, 240]
+      intrinsics: [163.4, 163.4, 119.5, 95.5]   # ApolloScape camera 5 resized: narrower FOV, 5:4
+      supersample: 2
+      camera_height: 1.45
+      max_depth: 90.0
+      motion:
+        speed_mean: 0.55
+        speed_std: 0.2
+        turn_probability: 0.02
+        turn_angle_deg: [20.0, 90.0]
+        turn_rate_deg: [2.0, 3.5]
+        yaw_jitter_deg: 0.2
+        pitch_std_deg: 0.25
+        roll_std_deg: 0.2
+        height_jitter: 0.015
+      scene:
+        road_half_width: [5.0, 8.0]
+        right_curb: [2.5, 4.0]
+        setback: [8.0, 14.0]
+        building_length: [15.0, 40.0]
+        building_gap: [0.0, 4.0]
+        building_height: [8.0, 30.0]
+        car_spacing: [6.0, 18.0]
+        clearance: 0.75
+      appearance:
+        facade_textures: [immunohistochemistry, retina, moon, camera, cat, colorwheel, logo, grass]
+        ground_textures: [moon, gravel]
+        sidewalk_textures: [coins, page]
+        texture_scale: [3.0, 9.0]
+        exposure: 1.35
+        gamma: 0.8
+        noise_std: 3.0
+        sun_elevation_deg: 65.0
+    trajectory_files: {}
+
+features:
+  sift:
+    n_features: 2000
+    contrast_threshold: 1.0e-5
+    edge_threshold: 10.0
+    sigma: 1.6
+    ratio: 0.8                  # Lowe ratio test on the 2-NN distances
+    max_matches: 1000           # fixed N per pair: best-ratio matches kept, padding masked invalid
+
+# Classical pose estimators (the -Ran and -MAGSAC variants).
+estimators:
+  ransac:                       # reference baseline: findFundamentalMat(RANSAC) -> E -> recoverPose
+    threshold_px: 0.1
+    confidence: 0.99
+    max_iters: 2000
+  magsac:                       # findEssentialMat(USAC_MAGSAC) -> recoverPose
+    threshold_px: 0.3
+    confidence: 0.999
+    max_iters: 1000
+
+# Ablation variants, named by the paper's symbols (Table I); rules expand over them.
+variants:
+  Si-Ran:    {features: sift, pose: ransac, loss: none, init: none, end_to_end: false}
+  Si-MAGSAC: {features: sift, pose: magsac, loss: none, init: none, end_to_end: false}
+
+evaluation:
+  domains: [synth-kitti, synth-apollo]
+  thresholds_deg: [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0]
+  rotation_threshold_deg: 0.1      # headline inlier ratios of Tables II-V
+  translation_threshold_deg: 2.0
+  failure_error_deg: 180.0         # error given to pairs an estimator fails on
+  epipolar_thresholds_px: [0.2, 0.5, 1.0, 2.0]
+  vo:
+    domain: synth-kitti
+    lengths_m: [100.0, 200.0, 300.0, 400.0]
+    step_frames: 10
+    align: true
+
+report:
+  source_domain: synth-kitti       # Tables II, III, VII (the paper's KITTI)
+  target_domain: synth-apollo      # Tables IV, V (the paper's ApolloScape, cross-dataset)
+  # Which variants each table lists, in order; rows appear for variants defined above.
+  tables:
+    learned: [Sp-Ran, Sp-Df-f, Sp-Df-p, Sp-Df-f-end, Sp-Df-p-end, Sp-Df-fp-end]
+    sift: [Si-Ran, Si-MAGSAC, Si-Df-f, Si-Df-p, Si-Df-fp, Sp-Df-fp-end]
+    vo: [Si-Ran, Si-MAGSAC, Sp-Ran, Si-Df-fp, Sp-Df-fp-end]
+    correspondences: [Si-Ran, Sp-Ran, Sp-Df-f-end, Sp-Df-p-end, Sp-Df-fp-end]

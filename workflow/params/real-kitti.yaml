@@ -1,0 +1,26 @@
+# Real data: KITTI odometry (and ApolloScape converted to the KITTI layout) already on disk.
+# Use after a profile, e.g.
+#   snakemake -c8 reports/tables.tex --configfile workflow/params/paper.yaml workflow/params/real-kitti.yaml
+# Edit the two roots to where the datasets live. The rendered domains stay defined but unused.
+domains:
+  kitti:
+    source: disk
+    root: /data/kitti/odometry/dataset       # holds sequences/ and poses/
+    splits:
+      train: ["00", "01", "02", "03", "04", "05", "06", "07"]
+      val: ["08"]
+      test: ["09", "10"]
+  apollo:
+    source: disk
+    root: /data/apolloscape/kitti-layout
+    splits:
+      train: []
+      val: []
+      test: ["00"]
+report:
+  source_domain: kitti
+  target_domain: apollo
+evaluation:
+  domains: [kitti, apollo]
+  vo:
+    domain: kitti

@@ -1,0 +1,64 @@
+# Shared set-up: validate the merged parameters before any job, and the input functions.
+import os
+import sys
+
+from deepfepe import paths
+from deepfepe.config import ConfigError, deep_merge, load_params, validate
+
+# Telemetry off: machines may be offline and runs must not phone home.
+os.environ.setdefault("DVC_NO_ANALYTICS", "1")
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+# The files the stage commands read: params.yaml then every --configfile overlay, in order.
+CONFIGFILES = ["params.yaml"] + [str(f) for f in workflow.overwrite_configfiles if os.path.abspath(f) != os.path.abspath("params.yaml")]
+try:
+    config = validate(config, source=" + ".join(CONFIGFILES))
+    if load_params(CONFIGFILES) != config:
+        raise ConfigError(
+            "parameters given with --config key=value are not seen by the stage commands; "
+            "put them in an overlay file and pass it with --configfile"
+        )
+except ConfigError as exc:
+    sys.exit(f"deepfepe: {exc}")
+
+CFG = " ".join(CONFIGFILES)
+DATA = paths.data_dir(config)
+LOGS = f"{DATA}/logs"
+BENCH = f"{DATA}/benchmarks"
+VARIANTS = list(config["variants"])
+EVAL_DOMAINS = list(config["evaluation"]["domains"])
+RENDER_DOMAINS = [d for d, v in config["domains"].items() if v["source"] == "render"]
+
+
+def P(kind, **fields):
+    """Path pattern of one artifact kind (deepfepe/paths.py), wildcards left as {name}."""
+    keep = {k: "{" + k + "}" for k in ("features", "domain", "split", "variant", "seq")}
+    keep.update(fields)
+    return paths.PATTERNS[kind].format(data=DATA, **keep)
+
+
+wildcard_constraints:
+    domain="|".join(map(re.escape, config["domains"])),
+    variant="|".join(map(re.escape, VARIANTS)) or "^$",
+    split="train|val|test",
+    features="sift",
+    seq="[0-9A-Za-z_-]+",
+
+
+def pose_files(domain, split):
+    """Ground-truth pose files of every sequence of a domain's split (the render rule's marker)."""
+    root = paths.domain_root(config, domain)
+    return [str(root / "poses" / f"{s}.txt") for s in config["domains"][domain]["splits"][split]]
+
+
+def split_pose_files(wildcards):
+    return pose_files(wildcards.domain, wildcards.split)
+
+
+def variant_cache(wildcards):
+    """The test-split cache a variant is evaluated on."""
+    return P("cache", features=paths.features_of(config, wildcards.variant), domain=wildcards.domain, split="test")
+
+
+def domain_params(domain):
+    return config["domains"][domain]

@@ -1,0 +1,1 @@
+../../deepfepe/config/params.schema.yaml
