@@ -167,16 +167,19 @@ def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: 
     if tmp.exists():
         shutil.rmtree(tmp)
     (tmp / "image_2").mkdir(parents=True)
-    n = 0
-    for i, img in enumerate(images):
-        if not cv2.imwrite(str(tmp / "image_2" / f"{i:06d}.png"), np.ascontiguousarray(img[..., ::-1])):
-            raise OSError(f"could not write image {i} of sequence {seq} under {tmp}")
-        n += 1
-    if n != len(poses):
-        shutil.rmtree(tmp)
-        raise ValueError(f"sequence {seq}: {n} images for {len(poses)} poses")
-    (tmp / "calib.txt").write_text(calib_lines(K))
-    (tmp / "times.txt").write_text("".join(f"{i / fps:.6e}\n" for i in range(n)))
+    try:
+        n = 0
+        for i, img in enumerate(images):
+            if not cv2.imwrite(str(tmp / "image_2" / f"{i:06d}.png"), np.ascontiguousarray(img[..., ::-1])):
+                raise OSError(f"could not write image {i} of sequence {seq} under {tmp}")
+            n += 1
+        if n != len(poses):
+            raise ValueError(f"sequence {seq}: {n} images for {len(poses)} poses")
+        (tmp / "calib.txt").write_text(calib_lines(K))
+        (tmp / "times.txt").write_text("".join(f"{i / fps:.6e}\n" for i in range(n)))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     pose_file = root / "poses" / f"{seq}.txt"
     if pose_file.exists():
         pose_file.unlink()

@@ -1,0 +1,44 @@
+"""Shared fixtures: the repository root and validated parameter sets."""
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("DVC_NO_ANALYTICS", "1")
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def repo() -> Path:
+    return REPO
+
+
+@pytest.fixture(scope="session")
+def _default_params() -> dict:
+    from deepfepe.config import load_params
+
+    return load_params([REPO / "params.yaml"])
+
+
+@pytest.fixture(scope="session")
+def _ci_params() -> dict:
+    from deepfepe.config import load_params
+
+    return load_params([REPO / "params.yaml", REPO / "workflow/params/ci.yaml"])
+
+
+@pytest.fixture
+def default_params(_default_params) -> dict:
+    """params.yaml, validated (a fresh deep copy per test)."""
+    return copy.deepcopy(_default_params)
+
+
+@pytest.fixture
+def ci_params(_ci_params) -> dict:
+    """params.yaml + the ci overlay, validated (a fresh deep copy per test)."""
+    return copy.deepcopy(_ci_params)
