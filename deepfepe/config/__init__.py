@@ -75,7 +75,10 @@ def _describe(error: jsonschema.ValidationError) -> str:
     if error.validator == "additionalProperties":
         extra = sorted(set(found) - set(error.schema.get("properties", {}))) if isinstance(found, dict) else []
         allowed = ", ".join(sorted(error.schema.get("properties", {})))
-        return f"{key}: unknown key(s) {', '.join(map(repr, extra))}; allowed keys: {allowed}"
+        # Name each unknown key by its full dotted path (e.g. domains.d.render.motion.speed_mena).
+        prefix = "" if key == "<top level>" else f"{key}."
+        full = ", ".join(f"{prefix}{k}" for k in extra) or key
+        return f"{full}: unknown key(s) {', '.join(map(repr, extra))} in {key}; allowed keys: {allowed}"
     if error.validator == "type":
         hint = ""
         if isinstance(found, str) and error.validator_value in ("number", "integer"):

@@ -96,6 +96,8 @@ class CacheWriter:
     def add(self, r: PairRecord) -> None:
         if self.i >= self.n_pairs:
             raise IndexError(f"{self.path}: more than the {self.n_pairs} pairs announced")
+        if len(r.seq.encode()) > 16:
+            raise ValueError(f"{self.path}: sequence id {r.seq!r} is longer than the 16 bytes the cache stores")
         i, f = self.i, self.f
         f["pts1"][i], f["pts2"][i], f["score"][i], f["valid"][i] = r.pts1, r.pts2, r.score, r.valid
         f["n_matches"][i], f["K1"][i], f["K2"][i], f["R"][i], f["t"][i] = r.n_matches, r.K1, r.K2, r.R, r.t
@@ -129,11 +131,13 @@ class CorrespondenceCache:
             version = int(self.f.attrs["format_version"])
             missing = [k for k in FIELDS if k not in self.f]
         except (OSError, KeyError) as exc:
+            if hasattr(self, "f"):
+                self.f.close()
             raise CacheError(f"{self.path}: not a readable correspondence cache ({exc}); delete it and rerun the pipeline to rebuild it") from None
-        if version != FORMAT_VERSION:
-            raise CacheError(f"{self.path}: format version {version}, expected {FORMAT_VERSION}; rebuild it")
-        if missing:
-            raise CacheError(f"{self.path}: datasets {missing} missing; delete it and rerun the pipeline")
+        if version != FORMAT_VERSION or missing:
+            self.f.close()
+            what = f"format version {version}, expected {FORMAT_VERSION}" if version != FORMAT_VERSION else f"datasets {missing} missing"
+            raise CacheError(f"{self.path}: {what}; delete it and rerun the pipeline to rebuild it")
         self.attrs = {k: self.f.attrs[k] for k in self.f.attrs}
 
     def __len__(self) -> int:

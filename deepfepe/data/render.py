@@ -161,12 +161,12 @@ class Renderer:
             r0, r1, c0, c1 = box
             d = self.rays[r0:r1, c0:c1]
             n = np.cross(U, V)
-            den = d @ n
+            # One matmul gives d.n, d.U, d.V per ray; then t = (o.n)/(d.n), a = t d.U/|U|^2 - o.U/|U|^2.
+            dots = d @ np.stack([n, U / (U @ U), V / (V @ V)], axis=1)
             with np.errstate(divide="ignore", invalid="ignore"):
-                t = (o @ n) / den
-                p = t[..., None] * d - o
-                a = p @ U / (U @ U)
-                b = p @ V / (V @ V)
+                t = (o @ n) / dots[..., 0]
+                a = t * dots[..., 1] - (o @ U) / (U @ U)
+                b = t * dots[..., 2] - (o @ V) / (V @ V)
             m = (t > NEAR) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (t < depth[r0:r1, c0:c1]) & (t < self.max_depth)
             if not m.any():
                 continue

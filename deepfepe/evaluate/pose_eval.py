@@ -23,7 +23,7 @@ POSE_COLUMNS = [f"R{i}{j}" for i in range(3) for j in range(3)] + ["t0", "t1", "
 
 def pose_errors(R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation and translation-direction errors in degrees. (P,3,3),(P,3) x2 -> (P,), (P,)."""
-    as_t = lambda a: torch.as_tensor(np.asarray(a, np.float64))
+    as_t = lambda a: torch.from_numpy(np.array(a, np.float64))
     r = rotation_error_deg(as_t(R_est), as_t(R_gt)).numpy()
     t = translation_error_deg(as_t(t_est), as_t(t_gt)).numpy()
     return r, t

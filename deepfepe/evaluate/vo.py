@@ -30,7 +30,7 @@ def sequence_trajectory(pairs: pd.DataFrame, seq: str, n_frames: int) -> tuple[n
     t = df[POSE_COLUMNS[9:]].to_numpy().copy()
     failed = df["failed"].to_numpy() == 1
     R[failed] = np.eye(3)
-    t[failed] = [0.0, 0.0, 1.0]
+    t[failed] = [0.0, 0.0, -1.0]  # X2 = X1 - (0, 0, 1): camera 2 one unit ahead along +z
     return vo_trajectory(R, t), int(failed.sum())
 
 

@@ -31,7 +31,8 @@ class PoseEstimate:
     ok: bool
 
 
-FAILED = PoseEstimate(np.eye(3), np.array([0.0, 0.0, 1.0]), 0, False)
+# Placeholder pose of a failure (no motion guess is made here; evaluation scores failures apart).
+FAILED = PoseEstimate(np.eye(3), np.array([0.0, 0.0, -1.0]), 0, False)
 
 
 def _normalise(pts: np.ndarray, K: np.ndarray) -> np.ndarray:

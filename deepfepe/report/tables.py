@@ -106,7 +106,7 @@ def pose_table(params: Mapping[str, Any], metrics: Mapping[str, Mapping[str, Any
         rows.append((row_label(params, v), [h[f"rot_inlier_{rt}"], h["rot_mean"], h["rot_median"], h[f"trans_inlier_{tt}"], h["trans_mean"], h["trans_median"]]))
     better = ["max", "min", "min", "max", "min", "min"]
     out = [r"\begin{table}[ht]", r"    \scriptsize", r"    \centering",
-           POSE_HEADER.format(models=f"{params['report']['source_domain']} models", dataset=_tex(domain), rt=rt, tt=tt).rstrip("\n")]
+           POSE_HEADER.format(models=_tex(f"{params['report']['source_domain']} models"), dataset=_tex(domain), rt=rt, tt=tt).rstrip("\n")]
     out.append(_body(rows, better, 7, f"no variant of this table is defined in params.yaml yet").rstrip("\n"))
     out += [r"        \bottomrule", r"    \end{tabular}",
             rf"\caption{{\label{{{label}}} {_caption(params, title, domain, names, _n_pairs({v: metrics[v] for v in names}, domain))}}}",

@@ -10,7 +10,13 @@ os.environ.setdefault("DVC_NO_ANALYTICS", "1")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 
 # The files the stage commands read: params.yaml then every --configfile overlay, in order.
-CONFIGFILES = ["params.yaml"] + [str(f) for f in workflow.overwrite_configfiles if os.path.abspath(f) != os.path.abspath("params.yaml")]
+def _rel(f):
+    """Overlay paths relative to the working directory when inside it (portable commands and logs)."""
+    r = os.path.relpath(os.path.abspath(f))
+    return str(f) if r.startswith("..") else r
+
+
+CONFIGFILES = ["params.yaml"] + [_rel(f) for f in workflow.overwrite_configfiles if os.path.abspath(f) != os.path.abspath("params.yaml")]
 try:
     config = validate(config, source=" + ".join(CONFIGFILES))
     if load_params(CONFIGFILES) != config:

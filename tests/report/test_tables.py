@@ -1,0 +1,354 @@
+"""LaTeX tables from metrics: row order and labels, bold best values, number format, captions,
+empty-table notes, headline metrics, the whole document and the `tables` stage on files."""
+from __future__ import annotations
+
+import copy
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from deepfepe import paths
+from deepfepe.config import validate
+from deepfepe.io import write_json
+from deepfepe.report.tables import (
+    collect,
+    correspondence_table,
+    headline_metrics,
+    pose_table,
+    render_tables,
+    row_label,
+    vo_table,
+)
+
+NOTE = "no variant of this table is defined in params.yaml yet"
+
+
+# --- fake metrics in the shape of pose_eval.summarize / vo / correspondence_quality --------
+def pose_metrics(rot_inl, rot_mean, rot_med, tr_inl, tr_mean, tr_med, n_pairs=69, n_failed=0) -> dict:
+    return {
+        "n_pairs": n_pairs,
+        "n_failed": n_failed,
+        "headline": {"rot_inlier_0.1": rot_inl, "rot_mean": rot_mean, "rot_median": rot_med,
+                     "trans_inlier_2": tr_inl, "trans_mean": tr_mean, "trans_median": tr_med},
+    }
+
+
+def vo_metrics(t09, r09, t10, r10, len09=612.4, len10=401.6) -> dict:
+    return {
+        "09": {"t_err_percent": t09, "r_err_deg_per_100m": r09, "num_segments": 12, "n_failed": 0, "path_length_m": len09},
+        "10": {"t_err_percent": t10, "r_err_deg_per_100m": r10, "num_segments": 7, "n_failed": 1, "path_length_m": len10},
+    }
+
+
+def corr_metrics(r02, r05, r1, r2, mean, median, n_pairs=69) -> dict:
+    return {"n_pairs": n_pairs, "inlier_ratio": {"0.2": r02, "0.5": r05, "1": r1, "2": r2},
+            "matches_mean": mean, "matches_median": median}
+
+
+@pytest.fixture
+def params(default_params) -> dict:
+    """Default params with the SIFT table listing Si-MAGSAC before Si-Ran (and undefined variants between)."""
+    p = copy.deepcopy(default_params)
+    p["report"]["tables"]["sift"] = ["Si-Df-f", "Si-MAGSAC", "Si-Df-p", "Si-Ran", "Sp-Df-fp-end"]
+    return validate(p)
+
+
+@pytest.fixture
+def pose() -> dict:
+    return {
+        "Si-Ran": {"synth-kitti": pose_metrics(0.5, 0.1234, 0.0456, 0.25, 3.5, 1.25),
+                   "synth-apollo": pose_metrics(0.3, 0.9, 0.5, 0.1, 9.0, 4.0, n_pairs=29)},
+        "Si-MAGSAC": {"synth-kitti": pose_metrics(0.61234, 0.2, 0.04, 0.2, 2.0, 1.5),
+                      "synth-apollo": pose_metrics(0.4, 0.8, 0.6, 0.2, 8.0, 5.0, n_pairs=29)},
+    }
+
+
+def body_rows(table: str) -> dict[str, list[str]]:
+    """{row label: [cell strings]} of a table's body rows, in order."""
+    rows = {}
+    for line in table.splitlines():
+        m = re.match(r"^(\S.*?) & (.*) \\\\ \\hline$", line)
+        if m:
+            rows[m.group(1)] = m.group(2).split(" & ")
+    return rows
+
+
+def row_order(table: str) -> list[str]:
+    return list(body_rows(table))
+
+
+def caption(table: str) -> str:
+    (cap,) = [line for line in table.splitlines() if line.startswith(r"\caption{")]
+    return cap
+
+
+# --- labels -------------------------------------------------------------------------------
+def test_row_label():
+    p = {"variants": {"Si-Ran": {"pose": "ransac", "end_to_end": False},
+                      "Si-MAGSAC": {"pose": "magsac", "end_to_end": False},
+                      "Sp-Df-fp-end": {"pose": "deepf", "end_to_end": True},
+                      "Sp-Df-f": {"pose": "deepf", "end_to_end": False}}}
+    assert row_label(p, "Si-Ran") == "Base(Si-Ran)"
+    assert row_label(p, "Si-MAGSAC") == "Base(Si-MAGSAC)"
+    assert row_label(p, "Sp-Df-fp-end") == "Ours(Sp-Df-fp-end)"
+    assert row_label(p, "Sp-Df-f") == "Sp-Df-f"
+
+
+# --- pose tables --------------------------------------------------------------------------
+def test_pose_table_rows_follow_report_tables_order_for_defined_variants(params, pose):
+    t = pose_table(params, pose, "sift", "synth-kitti", "T.", "tab:x")
+    assert row_order(t) == ["Base(Si-MAGSAC)", "Base(Si-Ran)"]
+    # Undefined paper variants listed in report.tables get no row.
+    assert "Si-Df-f" not in t and "Sp-Df-fp-end" not in t.split(r"\caption")[0]
+    # The original order flips the rows.
+    p = copy.deepcopy(params)
+    p["report"]["tables"]["sift"] = ["Si-Ran", "Si-MAGSAC"]
+    assert row_order(pose_table(p, pose, "sift", "synth-kitti", "T.", "tab:x")) == ["Base(Si-Ran)", "Base(Si-MAGSAC)"]
+
+
+def test_pose_table_unlisted_or_unevaluated_variant_has_no_row(params, pose):
+    p = copy.deepcopy(params)
+    p["report"]["tables"]["sift"] = ["Si-Ran"]
+    assert row_order(pose_table(p, pose, "sift", "synth-kitti", "T.", "tab:x")) == ["Base(Si-Ran)"]
+    only_kitti = {"Si-Ran": pose["Si-Ran"], "Si-MAGSAC": {"synth-kitti": pose["Si-MAGSAC"]["synth-kitti"]}}
+    assert row_order(pose_table(params, only_kitti, "sift", "synth-apollo", "T.", "tab:x")) == ["Base(Si-Ran)"]
+
+
+def test_pose_table_bolds_best_per_column_with_three_decimals(params, pose):
+    rows = body_rows(pose_table(params, pose, "sift", "synth-kitti", "T.", "tab:x"))
+    ran, mag = rows["Base(Si-Ran)"], rows["Base(Si-MAGSAC)"]
+    # Columns: rot inlier (max), rot mean (min), rot median (min), trans inlier (max), trans mean (min), trans median (min).
+    assert ran == ["0.500", r"\textbf{0.123}", "0.046", r"\textbf{0.250}", "3.500", r"\textbf{1.250}"]
+    assert mag == [r"\textbf{0.612}", "0.200", r"\textbf{0.040}", "0.200", r"\textbf{2.000}", "1.500"]
+
+
+def test_pose_table_ties_in_printed_value_are_all_bold(params, pose):
+    pose = copy.deepcopy(pose)
+    pose["Si-MAGSAC"]["synth-kitti"]["headline"]["rot_mean"] = 0.1231   # prints 0.123 like Si-Ran's 0.1234
+    rows = body_rows(pose_table(params, pose, "sift", "synth-kitti", "T.", "tab:x"))
+    assert rows["Base(Si-Ran)"][1] == rows["Base(Si-MAGSAC)"][1] == r"\textbf{0.123}"
+
+
+def test_pose_table_nan_prints_dashes_and_is_never_bold(params, pose):
+    pose = copy.deepcopy(pose)
+    pose["Si-MAGSAC"]["synth-kitti"]["headline"]["rot_mean"] = float("nan")
+    rows = body_rows(pose_table(params, pose, "sift", "synth-kitti", "T.", "tab:x"))
+    assert rows["Base(Si-MAGSAC)"][1] == "--"
+    assert rows["Base(Si-Ran)"][1] == r"\textbf{0.123}"
+
+
+def test_pose_table_single_row_is_not_bold(params, pose):
+    p = copy.deepcopy(params)
+    p["report"]["tables"]["sift"] = ["Si-Ran"]
+    t = pose_table(p, pose, "sift", "synth-kitti", "T.", "tab:x")
+    assert body_rows(t)["Base(Si-Ran)"] == ["0.500", "0.123", "0.046", "0.250", "3.500", "1.250"]
+    assert r"\textbf{0" not in t
+
+
+def test_pose_table_empty_prints_note(params, pose):
+    # Default `learned` lists only Sp-* paper variants, none defined.
+    t = pose_table(params, pose, "learned", "synth-kitti", "T.", "tab:x")
+    assert body_rows(t) == {}
+    assert rf"\multicolumn{{7}}{{l}}{{\emph{{{NOTE}}}}}" in t
+    assert "test pairs" in caption(t)
+
+
+def test_pose_table_caption_and_header(params, pose):
+    t = pose_table(params, pose, "sift", "synth-kitti", "My title.", "tab:lbl")
+    cap = caption(t)
+    assert cap.startswith(r"\caption{\label{tab:lbl} \textbf{My title.}")
+    assert r"profile \texttt{default}" in cap
+    assert "rendered synth-kitti" in cap
+    assert "69 test pairs" in cap
+    assert "seed(s) 0." in cap
+    assert "Si-MAGSAC, Si-Ran train nothing" in cap
+    assert r"0.1$\uparrow$" in t and r"2$\uparrow$" in t        # headline thresholds in the header
+    assert "synth-kitti models" in t
+    t_apo = pose_table(params, pose, "sift", "synth-apollo", "T.", "tab:x")
+    assert "rendered synth-apollo" in caption(t_apo) and "29 test pairs" in caption(t_apo)
+    # Models are named by the source domain even on the target domain.
+    assert "synth-kitti models" in t_apo
+
+
+def test_pose_table_caption_without_count_when_pair_counts_differ(params, pose):
+    pose = copy.deepcopy(pose)
+    pose["Si-MAGSAC"]["synth-kitti"]["n_pairs"] = 68
+    cap = caption(pose_table(params, pose, "sift", "synth-kitti", "T.", "tab:x"))
+    assert "test pairs" in cap and "69 test pairs" not in cap and "68 test pairs" not in cap
+
+
+def test_pose_table_real_data_caption(repo):
+    from deepfepe.config import load_params
+
+    p = load_params([repo / "params.yaml", repo / "workflow/params/real-kitti.yaml"])
+    m = {"Si-Ran": {"kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0, n_pairs=1200)}}
+    cap = caption(pose_table(p, m, "sift", "kitti", "T.", "tab:x"))
+    assert "kitti (real data from /data/kitti/odometry/dataset)" in cap and "1200 test pairs" in cap
+
+
+# --- VO table -----------------------------------------------------------------------------
+def test_vo_table(params):
+    vo = {"Si-Ran": vo_metrics(3.21, 1.5, 8.0, 2.25),
+          "Si-MAGSAC": vo_metrics(4.0, 1.25, 7.5, 3.0)}
+    t = vo_table(params, vo)
+    # report.tables.vo = [Si-Ran, Si-MAGSAC, Sp-Ran, ...]
+    rows = body_rows(t)
+    assert list(rows) == ["Base(Si-Ran)", "Base(Si-MAGSAC)"]
+    assert rows["Base(Si-Ran)"] == [r"\textbf{3.210}", "1.500", "8.000", r"\textbf{2.250}"]
+    assert rows["Base(Si-MAGSAC)"] == ["4.000", r"\textbf{1.250}", r"\textbf{7.500}", "3.000"]
+    assert r"\multicolumn{2}{c}{Seq. 09} & \multicolumn{2}{c}{Seq. 10}" in t
+    assert r"\begin{tabular}{lllll}" in t
+    cap = caption(t)
+    assert "rendered synth-kitti" in cap and r"profile \texttt{default}" in cap
+    assert "09: 612 m, 10: 402 m" in cap
+    assert "segments of 100, 200, 300, 400 m starting every 10 frames" in cap
+
+
+def test_vo_table_empty_prints_note(params):
+    t = vo_table(params, {})
+    assert body_rows(t) == {}
+    assert rf"\multicolumn{{5}}{{l}}{{\emph{{{NOTE}}}}}" in t
+    assert "path lengths" not in t
+
+
+# --- correspondence table -----------------------------------------------------------------
+def test_correspondence_table_single_variant(params):
+    t = correspondence_table(params, {"sift": corr_metrics(0.1234, 0.25, 0.5, 0.75, 312.5, 300.0, n_pairs=69)})
+    # report.tables.correspondences lists Si-Ran (defined) and Sp-* (not).
+    rows = body_rows(t)
+    assert list(rows) == ["Si-Ran"]
+    assert rows["Si-Ran"] == ["0.123", "0.250", "0.500", "0.750", "312.500", "300.000"]
+    assert r"synth-kitti models & 0.2 & 0.5 & 1 & 2 & Mean & Med. \\" in t
+    cap = caption(t)
+    assert "rendered synth-kitti" in cap and "69 test pairs" in cap and r"profile \texttt{default}" in cap
+
+
+def test_correspondence_table_bolds_best(params):
+    # Two feature types (the schema knows only sift yet; the table must not care).
+    p = copy.deepcopy(params)
+    p["variants"]["Sp-Ran"] = {"features": "superpoint", "pose": "ransac", "loss": "none", "init": "none", "end_to_end": False}
+    corr = {"sift": corr_metrics(0.1, 0.3, 0.5, 0.9, 400.0, 390.0), "superpoint": corr_metrics(0.2, 0.25, 0.5004, 0.8, 500.0, 380.0)}
+    rows = body_rows(correspondence_table(p, corr))
+    assert list(rows) == ["Si-Ran", "Sp-Ran"]
+    assert rows["Si-Ran"] == ["0.100", r"\textbf{0.300}", r"\textbf{0.500}", r"\textbf{0.900}", "400.000", r"\textbf{390.000}"]
+    assert rows["Sp-Ran"] == [r"\textbf{0.200}", "0.250", r"\textbf{0.500}", "0.800", r"\textbf{500.000}", "380.000"]
+
+
+def test_correspondence_table_empty_prints_note(params):
+    t = correspondence_table(params, {})
+    assert body_rows(t) == {}
+    assert rf"\multicolumn{{7}}{{l}}{{\emph{{{NOTE}}}}}" in t
+
+
+# --- headline metrics and the whole document ----------------------------------------------
+def test_headline_metrics(params, pose):
+    vo = {"Si-Ran": vo_metrics(3.0, 1.0, 4.0, 2.0)}
+    corr = {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 100.0, 90.0)}
+    h = headline_metrics(params, pose, vo, corr)
+    assert set(h) == {"Si-Ran", "Si-MAGSAC", "correspondences"}
+    assert set(h["Si-Ran"]) == {"synth-kitti", "synth-apollo", "vo"}
+    assert set(h["Si-MAGSAC"]) == {"synth-kitti", "synth-apollo"}
+    assert h["Si-Ran"]["synth-kitti"] == dict(pose["Si-Ran"]["synth-kitti"]["headline"], n_pairs=69, n_failed=0)
+    assert h["Si-MAGSAC"]["synth-apollo"]["n_pairs"] == 29
+    assert h["Si-Ran"]["vo"] == {"09": {"t_err_percent": 3.0, "r_err_deg_per_100m": 1.0},
+                                 "10": {"t_err_percent": 4.0, "r_err_deg_per_100m": 2.0}}
+    assert h["correspondences"] == {"sift": {"inlier_ratio": {"0.2": 0.1, "0.5": 0.2, "1": 0.3, "2": 0.4}, "matches_mean": 100.0}}
+    json.dumps(h)   # serialisable
+
+
+def _document(params, pose) -> str:
+    vo = {"Si-Ran": vo_metrics(3.0, 1.0, 4.0, 2.0), "Si-MAGSAC": vo_metrics(2.0, 1.5, 5.0, 1.0)}
+    corr = {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 100.0, 90.0)}
+    return render_tables(params, pose, vo, corr)
+
+
+def test_render_tables_document(params, pose):
+    doc = _document(params, pose)
+    lines = [line for line in doc.splitlines() if line.strip() and not line.startswith("%")]
+    assert lines[0] == r"\documentclass{article}"
+    assert doc.rstrip("\n").endswith(r"\end{document}")
+    assert doc.count(r"\begin{document}") == doc.count(r"\end{document}") == 1
+    assert doc.count(r"\begin{table}") == doc.count(r"\end{table}") == 6
+    assert doc.count(r"\begin{tabular}") == doc.count(r"\end{tabular}") == 6
+    labels = re.findall(r"\\label\{([^}]*)\}", doc)
+    assert labels == ["tab:exp_ablation_kitti-kit-ours", "tab:exp_ablation_kitti-kit-base", "tab:exp_ablation_kitti-apo-ours",
+                      "tab:exp_ablation_kitti-apo-base", "tab:exp_kitti_metric", "tab:exp_sp_epiDist"]
+    # Learned tables are empty in the default profile; SIFT tables have both baselines.
+    assert doc.count(NOTE) == 2
+    assert doc.count("Base(Si-MAGSAC) & ") == 3   # two SIFT pose tables + VO
+    assert r"\textbf{0.612}" in doc and "rendered synth-apollo" in doc
+    assert "{" in doc and doc.count("{") == doc.count("}")
+
+
+def _outside_math_and_labels(doc: str) -> str:
+    doc = re.sub(r"\\label\{[^}]*\}", "", doc)
+    doc = re.sub(r"\$[^$]*\$", "", doc)
+    return "\n".join(line for line in doc.splitlines() if not line.startswith("%"))
+
+
+def test_underscores_are_escaped(default_params):
+    # Domain names may contain '_' (schema pattern); LaTeX text must get '\_'.
+    p = copy.deepcopy(default_params)
+    p["domains"]["synth_kitti"] = p["domains"].pop("synth-kitti")
+    p["evaluation"]["domains"] = ["synth_kitti", "synth-apollo"]
+    p["evaluation"]["vo"]["domain"] = "synth_kitti"
+    p["report"]["source_domain"] = "synth_kitti"
+    p["profile"] = "my_profile"
+    p = validate(p)
+    pose = {"Si-Ran": {"synth_kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0), "synth-apollo": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0)}}
+    doc = render_tables(p, pose, {"Si-Ran": vo_metrics(1.0, 1.0, 1.0, 1.0)}, {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 10.0, 9.0)})
+    text = _outside_math_and_labels(doc)
+    assert re.search(r"(?<!\\)_", text) is None, [line for line in text.splitlines() if re.search(r"(?<!\\)_", line)]
+    assert r"synth\_kitti models" in doc and r"\texttt{my\_profile}" in doc
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed")
+def test_document_compiles(params, pose, tmp_path):
+    (tmp_path / "tables.tex").write_text(_document(params, pose))
+    r = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "tables.tex"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout[-3000:]
+    assert (tmp_path / "tables.pdf").stat().st_size > 0
+
+
+# --- reading metrics files: collect and the `tables` stage --------------------------------
+def _write_metrics(params, pose, vo, corr) -> None:
+    for v, doms in pose.items():
+        for d, m in doms.items():
+            write_json(paths.path(params, "metrics", variant=v, domain=d), m)
+    for v, m in vo.items():
+        write_json(paths.path(params, "vo", variant=v), m)
+    for f, m in corr.items():
+        write_json(paths.path(params, "correspondences", features=f, domain=params["report"]["source_domain"]), m)
+
+
+def test_collect_reads_the_listed_variants(default_params, pose, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    p = default_params
+    vo = {"Si-Ran": vo_metrics(3.0, 1.0, 4.0, 2.0), "Si-MAGSAC": vo_metrics(2.0, 1.5, 5.0, 1.0)}
+    corr = {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 100.0, 90.0)}
+    _write_metrics(p, pose, vo, corr)
+    got_pose, got_vo, got_corr = collect(p)
+    assert got_pose == pose and got_vo == vo and got_corr == corr
+    # A missing metrics file is an error naming it.
+    paths.path(p, "metrics", variant="Si-MAGSAC", domain="synth-apollo").unlink()
+    with pytest.raises(FileNotFoundError, match="Si-MAGSAC/synth-apollo/metrics.json"):
+        collect(p)
+
+
+def test_tables_stage_writes_tex_and_metrics(repo, pose, tmp_path, monkeypatch):
+    from deepfepe.cli import main
+    from deepfepe.config import load_params
+
+    monkeypatch.chdir(tmp_path)
+    p = load_params([repo / "params.yaml"])
+    vo = {"Si-Ran": vo_metrics(3.0, 1.0, 4.0, 2.0), "Si-MAGSAC": vo_metrics(2.0, 1.5, 5.0, 1.0)}
+    corr = {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 100.0, 90.0)}
+    _write_metrics(p, pose, vo, corr)
+    main(["tables", "--configfile", str(repo / "params.yaml"), "--out", "out/tables.tex", "--metrics", "out/metrics.json"])
+    assert (tmp_path / "out/tables.tex").read_text() == render_tables(p, pose, vo, corr)
+    assert json.loads((tmp_path / "out/metrics.json").read_text()) == headline_metrics(p, pose, vo, corr)

@@ -1,0 +1,325 @@
+"""The `deepfepe` console command: help texts, one-line errors with exit status 2, `estimate` on
+rendered image pairs with a known relative pose, and `kitti-metric` on pose files."""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from deepfepe.cli import build_parser, main
+from deepfepe.config import load_params
+from deepfepe.data.kitti_poses import write_kitti_poses
+from deepfepe.data.synth import make_renderer
+
+REPO = Path(__file__).resolve().parents[1]
+PARAMS = str(REPO / "params.yaml")
+CI = str(REPO / "workflow" / "params" / "ci.yaml")
+SCRIPT = Path(sys.executable).with_name("deepfepe")
+STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "estimate", "kitti-metric"}
+
+
+@pytest.fixture(autouse=True)
+def _keep_thread_settings():
+    """main() sets torch / OpenCV thread counts for the process; restore them for other tests."""
+    import torch
+
+    n_torch, n_cv = torch.get_num_threads(), cv2.getNumThreads()
+    yield
+    torch.set_num_threads(n_torch)
+    cv2.setNumThreads(n_cv)
+
+
+def run(argv: list[str], capsys) -> tuple[int, str, str]:
+    """Run the CLI in-process; (exit status, stdout, stderr)."""
+    try:
+        main(argv)
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# --- help ---------------------------------------------------------------------------------
+def _subcommands() -> dict[str, argparse.ArgumentParser]:
+    ap = build_parser()
+    (sub,) = [a for a in ap._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+def test_every_stage_is_a_subcommand():
+    assert set(_subcommands()) == STAGES
+
+
+@pytest.mark.parametrize("stage", sorted(STAGES))
+def test_help_of_every_subcommand(stage, capsys):
+    code, out, _ = run([stage, "--help"], capsys)
+    assert code == 0
+    assert "Reads:" in out
+    assert "Writes:" in out or "Prints:" in out
+    assert out.startswith(f"usage: deepfepe {stage}")
+
+
+def test_top_level_help_lists_stages(capsys):
+    code, out, _ = run(["--help"], capsys)
+    assert code == 0
+    for s in STAGES:
+        assert s in out
+
+
+def test_no_subcommand_is_a_usage_error(capsys):
+    code, _, err = run([], capsys)
+    assert code == 2 and "usage:" in err
+
+
+def test_console_script_help():
+    assert SCRIPT.is_file(), SCRIPT
+    r = subprocess.run([str(SCRIPT), "estimate", "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "Reads:" in r.stdout and "Prints:" in r.stdout and "--intrinsics" in r.stdout
+
+
+# --- estimate: errors ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def images(tmp_path_factory) -> dict:
+    """Rendered pairs with a known relative pose: colour 128x416 PNG, its grey version, colour 200x300 JPEG.
+
+    Camera 2 is camera 1 moved 0.9 m forward and rotated 3 degrees (mostly yaw), so an estimate
+    near the identity would be off by 3 degrees.
+    """
+    d = tmp_path_factory.mktemp("images")
+    p = load_params([PARAMS, CI])
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.deg2rad(3.0) * np.array([0.2, 1.0, 0.1]) / np.linalg.norm([0.2, 1.0, 0.1]))[0]
+    T[:3, 3] = [0.1, 0.02, 0.9]
+    out = {}
+    for name, size, intr in (("kitti", None, None), ("small", [200, 300], [180.0, 180.0, 149.5, 99.5])):
+        dom = copy.deepcopy(p["domains"]["synth-kitti"])
+        if size:
+            dom["render"]["image_size"], dom["render"]["intrinsics"] = size, intr
+        renderer, poses, _ = make_renderer(dom, "09")
+        P1 = poses[5]
+        P2 = P1 @ T
+        img1, _ = renderer.render(P1)
+        img2, _ = renderer.render(P2)
+        rel = np.linalg.inv(P2) @ P1          # camera-1 -> camera-2: X2 = R X1 + t
+        K = renderer.camera.K
+        entry = {"R": rel[:3, :3], "t": rel[:3, 3], "K": f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "shape": img1.shape}
+        ext = ".png" if name == "kitti" else ".jpg"
+        f1, f2 = d / f"{name}1{ext}", d / f"{name}2{ext}"
+        opts = [] if ext == ".png" else [cv2.IMWRITE_JPEG_QUALITY, 95]
+        assert cv2.imwrite(str(f1), img1[..., ::-1], opts) and cv2.imwrite(str(f2), img2[..., ::-1], opts)
+        entry["files"] = (str(f1), str(f2))
+        out[name] = entry
+        if name == "kitti":
+            g1, g2 = d / "grey1.png", d / "grey2.png"
+            cv2.imwrite(str(g1), cv2.cvtColor(img1, cv2.COLOR_RGB2GRAY))
+            cv2.imwrite(str(g2), cv2.cvtColor(img2, cv2.COLOR_RGB2GRAY))
+            out["grey"] = dict(entry, files=(str(g1), str(g2)))
+    return out
+
+
+def _estimate(files, K, capsys, *extra) -> tuple[int, str, str]:
+    return run(["estimate", *files, "--intrinsics=" + K, "--configfile", PARAMS, *extra], capsys)
+
+
+def test_estimate_missing_image(images, tmp_path, capsys):
+    missing = tmp_path / "no_such_image.png"
+    code, out, err = _estimate([images["kitti"]["files"][0], str(missing)], images["kitti"]["K"], capsys)
+    assert code == 2
+    assert str(missing) in err and "missing image" in err
+    assert err.startswith("deepfepe estimate: error:") and "Traceback" not in err
+    assert out == ""
+
+
+def test_estimate_not_an_image(images, tmp_path, capsys):
+    garbage = tmp_path / "garbage.png"
+    garbage.write_bytes(bytes(range(256)) * 7)
+    code, _, err = _estimate([str(garbage), images["kitti"]["files"][1]], images["kitti"]["K"], capsys)
+    assert code == 2
+    assert "cannot decode" in err and str(garbage) in err
+
+
+@pytest.mark.parametrize("text", ["1,2,3", "a,b,c,d", "-1,1,1,1", "1,0,1,1", "1,2,3,4,5", "nan,1,1,1", ""])
+def test_estimate_malformed_intrinsics(images, text, capsys):
+    code, out, err = _estimate(images["kitti"]["files"], text, capsys)
+    assert code == 2
+    assert "--intrinsics" in err and "fx,fy,cx,cy" in err
+    assert out == ""
+
+
+def test_estimate_negative_intrinsics_as_separate_argument(images, capsys):
+    # `--intrinsics -1,1,1,1` looks like an option to argparse: still a usage error naming --intrinsics.
+    code, _, err = run(["estimate", *images["kitti"]["files"], "--intrinsics", "-1,1,1,1", "--configfile", PARAMS], capsys)
+    assert code == 2 and "--intrinsics" in err
+
+
+def test_estimate_unknown_variant(images, capsys):
+    code, _, err = _estimate(images["kitti"]["files"], images["kitti"]["K"], capsys, "--variant", "Si-Rann")
+    assert code == 2
+    assert "'Si-Rann'" in err and "Si-Ran, Si-MAGSAC" in err
+
+
+def test_estimate_missing_configfile(images, tmp_path, capsys):
+    code, _, err = run(["estimate", *images["kitti"]["files"], "--intrinsics=" + images["kitti"]["K"],
+                        "--configfile", str(tmp_path / "nope.yaml")], capsys)
+    assert code == 2 and "nope.yaml" in err
+
+
+def test_estimate_textureless_images_fail_with_status_3(tmp_path, capsys):
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    cv2.imwrite(str(a), np.full((64, 96), 128, np.uint8))
+    cv2.imwrite(str(b), np.full((64, 96), 128, np.uint8))
+    code, out, err = _estimate([str(a), str(b)], "100,100,47.5,31.5", capsys)
+    assert code == 3
+    o = json.loads(out)
+    assert o["ok"] is False and o["R"] is None and o["matches"] == 0
+    assert "estimation failed" in err
+
+
+# --- estimate: success --------------------------------------------------------------------
+def _rotation_error_deg(R1: np.ndarray, R2: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R1.T @ R2) - 1) / 2, -1, 1))))
+
+
+@pytest.mark.parametrize("case, variant", [("kitti", "Si-MAGSAC"), ("kitti", "Si-Ran"), ("grey", "Si-MAGSAC"), ("small", "Si-MAGSAC"), ("small", "Si-Ran")])
+def test_estimate_recovers_known_pose(images, case, variant, capsys):
+    im = images[case]
+    if case == "grey":
+        assert cv2.imread(im["files"][0], cv2.IMREAD_UNCHANGED).ndim == 2
+    if case == "small":
+        assert cv2.imread(im["files"][0]).shape == (200, 300, 3)
+    code, out, err = _estimate(im["files"], im["K"], capsys, "--variant", variant)
+    assert code == 0, err
+    o = json.loads(out)
+    assert {"R", "t", "rotation_angle_deg", "matches", "inliers", "keypoints", "ok", "variant"} <= set(o)
+    assert o["ok"] is True and o["variant"] == variant
+    R, t = np.array(o["R"]), np.array(o["t"])
+    assert R.shape == (3, 3) and t.shape == (3,)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-9)
+    assert np.linalg.norm(t) == pytest.approx(1.0, abs=1e-9)
+    true_angle = _rotation_error_deg(np.eye(3), im["R"])
+    assert true_angle == pytest.approx(3.0, abs=0.2)
+    assert _rotation_error_deg(R, im["R"]) < 0.5
+    assert o["rotation_angle_deg"] == pytest.approx(_rotation_error_deg(np.eye(3), R), abs=1e-6)
+    assert abs(o["rotation_angle_deg"] - true_angle) < 0.5
+    # Translation direction (sign included: the convention is X2 = R X1 + t).
+    t_true = im["t"] / np.linalg.norm(im["t"])
+    assert np.degrees(np.arccos(np.clip(t @ t_true, -1, 1))) < 10.0
+    assert o["matches"] >= o["inliers"] >= 50
+    assert all(k >= o["matches"] for k in o["keypoints"])
+
+
+# --- kitti-metric -------------------------------------------------------------------------
+def _straight(n: int = 60, step: float = 1.0) -> np.ndarray:
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 2, 3] = step * np.arange(n)
+    return poses
+
+
+@pytest.fixture
+def pose_files(tmp_path) -> tuple[str, str]:
+    gt, est = tmp_path / "gt.txt", tmp_path / "est.txt"
+    write_kitti_poses(gt, _straight())
+    write_kitti_poses(est, _straight(step=2.0))
+    return str(gt), str(est)
+
+
+def test_kitti_metric_aligned_scale_is_free(pose_files, capsys):
+    code, out, err = run(["kitti-metric", *pose_files, "--lengths", "10,20", "--step", "5"], capsys)
+    assert code == 0, err
+    m = json.loads(out)
+    assert m["t_err_percent"] == pytest.approx(0.0, abs=1e-6)
+    assert m["r_err_deg_per_100m"] == pytest.approx(0.0, abs=1e-6)
+    assert m["align_scale"] == pytest.approx(0.5, rel=1e-9)
+    assert set(m["per_length"]) == {"10", "20"}
+    # Starts every 5 frames of 60 (1 m apart): segments of 10 m from frames 0..45, of 20 m from 0..35.
+    assert m["per_length"]["10"]["num_segments"] == 10 and m["per_length"]["20"]["num_segments"] == 8
+    assert m["num_segments"] == 18
+
+
+def test_kitti_metric_without_alignment_sees_the_scale(pose_files, capsys):
+    code, out, err = run(["kitti-metric", *pose_files, "--lengths", "10,20", "--step", "5", "--no-align"], capsys)
+    assert code == 0, err
+    m = json.loads(out)
+    # Devkit segments end at the first frame *beyond* L metres: 11 m for L = 10, 21 m for L = 20
+    # (1 m steps). The estimate covers twice that, and the error is divided by L.
+    assert m["per_length"]["10"]["t_err_percent"] == pytest.approx(110.0, rel=1e-9)
+    assert m["per_length"]["20"]["t_err_percent"] == pytest.approx(105.0, rel=1e-9)
+    assert m["t_err_percent"] == pytest.approx((10 * 110.0 + 8 * 105.0) / 18, rel=1e-9)
+    assert m["r_err_deg_per_100m"] == pytest.approx(0.0, abs=1e-9)
+    assert m["align_scale"] is None
+
+
+def test_kitti_metric_identical_files_without_alignment(pose_files, capsys):
+    gt, _ = pose_files
+    code, out, _ = run(["kitti-metric", gt, gt, "--lengths", "10", "--no-align"], capsys)
+    assert code == 0
+    assert json.loads(out)["t_err_percent"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_kitti_metric_mismatched_lengths(tmp_path, pose_files, capsys):
+    gt, _ = pose_files
+    short = tmp_path / "short.txt"
+    write_kitti_poses(short, _straight(59))
+    code, out, err = run(["kitti-metric", gt, str(short), "--lengths", "10"], capsys)
+    assert code == 2
+    assert gt in err and str(short) in err and "60" in err and "59" in err
+    assert out == ""
+
+
+def test_kitti_metric_no_segment_fits(pose_files, capsys):
+    code, _, err = run(["kitti-metric", *pose_files], capsys)   # default lengths 100..800 m > 59 m path
+    assert code == 2 and "no KITTI segment fits" in err
+
+
+def test_kitti_metric_malformed_file(tmp_path, pose_files, capsys):
+    gt, _ = pose_files
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 0 0 0 0 1 0 0 0 0 1\n")
+    code, _, err = run(["kitti-metric", gt, str(bad), "--lengths", "10"], capsys)
+    assert code == 2 and str(bad) in err and "line 1" in err
+
+
+def test_kitti_metric_console_script(pose_files):
+    r = subprocess.run([str(SCRIPT), "kitti-metric", *pose_files, "--lengths", "10,20", "--step", "5", "--no-align"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["t_err_percent"] == pytest.approx((10 * 110.0 + 8 * 105.0) / 18, rel=1e-9)
+
+
+# --- render -------------------------------------------------------------------------------
+def test_render_unknown_domain(capsys, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)          # nothing may be written anywhere
+    code, _, err = run(["render", "--domain", "synth-moon", "--sequence", "09", "--configfile", PARAMS], capsys)
+    assert code == 2
+    assert "unknown domain 'synth-moon'" in err and "synth-kitti" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_render_unknown_sequence(capsys, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(["render", "--domain", "synth-kitti", "--sequence", "99", "--configfile", PARAMS], capsys)
+    assert code == 2 and "'99'" in err and "09" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_stage_default_configfile_is_relative_to_cwd(capsys, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)          # no params.yaml here
+    code, _, err = run(["render", "--domain", "synth-kitti", "--sequence", "09"], capsys)
+    assert code == 2 and "params.yaml" in err and "not found" in err
+
+
+def test_console_script_error_is_one_line(tmp_path):
+    r = subprocess.run([str(SCRIPT), "render", "--domain", "synth-moon", "--sequence", "09", "--configfile", PARAMS],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "synth-moon" in r.stderr and "Traceback" not in r.stderr
