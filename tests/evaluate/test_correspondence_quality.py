@@ -1,8 +1,6 @@
 """Tests for deepfepe.evaluate.correspondence_quality: epipolar inlier fractions of cached matches."""
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,20 +8,9 @@ import pytest
 
 from deepfepe.data.cache import CacheWriter, PairRecord
 from deepfepe.evaluate.correspondence_quality import correspondence_quality
+from tests.pose import synthetic_two_view as S
 
 
-def _load_scenes():
-    name = "synthetic_two_view"
-    if name not in sys.modules:
-        path = Path(__file__).resolve().parents[1] / "pose" / "synthetic_two_view.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
-
-
-S = _load_scenes()
 THRESHOLDS = [0.2, 0.5, 1.0, 2.0]
 N_MAX = 60
 ATTRS = {"features": "sift", "feature_params": {}, "domain": "synth", "split": "test"}

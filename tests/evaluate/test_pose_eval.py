@@ -1,8 +1,6 @@
 """Tests for deepfepe.evaluate.pose_eval: per-pair estimation from a cache, errors and summary."""
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import cv2
@@ -15,22 +13,11 @@ from deepfepe.config import load_params
 from deepfepe.data.cache import CacheWriter, PairRecord
 from deepfepe.evaluate.pose_eval import POSE_COLUMNS, estimate_pairs, pose_errors, summarize
 from deepfepe.pose.classical import get_estimator
+from tests.pose import synthetic_two_view as S
 
 PARAMS_FILE = Path(__file__).resolve().parents[2] / "params.yaml"
 
 
-def _load_scenes():
-    name = "synthetic_two_view"
-    if name not in sys.modules:
-        path = Path(__file__).resolve().parents[1] / "pose" / "synthetic_two_view.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
-
-
-S = _load_scenes()
 PARAMS = load_params([PARAMS_FILE])
 EV = PARAMS["evaluation"]
 
