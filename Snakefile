@@ -17,4 +17,10 @@ rule all:
     input:
         "reports/tables.tex",
         "reports/metrics.json",
+        expand(P("figure_cdf"), domain=EVAL_DOMAINS),
+        expand(P("figure_pair"), domain=EVAL_DOMAINS),
     default_target: True
+
+
+onsuccess:
+    record_in_dvc()

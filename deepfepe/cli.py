@@ -35,6 +35,16 @@ def _threads(n: int) -> None:
     cv2.setNumThreads(max(1, n))
 
 
+def _run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, **wildcards: str):
+    """The MLflow run of this job, with the stage's parameters (deepfepe.stages); the job's
+    wildcards beyond variant and domain (sequence, split, features) become tags too."""
+    from deepfepe.stages import stage_values
+    from deepfepe.tracking import stage_run
+
+    extra = {k: v for k, v in wildcards.items() if k not in ("variant", "domain")}
+    return stage_run(p, stage, tag_variant, tag_domain, stage_values(p, stage, wildcards), extra_tags=extra)
+
+
 def _check_choice(value: str, choices: Sequence[str], what: str) -> None:
     if value not in choices:
         raise UserError(f"unknown {what} {value!r}; defined in the parameters: {', '.join(choices)}")
@@ -49,7 +59,13 @@ def cmd_render(args: argparse.Namespace) -> None:
     dom = p["domains"][args.domain]
     all_seqs = [s for split in ("train", "val", "test") for s in dom["splits"][split]]
     _check_choice(args.sequence, all_seqs, f"sequence of domain {args.domain}")
-    out = render_sequence(p, args.domain, args.sequence, progress=not args.quiet)
+    with _run(p, "render", "none", args.domain, domain=args.domain, seq=args.sequence) as run:
+        import time
+
+        t0 = time.perf_counter()
+        out = render_sequence(p, args.domain, args.sequence, progress=not args.quiet)
+        n = sum(1 for line in out.read_text().splitlines() if line.strip())
+        run.log_metrics({"frames": n, "frames_per_second": n / (time.perf_counter() - t0)})
     print(f"wrote {out.parent.parent / 'sequences' / args.sequence} and {out}")
 
 
@@ -60,7 +76,14 @@ def cmd_cache(args: argparse.Namespace) -> None:
     _check_choice(args.features, list(FEATURES), "features")
     _check_choice(args.domain, list(p["domains"]), "domain")
     _check_choice(args.split, ["train", "val", "test"], "split")
-    out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet)
+    with _run(p, "cache", args.features, args.domain, features=args.features, domain=args.domain, split=args.split) as run:
+        out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet)
+        from deepfepe.data.cache import CorrespondenceCache
+
+        with CorrespondenceCache(out) as c:
+            d = c.read(fields=("n_matches", "valid"))
+        run.log_metrics({"pairs": len(d["n_matches"]), "matches_mean": float(d["n_matches"].mean()) if len(d["n_matches"]) else 0.0,
+                         "valid_mean": float(d["valid"].sum(1).mean()) if len(d["n_matches"]) else 0.0})
     print(f"wrote {out}")
 
 
@@ -70,12 +93,16 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
     p = _params(args)
     _check_choice(args.variant, list(p["variants"]), "variant")
-    df = estimate_pairs(p, args.variant, args.cache, progress=not args.quiet)
-    metrics = summarize(df, p["evaluation"])
-    metrics.update(variant=args.variant, domain=args.domain, cache=str(args.cache))
-    with atomic_path(args.pairs) as tmp:
-        df.to_csv(tmp, index=False, float_format="%.10g")
-    write_json(args.metrics, metrics)
+    with _run(p, "evaluate", args.variant, args.domain, variant=args.variant, domain=args.domain) as run:
+        df = estimate_pairs(p, args.variant, args.cache, progress=not args.quiet)
+        metrics = summarize(df, p["evaluation"])
+        metrics.update(variant=args.variant, domain=args.domain, cache=str(args.cache))
+        with atomic_path(args.pairs) as tmp:
+            df.to_csv(tmp, index=False, float_format="%.10g")
+        write_json(args.metrics, metrics)
+        run.log_metrics({k: v for k, v in metrics.items() if k in ("rotation", "translation", "headline", "n_pairs", "n_failed")})
+        run.log_artifact(args.metrics)
+        run.log_artifact(args.pairs)
     h = metrics["headline"]
     print(f"{args.variant} on {args.domain}: " + ", ".join(f"{k}={v:.3f}" for k, v in h.items()))
 
@@ -85,9 +112,13 @@ def cmd_vo(args: argparse.Namespace) -> None:
     from deepfepe.io import write_json
 
     p = _params(args)
+    _check_choice(args.variant, list(p["variants"]), "variant")
     out = Path(args.out)
-    result = evaluate_vo(p, args.pairs, out.parent)
-    write_json(out, result)
+    with _run(p, "vo", args.variant, p["evaluation"]["vo"]["domain"], variant=args.variant) as run:
+        result = evaluate_vo(p, args.pairs, out.parent)
+        write_json(out, result)
+        run.log_metrics({f"seq_{s}": {k: v for k, v in m.items()} for s, m in result.items()})
+        run.log_artifact(out)
     for s, m in result.items():
         print(f"seq {s}: t_err {m['t_err_percent']:.3f} %, r_err {m['r_err_deg_per_100m']:.3f} deg/100m over {m['num_segments']} segments")
 
@@ -97,8 +128,11 @@ def cmd_correspondences(args: argparse.Namespace) -> None:
     from deepfepe.io import write_json
 
     p = _params(args)
-    m = correspondence_quality(args.cache, p["evaluation"]["epipolar_thresholds_px"])
-    write_json(args.out, m)
+    with _run(p, "correspondences", args.features, args.domain, features=args.features, domain=args.domain) as run:
+        m = correspondence_quality(args.cache, p["evaluation"]["epipolar_thresholds_px"])
+        write_json(args.out, m)
+        run.log_metrics(m)
+        run.log_artifact(args.out)
     print(f"{args.cache}: " + ", ".join(f"<{k}px {v:.3f}" for k, v in m["inlier_ratio"].items()) + f", matches mean {m['matches_mean']:.1f}")
 
 
@@ -107,10 +141,69 @@ def cmd_tables(args: argparse.Namespace) -> None:
     from deepfepe.report.tables import collect, headline_metrics, render_tables
 
     p = _params(args)
-    pose, vo, corr = collect(p)
-    write_text(args.out, render_tables(p, pose, vo, corr))
-    write_json(args.metrics, headline_metrics(p, pose, vo, corr))
+    with _run(p, "tables", "all", "all") as run:
+        pose, vo, corr = collect(p)
+        write_text(args.out, render_tables(p, pose, vo, corr))
+        write_json(args.metrics, headline_metrics(p, pose, vo, corr))
+        run.log_artifact(args.out)
+        run.log_artifact(args.metrics)
     print(f"wrote {args.out} and {args.metrics}")
+
+
+def cmd_figures(args: argparse.Namespace) -> None:
+    from deepfepe.report.figures import error_cdf_figure, example_pair_figure, load_pairs
+
+    p = _params(args)
+    _check_choice(args.domain, list(p["evaluation"]["domains"]), "evaluation domain")
+    with _run(p, "figures", "all", args.domain, domain=args.domain) as run:
+        pairs = load_pairs(p, args.domain)
+        error_cdf_figure(pairs, args.domain, args.cdf)
+        shown = example_pair_figure(p, args.domain, pairs, args.pair)
+        run.log_artifact(args.cdf, "figures")
+        run.log_artifact(args.pair, "figures")
+    print(f"wrote {args.cdf} and {args.pair} (pair {shown})")
+
+
+def cmd_mlflow_init(args: argparse.Namespace) -> None:
+    from deepfepe.io import write_json
+    from deepfepe.tracking import EXPERIMENT, init_store, tracking_uri
+
+    exp_id = init_store()
+    write_json(args.out, {"tracking_uri": tracking_uri(), "experiment": EXPERIMENT, "experiment_id": exp_id})
+    print(f"MLflow store {tracking_uri()}, experiment {EXPERIMENT!r} ({exp_id})")
+
+
+def cmd_runs(args: argparse.Namespace) -> None:
+    from deepfepe.tracking import latest_runs, tracking_uri
+
+    runs = latest_runs(args.stage)
+    if args.json:
+        print(json.dumps(runs, indent=2, default=str))
+        return
+    if not runs:
+        print(f"no finished runs in {tracking_uri()}")
+        return
+    print(f"latest finished run per (stage, variant, domain) in {tracking_uri()}")
+    print(f"{'stage':16} {'variant':14} {'domain':14} {'profile':8} run_id                            headline")
+    for r in runs:
+        m = r["metrics"]
+        head = ", ".join(f"{k.split('.')[-1]}={m[k]:.3f}" for k in sorted(m) if k.startswith("headline.") and ("median" in k or "inlier" in k))
+        print(f"{r['stage']:16} {r['variant']:14} {r['domain']:14} {r['profile']:8} {r['run_id']}  {head}")
+
+
+def cmd_dvc_yaml(args: argparse.Namespace) -> None:
+    from deepfepe.dvc_yaml import build
+    from deepfepe.io import write_text
+
+    text = build(args.configfile)
+    if args.check:
+        current = Path(args.out).read_text() if Path(args.out).is_file() else ""
+        if current != text:
+            raise UserError(f"{args.out} is out of date with the Snakefile; regenerate it with `deepfepe dvc-yaml`")
+        print(f"{args.out} is up to date")
+        return
+    write_text(args.out, text)
+    print(f"wrote {args.out}")
 
 
 def _parse_intrinsics(text: str) -> "Any":
@@ -220,11 +313,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp = stage("vo", cmd_vo, "visual odometry of one variant on the test sequences (KITTI metric)",
                "Reads: --pairs (the evaluate stage's CSV on evaluation.vo.domain) and the ground-truth poses.\n"
                "Writes: --out (JSON per sequence: t_err %, r_err deg/100m) and <seq>.txt KITTI trajectories beside it.")
+    sp.add_argument("--variant", required=True)
     sp.add_argument("--pairs", required=True)
     sp.add_argument("--out", required=True)
 
     sp = stage("correspondences", cmd_correspondences, "epipolar quality of cached matches (Table VII)",
                "Reads: --cache. Writes: --out (JSON: fractions under evaluation.epipolar_thresholds_px, match counts).")
+    sp.add_argument("--features", required=True, help="tag of the MLflow run")
+    sp.add_argument("--domain", required=True, help="tag of the MLflow run")
     sp.add_argument("--cache", required=True)
     sp.add_argument("--out", required=True)
 
@@ -233,6 +329,30 @@ def build_parser() -> argparse.ArgumentParser:
                "Writes: --out (LaTeX, default reports/tables.tex) and --metrics (reports/metrics.json).")
     sp.add_argument("--out", default="reports/tables.tex")
     sp.add_argument("--metrics", default="reports/metrics.json")
+
+    sp = stage("figures", cmd_figures, "error CDFs and an example pair with epipolar lines, for one domain",
+               "Reads: every variant's per-pair CSV on --domain and the domain's test images and poses.\n"
+               "Writes: --cdf (PNG: rotation / translation error CDF per variant) and --pair (PNG: the test pair\n"
+               "with the largest rotation, ground-truth and estimated epipolar lines). Logged to MLflow.")
+    sp.add_argument("--domain", required=True)
+    sp.add_argument("--cdf", required=True)
+    sp.add_argument("--pair", required=True)
+
+    sp = stage("mlflow-init", cmd_mlflow_init, "create the MLflow store and the 'deepfepe' experiment (once, before parallel jobs)",
+               "Reads: MLFLOW_TRACKING_URI if set, else uses sqlite:///<repo>/mlflow.db.\n"
+               "Writes: the store (if new) and --out (JSON: tracking URI and experiment id).")
+    sp.add_argument("--out", required=True)
+
+    sp = stage("runs", cmd_runs, "list the latest finished MLflow run per (stage, variant, domain)",
+               "Reads: the MLflow store (MLFLOW_TRACKING_URI or sqlite:///<repo>/mlflow.db).\nPrints: one line per run (or JSON).")
+    sp.add_argument("--stage", default=None, help="only this stage (e.g. evaluate)")
+    sp.add_argument("--json", action="store_true")
+
+    sp = stage("dvc-yaml", cmd_dvc_yaml, "generate dvc.yaml from the Snakefile (one DVC stage per Snakemake job)",
+               "Reads: the Snakefile's DAG (snakemake --detailed-summary) under --configfile, deepfepe/stages.py.\n"
+               "Writes: --out (default dvc.yaml); with --check, only verifies it is up to date.")
+    sp.add_argument("--out", default="dvc.yaml")
+    sp.add_argument("--check", action="store_true")
 
     sp = stage("estimate", cmd_estimate, "relative pose of any image pair",
                "Reads: two images (any size, colour or grey, any format OpenCV decodes).\n"

@@ -18,6 +18,21 @@ PATTERNS = {
     "correspondences": "{data}/eval/correspondences/{features}/{domain}.json",
     "tables": "reports/tables.tex",
     "report_metrics": "reports/metrics.json",
+    "figure_cdf": "reports/figures/cdf_{domain}.png",
+    "figure_pair": "reports/figures/pair_{domain}.png",
+    "mlflow_init": "{data}/mlflow/init.json",
+}
+
+# Per-rule log files; the dvc.yaml generator reads a job's wildcards back from its log path.
+LOGS = {
+    "mlflow_init": "{data}/logs/mlflow_init.log",
+    "render": "{data}/logs/render/{domain}/{seq}.log",
+    "cache": "{data}/logs/cache/{features}/{domain}/{split}.log",
+    "correspondences": "{data}/logs/correspondences/{features}/{domain}.log",
+    "evaluate": "{data}/logs/evaluate/{variant}/{domain}.log",
+    "vo": "{data}/logs/vo/{variant}.log",
+    "figures": "{data}/logs/figures/{domain}.log",
+    "tables": "{data}/logs/tables.log",
 }
 
 

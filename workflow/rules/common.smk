@@ -3,7 +3,9 @@ import os
 import sys
 
 from deepfepe import paths
-from deepfepe.config import ConfigError, deep_merge, load_params, validate
+from deepfepe.config import ConfigError, load_params, validate
+from deepfepe.dvc_yaml import record_in_dvc as _record_in_dvc
+from deepfepe.stages import stage_values
 
 # Telemetry off: machines may be offline and runs must not phone home.
 os.environ.setdefault("DVC_NO_ANALYTICS", "1")
@@ -29,18 +31,37 @@ except ConfigError as exc:
 
 CFG = " ".join(CONFIGFILES)
 DATA = paths.data_dir(config)
-LOGS = f"{DATA}/logs"
 BENCH = f"{DATA}/benchmarks"
+# Jobs find the MLflow store (sqlite:///<repo>/mlflow.db) from here, whatever their directory.
+os.environ.setdefault("DEEPFEPE_ROOT", os.path.abspath(workflow.basedir))
 VARIANTS = list(config["variants"])
 EVAL_DOMAINS = list(config["evaluation"]["domains"])
 RENDER_DOMAINS = [d for d, v in config["domains"].items() if v["source"] == "render"]
 
 
+_WILDCARDS = ("features", "domain", "split", "variant", "seq")
+
+
 def P(kind, **fields):
     """Path pattern of one artifact kind (deepfepe/paths.py), wildcards left as {name}."""
-    keep = {k: "{" + k + "}" for k in ("features", "domain", "split", "variant", "seq")}
+    keep = {k: "{" + k + "}" for k in _WILDCARDS}
     keep.update(fields)
     return paths.PATTERNS[kind].format(data=DATA, **keep)
+
+
+def LOG(rule):
+    """The log file pattern of a rule (deepfepe/paths.py LOGS)."""
+    return paths.LOGS[rule].format(data=DATA, **{k: "{" + k + "}" for k in _WILDCARDS})
+
+
+def BENCHMARK(rule):
+    """The benchmark file pattern of a rule: its log path under benchmarks/, as .tsv."""
+    return LOG(rule).replace(f"{DATA}/logs/", f"{BENCH}/", 1)[: -len(".log")] + ".tsv"
+
+
+def reads(stage):
+    """A rule's params: every parameter its stage command reads (deepfepe/stages.py)."""
+    return lambda w: stage_values(config, stage, dict(w.items()))
 
 
 wildcard_constraints:
@@ -68,3 +89,8 @@ def variant_cache(wildcards):
 
 def domain_params(domain):
     return config["domains"][domain]
+
+
+def record_in_dvc():
+    """After a successful run: let DVC record the outputs (skipped when DVC started this run)."""
+    _record_in_dvc(CONFIGFILES)

@@ -3,16 +3,16 @@
 
 rule cache:
     input:
-        split_pose_files,
+        poses=split_pose_files,
+        tracking=P("mlflow_init"),
     output:
         P("cache"),
     params:
-        features=lambda w: config["features"][w.features],
-        sequences=lambda w: config["domains"][w.domain]["splits"][w.split],
+        reads=reads("cache"),
     log:
-        f"{LOGS}/cache/{{features}}/{{domain}}/{{split}}.log",
+        LOG("cache"),
     benchmark:
-        f"{BENCH}/cache/{{features}}/{{domain}}/{{split}}.tsv"
+        BENCHMARK("cache")
     threads: 1
     shell:
         "deepfepe cache --configfile {CFG} --threads {threads} --features {wildcards.features} "
@@ -21,15 +21,17 @@ rule cache:
 
 rule correspondences:
     input:
-        P("cache", split="test"),
+        cache=P("cache", split="test"),
+        tracking=P("mlflow_init"),
     output:
         P("correspondences"),
     params:
-        thresholds=config["evaluation"]["epipolar_thresholds_px"],
+        reads=reads("correspondences"),
     log:
-        f"{LOGS}/correspondences/{{features}}/{{domain}}.log",
+        LOG("correspondences"),
     benchmark:
-        f"{BENCH}/correspondences/{{features}}/{{domain}}.tsv"
+        BENCHMARK("correspondences")
     threads: 1
     shell:
-        "deepfepe correspondences --configfile {CFG} --threads {threads} --cache {input} --out {output} > {log} 2>&1"
+        "deepfepe correspondences --configfile {CFG} --threads {threads} --features {wildcards.features} "
+        "--domain {wildcards.domain} --cache {input.cache} --out {output} > {log} 2>&1"

@@ -1,17 +1,30 @@
-# Rendered driving data in KITTI layout (one job per sequence).
+# Rendered driving data in KITTI layout (one job per sequence), and the tracking store.
+
+
+rule mlflow_init:
+    output:
+        P("mlflow_init"),
+    log:
+        LOG("mlflow_init"),
+    benchmark:
+        BENCHMARK("mlflow_init")
+    threads: 1
+    shell:
+        "deepfepe mlflow-init --configfile {CFG} --out {output} > {log} 2>&1"
 
 
 rule render:
+    input:
+        tracking=P("mlflow_init"),
     output:
         seq=directory(P("scene_seq")),
         poses=P("scene_poses"),
     params:
-        render=lambda w: domain_params(w.domain)["render"],
-        trajectory=lambda w: domain_params(w.domain).get("trajectory_files", {}).get(w.seq, ""),
+        reads=reads("render"),
     log:
-        f"{LOGS}/render/{{domain}}/{{seq}}.log",
+        LOG("render"),
     benchmark:
-        f"{BENCH}/render/{{domain}}/{{seq}}.tsv"
+        BENCHMARK("render")
     threads: 1
     shell:
         "deepfepe render --configfile {CFG} --threads {threads} --domain {wildcards.domain} "

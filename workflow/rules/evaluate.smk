@@ -3,36 +3,37 @@
 
 rule evaluate:
     input:
-        variant_cache,
+        cache=variant_cache,
+        tracking=P("mlflow_init"),
     output:
         pairs=P("pairs"),
         metrics=P("metrics"),
     params:
-        variant=lambda w: config["variants"][w.variant],
-        estimators=config["estimators"],
-        evaluation={k: v for k, v in config["evaluation"].items() if k not in ("vo", "epipolar_thresholds_px", "domains")},
+        reads=reads("evaluate"),
     log:
-        f"{LOGS}/evaluate/{{variant}}/{{domain}}.log",
+        LOG("evaluate"),
     benchmark:
-        f"{BENCH}/evaluate/{{variant}}/{{domain}}.tsv"
+        BENCHMARK("evaluate")
     threads: 1
     shell:
         "deepfepe evaluate --configfile {CFG} --threads {threads} --variant {wildcards.variant} "
-        "--domain {wildcards.domain} --cache {input} --pairs {output.pairs} --metrics {output.metrics} > {log} 2>&1"
+        "--domain {wildcards.domain} --cache {input.cache} --pairs {output.pairs} --metrics {output.metrics} > {log} 2>&1"
 
 
 rule vo:
     input:
         pairs=lambda w: P("pairs", variant=w.variant, domain=config["evaluation"]["vo"]["domain"]),
         poses=pose_files(config["evaluation"]["vo"]["domain"], "test"),
+        tracking=P("mlflow_init"),
     output:
         P("vo"),
     params:
-        vo=config["evaluation"]["vo"],
+        reads=reads("vo"),
     log:
-        f"{LOGS}/vo/{{variant}}.log",
+        LOG("vo"),
     benchmark:
-        f"{BENCH}/vo/{{variant}}.tsv"
+        BENCHMARK("vo")
     threads: 1
     shell:
-        "deepfepe vo --configfile {CFG} --threads {threads} --pairs {input.pairs} --out {output} > {log} 2>&1"
+        "deepfepe vo --configfile {CFG} --threads {threads} --variant {wildcards.variant} --pairs {input.pairs} "
+        "--out {output} > {log} 2>&1"

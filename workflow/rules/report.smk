@@ -1,4 +1,4 @@
-# The paper's tables from the metrics files.
+# The paper's tables and the figures, from the metrics and per-pair files.
 
 
 def table_inputs(wildcards):
@@ -14,23 +14,43 @@ def table_inputs(wildcards):
             files.append(P("vo", variant=v))
         if v in t["correspondences"]:
             files.append(P("correspondences", features=paths.features_of(config, v), domain=config["report"]["source_domain"]))
-    return sorted(set(files))
+    # The main target also builds the figures (Snakemake report, DVC plots).
+    files += [P(k, domain=d) for k in ("figure_cdf", "figure_pair") for d in EVAL_DOMAINS]
+    return sorted(set(files)) + [P("mlflow_init")]
+
+
+rule figures:
+    input:
+        pairs=lambda w: [P("pairs", variant=v, domain=w.domain) for v in VARIANTS],
+        poses=lambda w: pose_files(w.domain, "test"),
+        tracking=P("mlflow_init"),
+    output:
+        cdf=report(P("figure_cdf"), category="Figures", subcategory="{domain}", caption="../report/cdf.rst"),
+        pair=report(P("figure_pair"), category="Figures", subcategory="{domain}", caption="../report/pair.rst"),
+    params:
+        reads=reads("figures"),
+    log:
+        LOG("figures"),
+    benchmark:
+        BENCHMARK("figures")
+    threads: 1
+    shell:
+        "deepfepe figures --configfile {CFG} --threads {threads} --domain {wildcards.domain} "
+        "--cdf {output.cdf} --pair {output.pair} > {log} 2>&1"
 
 
 rule tables:
     input:
         table_inputs,
     output:
-        tex=paths.PATTERNS["tables"],
-        metrics=paths.PATTERNS["report_metrics"],
+        tex=report(paths.PATTERNS["tables"], category="Tables", caption="../report/tables.rst"),
+        metrics=report(paths.PATTERNS["report_metrics"], category="Tables", caption="../report/metrics.rst"),
     params:
-        report=config["report"],
-        profile=config["profile"],
-        seeds=config["seeds"],
+        reads=reads("tables"),
     log:
-        f"{LOGS}/tables.log",
+        LOG("tables"),
     benchmark:
-        f"{BENCH}/tables.tsv"
+        BENCHMARK("tables")
     threads: 1
     shell:
         "deepfepe tables --configfile {CFG} --out {output.tex} --metrics {output.metrics} > {log} 2>&1"

@@ -1,0 +1,90 @@
+"""Which parameters each pipeline stage reads: one table for Snakemake and DVC.
+
+The Snakefile passes ``stage_values(...)`` as each rule's ``params`` (so Snakemake reruns a job
+exactly when one of them changes) and the dvc.yaml generator lists ``stage_keys(...)`` as each
+stage's ``params`` (so ``dvc repro`` agrees). A stage command must read nothing else.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+Wildcards = Mapping[str, str]
+
+
+def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    d = f"domains.{w['domain']}"
+    return [f"{d}.source", f"{d}.render", f"{d}.splits", f"{d}.trajectory_files"]
+
+
+def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    d = f"domains.{w['domain']}"
+    keys = [f"features.{w['features']}", f"{d}.source", f"{d}.splits.{w['split']}"]
+    if p["domains"][w["domain"]]["source"] == "disk":
+        keys.append(f"{d}.root")
+    return keys
+
+
+def _evaluate(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    pose = p["variants"][w["variant"]]["pose"]
+    return [f"variants.{w['variant']}", f"estimators.{pose}", "evaluation.thresholds_deg",
+            "evaluation.rotation_threshold_deg", "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
+
+
+def _vo(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    dom = p["evaluation"]["vo"]["domain"]
+    keys = ["evaluation.vo", f"domains.{dom}.splits.test", f"domains.{dom}.source"]
+    if p["domains"][dom]["source"] == "disk":
+        keys.append(f"domains.{dom}.root")
+    return keys
+
+
+def _correspondences(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return ["evaluation.epipolar_thresholds_px"]
+
+
+def _figures(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    d = f"domains.{w['domain']}"
+    keys = ["variants", f"{d}.splits.test", f"{d}.source"]
+    if p["domains"][w["domain"]]["source"] == "disk":
+        keys.append(f"{d}.root")
+    return keys
+
+
+def _none(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return []
+
+
+def _tables(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return ["profile", "seeds", "variants", "report", "evaluation", "domains"]
+
+
+STAGES: dict[str, Callable[[Mapping[str, Any], Wildcards], list[str]]] = {
+    "mlflow_init": _none,
+    "figures": _figures,
+    "render": _render,
+    "cache": _cache,
+    "evaluate": _evaluate,
+    "vo": _vo,
+    "correspondences": _correspondences,
+    "tables": _tables,
+}
+
+
+def stage_keys(params: Mapping[str, Any], stage: str, wildcards: Wildcards) -> list[str]:
+    """Dotted parameter keys stage ``stage`` reads for one job (its wildcards)."""
+    if stage not in STAGES:
+        raise KeyError(f"unknown stage {stage!r}; known: {sorted(STAGES)}")
+    return STAGES[stage](params, dict(wildcards))
+
+
+def lookup(params: Mapping[str, Any], key: str) -> Any:
+    """Value of a dotted key ('domains.synth-kitti.render')."""
+    node: Any = params
+    for part in key.split("."):
+        node = node[part]
+    return node
+
+
+def stage_values(params: Mapping[str, Any], stage: str, wildcards: Wildcards) -> dict[str, Any]:
+    """{dotted key: value} of everything a job reads (a rule's ``params``)."""
+    return {k: lookup(params, k) for k in stage_keys(params, stage, wildcards)}

@@ -1,0 +1,176 @@
+"""The one place that talks to MLflow: opening runs for stages, and listing them.
+
+Store: ``MLFLOW_TRACKING_URI`` when set (a team server), else ``sqlite:///<repo>/mlflow.db`` with
+an absolute path, so jobs started from any directory find the same store. The repository root is
+``DEEPFEPE_ROOT`` (the Snakefile exports it) or the nearest folder above the working directory
+that holds a Snakefile. Experiment: ``deepfepe``. The database and experiment are created once,
+by the ``mlflow_init`` rule, before parallel jobs start; SQLite "database is locked" errors from
+concurrent jobs are retried.
+"""
+from __future__ import annotations
+
+import os
+import random
+import subprocess
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, TypeVar
+
+EXPERIMENT = "deepfepe"
+T = TypeVar("T")
+
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+
+def repo_root() -> Path:
+    """The project root: DEEPFEPE_ROOT, else the nearest ancestor of the cwd with a Snakefile."""
+    env = os.environ.get("DEEPFEPE_ROOT")
+    if env:
+        return Path(env).resolve()
+    here = Path.cwd().resolve()
+    for d in (here, *here.parents):
+        if (d / "Snakefile").is_file():
+            return d
+    return here
+
+
+def tracking_uri() -> str:
+    """MLFLOW_TRACKING_URI if set, else the SQLite store at the repository root (absolute)."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def _retry(fn: Callable[[], T], attempts: int = 30) -> T:
+    """Run ``fn``, retrying while SQLite reports a lock held by a concurrent job."""
+    for k in range(attempts):
+        try:
+            return fn()
+        except Exception as exc:  # MLflow wraps the SQLAlchemy error in its own exception types
+            if "locked" not in str(exc).lower() or k == attempts - 1:
+                raise
+            time.sleep(0.2 + random.random() * 0.5)
+    raise AssertionError("unreachable")
+
+
+def _client():
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    mlflow.set_tracking_uri(tracking_uri())
+    return MlflowClient(tracking_uri())
+
+
+def init_store() -> str:
+    """Create the store (schema migrations) and the experiment if missing; return the experiment id."""
+    client = _client()
+
+    # With the default SQLite store, artifacts go to <repo>/mlruns (absolute, like the database).
+    location = None if os.environ.get("MLFLOW_TRACKING_URI") else (repo_root() / "mlruns").as_uri()
+
+    def get_or_create() -> str:
+        exp = client.get_experiment_by_name(EXPERIMENT)
+        return exp.experiment_id if exp else client.create_experiment(EXPERIMENT, artifact_location=location)
+
+    return _retry(get_or_create)
+
+
+def git_commit(root: Path | None = None) -> str:
+    """HEAD of the repository (with '-dirty' when tracked files changed), or 'unknown'."""
+    root = root or repo_root()
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=10)
+        return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested parameters as MLflow params: dotted keys, lists and scalars as strings."""
+    out: dict[str, str] = {}
+    for k, v in values.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping) and v:
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = str(v)[:6000]
+    return out
+
+
+class StageRun:
+    """An open MLflow run of one (stage, variant, domain) job."""
+
+    def __init__(self, client, run_id: str):
+        self.client = client
+        self.run_id = run_id
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log scalar metrics (keys may be nested dicts: flattened with dots)."""
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        flat = {k: float(v) for k, v in flatten(metrics).items() if _is_number(v)}
+        batch = [Metric(k, v, now, step or 0) for k, v in flat.items()]
+        for i in range(0, len(batch), 900):
+            _retry(lambda: self.client.log_batch(self.run_id, metrics=batch[i : i + 900]))
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        _retry(lambda: self.client.log_artifact(self.run_id, str(path), artifact_path))
+
+
+def _is_number(v: str) -> bool:
+    try:
+        float(v)
+        return True
+    except ValueError:
+        return False
+
+
+@contextmanager
+def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, logged_params: Mapping[str, Any],
+              extra_tags: Mapping[str, str] | None = None) -> Iterator[StageRun]:
+    """Open a new run tagged variant / stage / domain / profile / git_commit.
+
+    Args:
+        params: the validated parameters (for the profile tag).
+        logged_params: the stage's parameters ({dotted key: value}), flattened into MLflow params.
+    The run ends FINISHED when the block succeeds and FAILED when it raises, so a crashed job
+    never leaves a run that looks complete. Every call makes a new run (reruns never overwrite).
+    """
+    from mlflow.entities import Param, RunTag
+
+    client = _client()
+    exp_id = init_store()
+    tags = {"variant": variant, "stage": stage, "domain": domain, "profile": str(params["profile"]),
+            "git_commit": git_commit(), "mlflow.runName": f"{stage}/{variant}/{domain}", **(extra_tags or {})}
+    run = _retry(lambda: client.create_run(exp_id, tags=tags))
+    run_id = run.info.run_id
+    flat = flatten(logged_params)
+    batch = [Param(k, v) for k, v in flat.items()]
+    for i in range(0, len(batch), 90):
+        _retry(lambda: client.log_batch(run_id, params=batch[i : i + 90]))
+    try:
+        yield StageRun(client, run_id)
+    except BaseException:
+        _retry(lambda: client.set_terminated(run_id, "FAILED"))
+        raise
+    _retry(lambda: client.set_terminated(run_id, "FINISHED"))
+
+
+def latest_runs(stage: str | None = None) -> list[dict[str, Any]]:
+    """The newest finished run per (variant, stage, domain), with its metrics."""
+    client = _client()
+    exp = _retry(lambda: client.get_experiment_by_name(EXPERIMENT))
+    if exp is None:
+        return []
+    query = "attributes.status = 'FINISHED'" + (f" and tags.stage = '{stage}'" if stage else "")
+    runs = _retry(lambda: client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=5000))
+    seen: dict[tuple[str, str, str], dict[str, Any]] = {}
+    for r in runs:
+        key = (r.data.tags.get("variant", ""), r.data.tags.get("stage", ""), r.data.tags.get("domain", ""))
+        if key not in seen:
+            seen[key] = {"variant": key[0], "stage": key[1], "domain": key[2], "run_id": r.info.run_id,
+                         "profile": r.data.tags.get("profile", ""), "start_time": r.info.start_time, "metrics": dict(r.data.metrics)}
+    return sorted(seen.values(), key=lambda d: (d["stage"], d["variant"], d["domain"]))
