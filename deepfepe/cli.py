@@ -183,12 +183,12 @@ def cmd_runs(args: argparse.Namespace) -> None:
     if not runs:
         print(f"no finished runs in {tracking_uri()}")
         return
-    print(f"latest finished run per (stage, variant, domain) in {tracking_uri()}")
-    print(f"{'stage':16} {'variant':14} {'domain':14} {'profile':8} run_id                            headline")
+    print(f"latest finished run per job in {tracking_uri()}")
+    print(f"{'profile':8} {'stage':16} {'variant':12} {'domain':13} {'seq/split':9} run_id                            headline")
     for r in runs:
         m = r["metrics"]
-        head = ", ".join(f"{k.split('.')[-1]}={m[k]:.3f}" for k in sorted(m) if k.startswith("headline.") and ("median" in k or "inlier" in k))
-        print(f"{r['stage']:16} {r['variant']:14} {r['domain']:14} {r['profile']:8} {r['run_id']}  {head}")
+        head = ", ".join(f"{k[len('headline.'):]}={m[k]:.3f}" for k in sorted(m) if k.startswith("headline.") and ("median" in k or "inlier" in k))
+        print(f"{r['profile']:8} {r['stage']:16} {r['variant']:12} {r['domain']:13} {r['seq'] or r['split']:9} {r['run_id']}  {head}")
 
 
 def cmd_dvc_yaml(args: argparse.Namespace) -> None:
@@ -343,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Writes: the store (if new) and --out (JSON: tracking URI and experiment id).")
     sp.add_argument("--out", required=True)
 
-    sp = stage("runs", cmd_runs, "list the latest finished MLflow run per (stage, variant, domain)",
+    sp = stage("runs", cmd_runs, "list the latest finished MLflow run per job (stage, variant, domain, sequence/split)",
                "Reads: the MLflow store (MLFLOW_TRACKING_URI or sqlite:///<repo>/mlflow.db).\nPrints: one line per run (or JSON).")
     sp.add_argument("--stage", default=None, help="only this stage (e.g. evaluate)")
     sp.add_argument("--json", action="store_true")

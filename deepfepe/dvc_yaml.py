@@ -1,8 +1,7 @@
 """dvc.yaml generated from the Snakefile, so the two never drift apart.
 
-The Snakefile is the one source of truth for the DAG. ``deepfepe dvc-yaml`` asks Snakemake for
-every job of the DAG (``snakemake --detailed-summary``: each output file with its rule, inputs
-and log) and writes one DVC stage per job:
+The Snakefile is the one source of truth for the DAG. ``deepfepe dvc-yaml`` asks Snakemake to
+build the DAG of ``rule all`` (every job, as if nothing existed) and writes one DVC stage per job:
 
 - ``cmd``: Snakemake itself, forced to run exactly that job (``--force --allowed-rules <rule>``),
   with ``DEEPFEPE_FROM_DVC=1`` so the Snakefile's ``onsuccess`` does not call DVC back;
@@ -16,8 +15,7 @@ nothing to redo.
 """
 from __future__ import annotations
 
-import csv
-import io
+import json
 import os
 import re
 import subprocess
@@ -38,44 +36,49 @@ PLOTS = ("figure_cdf", "figure_pair")
 
 @dataclass
 class Job:
-    """One Snakemake job: its rule, outputs, inputs and log file."""
+    """One Snakemake job: its rule, wildcards, outputs, inputs and log files."""
 
     rule: str
+    wildcards: dict[str, str] = field(default_factory=dict)
     outputs: list[str] = field(default_factory=list)
     inputs: list[str] = field(default_factory=list)
-    log: str = ""
+    log: list[str] = field(default_factory=list)
 
 
 def snakemake_jobs(configfiles: Sequence[str], cwd: str | Path = ".") -> list[Job]:
-    """Every job of the DAG of ``rule all``, from ``snakemake --detailed-summary``."""
+    """Every job of the DAG of ``rule all`` as Snakemake builds it (forceall), with wildcards.
+
+    Runs in a subprocess: parsing the Snakefile validates parameters and may exit.
+    """
     overlays = [f for f in configfiles if f != "params.yaml"]
-    cmd = [sys.executable, "-m", "snakemake", "--detailed-summary", "-c1", "all"]
-    if overlays:
-        cmd += ["--configfile", *overlays]
-    env = dict(os.environ, DEEPFEPE_FROM_DVC="1")
-    r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env)
-    if r.returncode != 0:
-        raise RuntimeError(f"snakemake --detailed-summary failed:\n{r.stderr[-3000:]}")
-    lines = [l for l in r.stdout.splitlines() if l.startswith("output_file\t") or "\t" in l]
-    start = next(i for i, l in enumerate(lines) if l.startswith("output_file\t"))
-    rows = list(csv.DictReader(io.StringIO("\n".join(lines[start:])), delimiter="\t"))
-    jobs: dict[tuple[str, str], Job] = {}
-    for row in rows:
-        key = (row["rule"], row["log-file(s)"])
-        job = jobs.setdefault(key, Job(rule=row["rule"], log=row["log-file(s)"]))
-        job.outputs.append(row["output_file"])
-        job.inputs = sorted(set(filter(None, row["input-file(s)"].split(","))))
-    return sorted(jobs.values(), key=lambda j: (j.rule, j.log))
+    code = "from deepfepe.dvc_yaml import _print_jobs; _print_jobs()"
+    r = subprocess.run([sys.executable, "-c", code, *overlays], cwd=cwd, capture_output=True, text=True,
+                       env=dict(os.environ, DEEPFEPE_FROM_DVC="1"))
+    line = next((l for l in r.stdout.splitlines() if l.startswith("JOBS-JSON ")), None)
+    if r.returncode != 0 or line is None:
+        raise RuntimeError(f"could not read the Snakemake DAG:\n{r.stderr[-3000:]}")
+    jobs = [Job(**j) for j in json.loads(line[len("JOBS-JSON "):]) if j["outputs"]]
+    return sorted(jobs, key=lambda j: (j.rule, list(j.wildcards.values())))
 
 
-def job_wildcards(params: Mapping[str, Any], job: Job) -> dict[str, str]:
-    """Recover a job's wildcards from its log path (patterns in deepfepe.paths.LOGS)."""
-    pattern = paths.LOGS[job.rule].format(data=paths.data_dir(params), **{k: f"{{{k}}}" for k in ("features", "domain", "split", "variant", "seq")})
-    regex = "^" + re.sub(r"\\\{(\w+)\\\}", r"(?P<\1>[^/]+)", re.escape(pattern)) + "$"
-    m = re.match(regex, job.log)
-    if not m:
-        raise ValueError(f"log {job.log!r} of rule {job.rule} does not match {pattern!r}")
-    return m.groupdict()
+def _print_jobs() -> None:
+    """Subprocess entry: build the DAG with Snakemake's API and print its jobs as one JSON line."""
+    from snakemake.api import SnakemakeApi
+    from snakemake.settings.types import ConfigSettings, DAGSettings, OutputSettings, ResourceSettings
+
+    overlays = [Path(f) for f in sys.argv[1:]]
+    with SnakemakeApi(OutputSettings()) as api:
+        wf_api = api.workflow(resource_settings=ResourceSettings(cores=1), config_settings=ConfigSettings(configfiles=overlays),
+                              snakefile=Path("Snakefile"), workdir=Path("."))
+        dag_api = wf_api.dag(dag_settings=DAGSettings(targets={"all"}, forceall=True))
+        # Snakemake's public API prints DAGs but does not return them; these two calls are what
+        # its own printd3dag does before printing.
+        wf = dag_api.workflow_api._workflow
+        wf._prepare_dag(forceall=True, ignore_incomplete=True, lock_warn_only=True)
+        wf._build_dag()
+        jobs = [dict(rule=j.rule.name, wildcards=dict(j.wildcards_dict), outputs=[str(f) for f in j.output],
+                     inputs=sorted({str(f) for f in j.input}), log=[str(f) for f in j.log]) for j in wf.dag.jobs]
+    print("JOBS-JSON " + json.dumps(jobs))
 
 
 def stage_name(job: Job, wildcards: Mapping[str, str]) -> str:
@@ -127,7 +130,7 @@ def build(configfiles: Sequence[str], root: str | Path = ".") -> str:
     cfg_flag = f" --configfile {overlay_args}" if overlay_args else ""
     stages: dict[str, Any] = {}
     for job in snakemake_jobs(configfiles, root):
-        w = job_wildcards(params, job)
+        w = job.wildcards
         outs, metrics, plots = [], [], []
         for o in job.outputs:
             if o == metrics_file:

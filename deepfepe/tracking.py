@@ -160,17 +160,19 @@ def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, 
 
 
 def latest_runs(stage: str | None = None) -> list[dict[str, Any]]:
-    """The newest finished run per (variant, stage, domain), with its metrics."""
+    """The newest finished run per job (stage, variant, domain, sequence / split) and profile."""
     client = _client()
     exp = _retry(lambda: client.get_experiment_by_name(EXPERIMENT))
     if exp is None:
         return []
     query = "attributes.status = 'FINISHED'" + (f" and tags.stage = '{stage}'" if stage else "")
     runs = _retry(lambda: client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=5000))
-    seen: dict[tuple[str, str, str], dict[str, Any]] = {}
+    seen: dict[tuple[str, ...], dict[str, Any]] = {}
     for r in runs:
-        key = (r.data.tags.get("variant", ""), r.data.tags.get("stage", ""), r.data.tags.get("domain", ""))
+        t = r.data.tags
+        # A job is (stage, variant, domain) plus, for data stages, its sequence / split.
+        key = tuple(t.get(k, "") for k in ("stage", "variant", "domain", "seq", "split", "profile"))
         if key not in seen:
-            seen[key] = {"variant": key[0], "stage": key[1], "domain": key[2], "run_id": r.info.run_id,
-                         "profile": r.data.tags.get("profile", ""), "start_time": r.info.start_time, "metrics": dict(r.data.metrics)}
-    return sorted(seen.values(), key=lambda d: (d["stage"], d["variant"], d["domain"]))
+            seen[key] = {"stage": key[0], "variant": key[1], "domain": key[2], "seq": key[3], "split": key[4], "profile": key[5],
+                         "run_id": r.info.run_id, "start_time": r.info.start_time, "metrics": dict(r.data.metrics)}
+    return sorted(seen.values(), key=lambda d: (d["profile"], d["stage"], d["variant"], d["domain"], d["seq"], d["split"]))
