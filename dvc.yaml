@@ -6,6 +6,8 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
+    - data/default/scenes/synth-apollo/sequences/00
+    - data/default/scenes/synth-apollo/sequences/01
     - deepfepe
     - workflow/rules/correspondences.smk
     params:
@@ -20,6 +22,8 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
     - deepfepe
     - workflow/rules/correspondences.smk
     params:
@@ -115,6 +119,8 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
+    - data/default/scenes/synth-apollo/sequences/00
+    - data/default/scenes/synth-apollo/sequences/01
     - deepfepe
     - workflow/rules/report.smk
     params:
@@ -134,6 +140,8 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
     - deepfepe
     - workflow/rules/report.smk
     params:

@@ -16,11 +16,11 @@ from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
 
-PROJECT_FILES = ("Snakefile", "params.yaml", "workflow")
+PROJECT_FILES = ("Snakefile", "params.yaml", "workflow", "dvc.yaml")
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "DEEPFEPE_ROOT", "DEEPFEPE_FROM_DVC")}
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     env.update(DVC_NO_ANALYTICS="1", MLFLOW_DISABLE_TELEMETRY="true")
     return env
@@ -101,3 +101,89 @@ def test_bad_parameter_stops_before_any_job(tmp_path):
     out = r.stdout + r.stderr
     assert "estimators.ransac.threshold_px" in out and "1.0e-4" in out
     assert not (work / "data").exists() and not (work / "reports").exists()
+
+
+def test_every_job_logged_one_finished_mlflow_run(ci_run):
+    """Jobs ran two at a time (-c2) against one SQLite store: all runs landed, none twice."""
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(f"sqlite:///{ci_run / 'mlflow.db'}")
+    exp = c.get_experiment_by_name("deepfepe")
+    runs = c.search_runs([exp.experiment_id], max_results=1000)
+    assert all(r.info.status == "FINISHED" for r in runs)
+    jobs = sorted((r.data.tags["stage"], r.data.tags["variant"], r.data.tags["domain"], r.data.tags.get("seq", "")) for r in runs)
+    assert len(jobs) == len(set(jobs))
+    evaluate = [j[1:3] for j in jobs if j[0] == "evaluate"]
+    assert sorted(evaluate) == sorted((v, d) for v in ("Si-Ran", "Si-MAGSAC") for d in ("synth-kitti", "synth-apollo"))
+    assert sum(j[0] == "render" for j in jobs) == 4 and sum(j[0] == "tables" for j in jobs) == 1
+    for r in runs:
+        assert r.data.tags["profile"] == "ci" and r.data.tags["git_commit"]
+        if r.data.tags["stage"] == "evaluate":
+            assert "headline.rot_median" in r.data.metrics and "estimators." + ("magsac" if r.data.tags["variant"] == "Si-MAGSAC" else "ransac") + ".threshold_px" in r.data.params
+            assert {f.path for f in c.list_artifacts(r.info.run_id)} == {"metrics.json", "pairs.csv"}
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_mlflow_ui_serves_the_runs_of_each_variant(ci_run):
+    """The README's `mlflow ui` command, on a free loopback port, answers the REST API."""
+    import signal
+    import time
+    import urllib.request
+
+    port = _free_port()
+    cmd = [str(Path(sys.executable).parent / "mlflow"), "ui", "--backend-store-uri", f"sqlite:///{ci_run / 'mlflow.db'}",
+           "--host", "127.0.0.1", "--port", str(port)]
+    proc = subprocess.Popen(cmd, cwd=ci_run, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(240):
+            try:
+                with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                time.sleep(0.5)
+        else:
+            raise AssertionError("mlflow ui did not start: " + proc.stderr.read1(4000).decode(errors="replace"))
+
+        def api(path: str, body: dict | None = None) -> dict:
+            data = None if body is None else json.dumps(body).encode()
+            req = urllib.request.Request(f"{base}/api/2.0/mlflow/{path}", data=data, headers={"Content-Type": "application/json"})
+            with urllib.request.urlopen(req, timeout=30) as r:
+                return json.loads(r.read())
+
+        exp = api("experiments/get-by-name?experiment_name=deepfepe")["experiment"]
+        for variant in ("Si-Ran", "Si-MAGSAC"):
+            found = api("runs/search", {"experiment_ids": [exp["experiment_id"]],
+                                        "filter": f"tags.variant = '{variant}' and tags.stage = 'evaluate'"})
+            runs = found.get("runs", [])
+            assert len(runs) == 2, variant
+            domains = sorted(next(t["value"] for t in r["data"]["tags"] if t["key"] == "domain") for r in runs)
+            assert domains == ["synth-apollo", "synth-kitti"]
+            metrics = {m["key"] for m in runs[0]["data"]["metrics"]}
+            assert {"headline.rot_median", "headline.trans_median"} <= metrics
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+
+
+def test_snakemake_html_report_holds_tables_and_figures(ci_run):
+    r = _snakemake(ci_run, "--report", "reports/report.html", "--configfile", "workflow/params/ci.yaml")
+    assert r.returncode == 0, r.stderr[-3000:]
+    html = (ci_run / "reports/report.html").read_text(errors="replace")
+    for name in ("tables.tex", "metrics.json", "cdf_synth-kitti.png", "pair_synth-apollo.png"):
+        assert name in html
+
+
+def test_figures_are_pngs(ci_run):
+    for d in ("synth-kitti", "synth-apollo"):
+        for kind in ("cdf", "pair"):
+            data = (ci_run / f"reports/figures/{kind}_{d}.png").read_bytes()
+            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000

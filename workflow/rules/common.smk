@@ -78,8 +78,18 @@ def pose_files(domain, split):
     return [str(root / "poses" / f"{s}.txt") for s in config["domains"][domain]["splits"][split]]
 
 
+def sequence_dirs(domain, split):
+    """The image folders of a split (rendered by the render rule, or on disk for real data)."""
+    root = paths.domain_root(config, domain)
+    return [str(root / "sequences" / s) for s in config["domains"][domain]["splits"][split]]
+
+
 def split_pose_files(wildcards):
     return pose_files(wildcards.domain, wildcards.split)
+
+
+def split_sequence_dirs(wildcards):
+    return sequence_dirs(wildcards.domain, wildcards.split)
 
 
 def variant_cache(wildcards):

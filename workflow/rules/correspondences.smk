@@ -4,6 +4,7 @@
 rule cache:
     input:
         poses=split_pose_files,
+        images=split_sequence_dirs,
         tracking=P("mlflow_init"),
     output:
         P("cache"),

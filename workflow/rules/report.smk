@@ -23,6 +23,7 @@ rule figures:
     input:
         pairs=lambda w: [P("pairs", variant=v, domain=w.domain) for v in VARIANTS],
         poses=lambda w: pose_files(w.domain, "test"),
+        images=lambda w: sequence_dirs(w.domain, "test"),
         tracking=P("mlflow_init"),
     output:
         cdf=report(P("figure_cdf"), category="Figures", subcategory="{domain}", caption="../report/cdf.rst"),

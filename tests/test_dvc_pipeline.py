@@ -1,0 +1,132 @@
+"""DVC on the `ci` profile in a temporary git clone: reruns exactly what changed, and works on the
+same checkout as Snakemake without either redoing the other's finished work."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.slow
+CI = ["--configfile", "workflow/params/ci.yaml"]
+
+
+def _env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "DEEPFEPE_ROOT", "DEEPFEPE_FROM_DVC")}
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env.update(DVC_NO_ANALYTICS="1", MLFLOW_DISABLE_TELEMETRY="true", GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@t",
+               GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
+    return env
+
+
+def sh(cwd: Path, *cmd: str, check: bool = True) -> str:
+    r = subprocess.run(list(cmd), cwd=cwd, env=_env(), capture_output=True, text=True, timeout=1200)
+    if check and r.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
+    return r.stdout + r.stderr
+
+
+def ran_stages(out: str) -> set[str]:
+    return set(re.findall(r"Running stage '([^']+)'", out))
+
+
+def lock_hashes(work: Path) -> dict[str, dict[str, str]]:
+    lock = yaml.safe_load((work / "dvc.lock").read_text())["stages"]
+    return {name: {o["path"]: o.get("md5") for o in st.get("outs", [])} for name, st in lock.items()}
+
+
+def edit(path: Path, old: str, new: str) -> None:
+    text = path.read_text()
+    assert text.count(old) == 1, old
+    path.write_text(text.replace(old, new))
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory) -> Path:
+    """A git clone of the project with the ci profile's dvc.yaml, after a full `dvc repro`."""
+    work = tmp_path_factory.mktemp("dvcrepo")
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, capture_output=True, text=True).stdout.split()
+    for f in files:
+        if (REPO / f).is_file() and not f.startswith("tests/"):
+            (work / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / f, work / f)
+    sh(work, "git", "init", "-q")
+    sh(work, "deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml")
+    sh(work, "git", "add", "-A")
+    sh(work, "git", "commit", "-qm", "ci profile")
+    out = sh(work, "dvc", "repro")
+    assert "Running stage 'tables'" in out
+    sh(work, "git", "add", "-A")
+    sh(work, "git", "commit", "-qm", "first repro")
+    return work
+
+
+def test_second_repro_runs_nothing_and_snakemake_agrees(repo):
+    out = sh(repo, "dvc", "repro")
+    assert ran_stages(out) == set() and "up to date" in out
+    out = sh(repo, sys.executable, "-m", "snakemake", "-n", "-c1", *CI)
+    assert "Nothing to be done" in out
+    assert json.loads((repo / "reports/metrics.json").read_text())["Si-MAGSAC"]["synth-kitti"]["n_pairs"] > 0
+
+
+def test_evaluation_parameter_reruns_evaluation_only(repo):
+    before = lock_hashes(repo)
+    edit(repo / "params.yaml", "    threshold_px: 0.3\n", "    threshold_px: 0.45\n")
+    diff = sh(repo, "dvc", "params", "diff")
+    assert re.search(r"estimators\.magsac\.threshold_px\s+0\.3\s+0\.45", diff), diff
+    out = sh(repo, "dvc", "repro")
+    ran = ran_stages(out)
+    assert {"evaluate_Si-MAGSAC_synth-kitti", "evaluate_Si-MAGSAC_synth-apollo", "tables"} <= ran
+    assert not any(s.startswith(("render", "cache", "evaluate_Si-Ran", "correspondences", "mlflow")) for s in ran), ran
+    after = lock_hashes(repo)
+    for name in before:
+        if name.startswith(("render", "cache")):
+            assert after[name] == before[name], name
+    assert after["evaluate_Si-MAGSAC_synth-kitti"] != before["evaluate_Si-MAGSAC_synth-kitti"]
+    metrics = sh(repo, "dvc", "metrics", "show")
+    assert "Si-MAGSAC" in metrics and "rot_median" in metrics
+    sh(repo, "git", "add", "-A")
+    sh(repo, "git", "commit", "-qm", "threshold")
+
+
+def test_renderer_parameter_reruns_everything_downstream(repo):
+    before = lock_hashes(repo)
+    edit(repo / "params.yaml", "        noise_std: 1.5                  # gray levels", "        noise_std: 2.5                  # gray levels")
+    out = sh(repo, "dvc", "repro")
+    ran = ran_stages(out)
+    expect = {"render_synth-kitti_09", "render_synth-kitti_10", "cache_sift_synth-kitti_test", "correspondences_sift_synth-kitti",
+              "evaluate_Si-Ran_synth-kitti", "evaluate_Si-MAGSAC_synth-kitti", "vo_Si-Ran", "vo_Si-MAGSAC", "figures_synth-kitti", "tables"}
+    assert expect <= ran, expect - ran
+    # The other domain's data is untouched.
+    assert not any("synth-apollo" in s for s in ran), ran
+    after = lock_hashes(repo)
+    assert after["render_synth-kitti_09"] != before["render_synth-kitti_09"]
+    assert after["render_synth-apollo_00"] == before["render_synth-apollo_00"]
+    sh(repo, "git", "add", "-A")
+    sh(repo, "git", "commit", "-qm", "noise")
+
+
+def test_snakemake_then_dvc_redoes_nothing(repo):
+    edit(repo / "params.yaml", "  failure_error_deg: 180.0", "  failure_error_deg: 170.0")
+    out = sh(repo, sys.executable, "-m", "snakemake", "-c2", *CI)
+    assert "recorded" in out and "in dvc.lock" in out
+    assert "up to date" in sh(repo, "dvc", "status")
+    assert ran_stages(sh(repo, "dvc", "repro")) == set()
+    assert "Nothing to be done" in sh(repo, sys.executable, "-m", "snakemake", "-n", "-c1", *CI)
+    sh(repo, "git", "add", "-A")
+    sh(repo, "git", "commit", "-qm", "failure error")
+
+
+def test_experiment_sweep_of_an_evaluation_parameter(repo):
+    out = sh(repo, "dvc", "exp", "run", "-S", "estimators.magsac.threshold_px=0.6", "-n", "thr06")
+    assert ran_stages(out) >= {"evaluate_Si-MAGSAC_synth-kitti", "tables"}
+    shown = sh(repo, "dvc", "exp", "show", "--no-pager", "--md")
+    assert "thr06" in shown and "0.6" in shown

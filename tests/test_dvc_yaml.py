@@ -1,0 +1,83 @@
+"""dvc.yaml is generated from the Snakefile: regenerating reproduces it, and it names the same
+jobs, inputs and outputs as Snakemake's own dry run."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from deepfepe.dvc_yaml import build, configfiles_of, generated_for
+from deepfepe.stages import STAGES, stage_keys
+from tests.conftest import REPO
+
+CODE_DEPS = {"deepfepe"}
+
+
+def _dry_run_jobs(cwd: Path, *args: str) -> dict[tuple[str, frozenset], set[str]]:
+    """{(rule, outputs): inputs} parsed from `snakemake -n --forceall` (an independent reading)."""
+    env = {k: v for k, v in os.environ.items() if k != "DEEPFEPE_FROM_DVC"}
+    env["DEEPFEPE_FROM_DVC"] = "1"
+    r = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--forceall", "-c1", *args], cwd=cwd, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    jobs = {}
+    for block in re.split(r"\n(?=(?:local)?rule \w+:)", r.stdout + r.stderr):
+        m = re.match(r"(?:local)?rule (\w+):", block)
+        if not m or m.group(1) == "all":
+            continue
+        field = lambda name: set(filter(None, (re.search(rf"^\s+{name}: (.*)$", block, re.M) or [None, ""])[1].split(", ")))
+        jobs[(m.group(1), frozenset(field("output")))] = field("input")
+    return jobs
+
+
+def _dvc_jobs(text: str) -> dict[tuple[str, frozenset], set[str]]:
+    out = {}
+    for name, st in yaml.safe_load(text)["stages"].items():
+        rule = re.search(r"--allowed-rules (\w+)", st["cmd"]).group(1)
+        outs = set()
+        for kind in ("outs", "metrics", "plots"):
+            outs |= {next(iter(o)) if isinstance(o, dict) else o for o in st.get(kind, [])}
+        deps = {d for d in st["deps"] if d not in CODE_DEPS and not d.startswith("workflow/rules/")}
+        out[(rule, frozenset(outs))] = deps
+        assert st["cmd"].endswith("-- " + " ".join(sorted(outs, key=st["cmd"].index)))
+    return out
+
+
+def test_committed_dvc_yaml_is_what_the_generator_writes():
+    assert (REPO / "dvc.yaml").read_text() == build(["params.yaml"], REPO)
+    assert generated_for(REPO / "dvc.yaml") == ["params.yaml"]
+
+
+def test_dvc_yaml_names_the_same_jobs_inputs_and_outputs_as_snakemake():
+    dvc = _dvc_jobs((REPO / "dvc.yaml").read_text())
+    smk = _dry_run_jobs(REPO)
+    assert dvc == smk
+    rules = {r for r, _ in dvc}
+    assert rules == {"mlflow_init", "render", "cache", "correspondences", "evaluate", "vo", "figures", "tables"}
+
+
+def test_ci_profile_dvc_yaml_tracks_overlay_params():
+    text = build(["params.yaml", "workflow/params/ci.yaml"], REPO)
+    assert configfiles_of(text) == ["params.yaml", "workflow/params/ci.yaml"]
+    st = yaml.safe_load(text)["stages"]
+    render = st["render_synth-kitti_09"]
+    assert {"workflow/params/ci.yaml": ["domains.synth-kitti.render", "domains.synth-kitti.splits"]} in render["params"]
+    assert render["params"][0]["params.yaml"][1] == "domains.synth-kitti.render"
+    assert "--configfile workflow/params/ci.yaml" in render["cmd"]
+    assert "data/ci/scenes/synth-kitti/poses/09.txt" in render["outs"]
+    assert st["tables"]["metrics"] == [{"reports/metrics.json": {"cache": False}}]
+    assert _dvc_jobs(text) == _dry_run_jobs(REPO, "--configfile", "workflow/params/ci.yaml")
+
+
+@pytest.mark.parametrize("stage", sorted(STAGES))
+def test_stage_keys_exist_in_params(stage, default_params):
+    """Every key a stage declares is a real parameter (DVC and Snakemake would track nothing otherwise)."""
+    from deepfepe.stages import lookup
+
+    w = {"domain": "synth-kitti", "features": "sift", "split": "test", "variant": "Si-Ran", "seq": "09"}
+    for key in stage_keys(default_params, stage, w):
+        lookup(default_params, key)

@@ -1,0 +1,110 @@
+"""MLflow tracking: one helper opens runs; tags, params, metrics, artifacts, failures, concurrency."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from deepfepe import tracking
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch) -> str:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    tracking.init_store()
+    return uri
+
+
+def _runs(uri: str):
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(uri)
+    exp = c.get_experiment_by_name("deepfepe")
+    return c.search_runs([exp.experiment_id], order_by=["attributes.start_time ASC"])
+
+
+def test_uri_defaults_to_absolute_sqlite_at_repo_root(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    (tmp_path / "Snakefile").write_text("")
+    sub = tmp_path / "a" / "b"
+    sub.mkdir(parents=True)
+    monkeypatch.chdir(sub)
+    monkeypatch.delenv("DEEPFEPE_ROOT", raising=False)
+    assert tracking.tracking_uri() == f"sqlite:///{tmp_path.resolve() / 'mlflow.db'}"
+    monkeypatch.setenv("DEEPFEPE_ROOT", str(tmp_path / "a"))
+    assert tracking.tracking_uri() == f"sqlite:///{(tmp_path / 'a').resolve() / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:5999")
+    assert tracking.tracking_uri() == "http://127.0.0.1:5999"
+
+
+def test_stage_run_records_tags_params_metrics_artifacts(store, default_params, tmp_path):
+    art = tmp_path / "metrics.json"
+    art.write_text('{"a": 1}')
+    logged = {"variants.Si-Ran": default_params["variants"]["Si-Ran"], "estimators.ransac": default_params["estimators"]["ransac"]}
+    with tracking.stage_run(default_params, "evaluate", "Si-Ran", "synth-kitti", logged) as run:
+        run.log_metrics({"headline": {"rot_median": 0.25, "rot_inlier_0.1": 0.5}, "n_pairs": 12})
+        run.log_artifact(art)
+    (r,) = _runs(store)
+    t = r.data.tags
+    assert (t["variant"], t["stage"], t["domain"], t["profile"]) == ("Si-Ran", "evaluate", "synth-kitti", "default")
+    assert t["git_commit"] and r.info.status == "FINISHED"
+    assert r.data.params["estimators.ransac.threshold_px"] == "0.1"
+    assert r.data.params["variants.Si-Ran.pose"] == "ransac"
+    assert r.data.metrics == {"headline.rot_median": 0.25, "headline.rot_inlier_0.1": 0.5, "n_pairs": 12.0}
+    from mlflow.tracking import MlflowClient
+
+    assert [f.path for f in MlflowClient(store).list_artifacts(r.info.run_id)] == ["metrics.json"]
+
+
+def test_failed_stage_marks_run_failed_and_rerun_makes_a_new_run(store, default_params):
+    with pytest.raises(RuntimeError):
+        with tracking.stage_run(default_params, "evaluate", "Si-Ran", "synth-kitti", {}):
+            raise RuntimeError("boom")
+    for value in (1.0, 2.0):
+        with tracking.stage_run(default_params, "evaluate", "Si-Ran", "synth-kitti", {}) as run:
+            run.log_metrics({"x": value})
+    runs = _runs(store)
+    assert [r.info.status for r in runs] == ["FAILED", "FINISHED", "FINISHED"]
+    assert [r.data.metrics.get("x") for r in runs] == [None, 1.0, 2.0]
+    latest = tracking.latest_runs("evaluate")
+    assert len(latest) == 1 and latest[0]["metrics"] == {"x": 2.0} and latest[0]["run_id"] == runs[-1].info.run_id
+
+
+def test_flatten():
+    assert tracking.flatten({"a": {"b": 1, "c": [1, 2]}, "d": {}}) == {"a.b": "1", "a.c": "[1, 2]", "d": "{}"}
+
+
+def test_two_processes_logging_at_once_both_land(store, tmp_path):
+    """Two jobs writing to one SQLite store at the same time: every run and metric lands once."""
+    script = tmp_path / "job.py"
+    script.write_text(textwrap.dedent(
+        """
+        import sys
+        from deepfepe import tracking
+        from deepfepe.config import load_params
+        p = load_params([sys.argv[2]])
+        with tracking.stage_run(p, "evaluate", sys.argv[1], "synth-kitti", {"k": {str(i): i for i in range(40)}}) as run:
+            for step in range(30):
+                run.log_metrics({"loss": float(step)}, step=step)
+        """))
+    params = Path(__file__).resolve().parents[1] / "params.yaml"
+    env = dict(os.environ)
+    procs = [subprocess.Popen([sys.executable, str(script), v, str(params)], env=env, stderr=subprocess.PIPE, text=True)
+             for v in ("Si-Ran", "Si-MAGSAC")]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-2000:]
+    runs = _runs(store)
+    assert sorted(r.data.tags["variant"] for r in runs) == ["Si-MAGSAC", "Si-Ran"]
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(store)
+    for r in runs:
+        assert r.info.status == "FINISHED" and len(r.data.params) == 40
+        assert [m.value for m in c.get_metric_history(r.info.run_id, "loss")] == [float(s) for s in range(30)]
