@@ -20,7 +20,7 @@ domains:
       test: ["09", "10"]
     render:
       seed: 11
-      frames: {train: 200, val: 80, test: 520}
+      frames: {train: 200, val: 80, test: 640}
       image_size: [128, 416]           # height, width (both divisible by 8)
       intrinsics: [241.0, 241.0, 207.5, 63.5]   # fx, fy, cx, cy in pixels (KITTI 1241x376 scaled)
       supersample: 2                    # anti-aliasing: rays per pixel along each axis

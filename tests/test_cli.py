@@ -22,7 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 PARAMS = str(REPO / "params.yaml")
 CI = str(REPO / "workflow" / "params" / "ci.yaml")
 SCRIPT = Path(sys.executable).with_name("deepfepe")
-STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "estimate", "kitti-metric"}
+STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "figures", "mlflow-init", "runs",
+          "dvc-yaml", "estimate", "kitti-metric"}
 
 
 @pytest.fixture(autouse=True)

@@ -38,7 +38,8 @@ def evaluate_vo(params: Mapping[str, Any], pairs_csv: str | Path, out_dir: str |
     """KITTI metric per test sequence of the VO domain; writes ``<out_dir>/<seq>.txt`` trajectories.
 
     Returns:
-        {seq: {t_err_percent, r_err_deg_per_100m, num_segments, n_failed, path_length_m}}.
+        {seq: {t_err_percent, r_err_deg_per_100m, num_segments, n_failed, path_length_m,
+        per_length: {L: {t_err_percent, r_err_deg_per_100m, num_segments}}}}.
     """
     vo = params["evaluation"]["vo"]
     dom = params["domains"][vo["domain"]]
@@ -58,5 +59,7 @@ def evaluate_vo(params: Mapping[str, Any], pairs_csv: str | Path, out_dir: str |
             "num_segments": int(m["num_segments"]),
             "n_failed": n_failed,
             "path_length_m": float(steps.sum()),
+            "per_length": {f"{L:g}": {k: (float(v) if k != "num_segments" else int(v)) for k, v in pl.items()}
+                           for L, pl in m["per_length"].items()},
         }
     return result

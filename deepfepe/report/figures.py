@@ -10,21 +10,26 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+import torch  # noqa: E402
 
 from deepfepe import paths  # noqa: E402
 from deepfepe.data.kitti import load_sequence  # noqa: E402
 from deepfepe.evaluate.pose_eval import POSE_COLUMNS  # noqa: E402
+from deepfepe.geometry import fundamental_from_pose  # noqa: E402
 
 COLOURS = ["tab:red", "tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray", "black"]
 
 
-def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-
-
 def fundamental(R: np.ndarray, t: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
-    """F = K2^-T [t]x R K1^-1 (x2^T F x1 = 0)."""
-    return np.linalg.inv(K2).T @ _skew(t) @ R @ np.linalg.inv(K1)
+    """F (3, 3) with x2^T F x1 = 0, from the geometry module (numpy in, numpy out)."""
+    as_t = lambda a: torch.from_numpy(np.array(a, np.float64))[None]
+    return fundamental_from_pose(as_t(R), as_t(t), as_t(K1), as_t(K2))[0].numpy()
+
+
+def cdf_points(errors: np.ndarray, floor: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Empirical CDF of errors: x sorted (clipped below at ``floor`` for a log axis), y = k / n."""
+    e = np.sort(np.asarray(errors, float))
+    return np.maximum(e, floor), np.arange(1, len(e) + 1) / len(e)
 
 
 def load_pairs(params: Mapping[str, Any], domain: str) -> dict[str, pd.DataFrame]:
@@ -37,8 +42,8 @@ def error_cdf_figure(pairs: Mapping[str, pd.DataFrame], domain: str, out: str | 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)
     for ax, col, name in zip(axes, ("rot_err_deg", "trans_err_deg"), ("rotation", "translation")):
         for k, (v, df) in enumerate(pairs.items()):
-            e = np.sort(df[col].to_numpy())
-            ax.step(np.maximum(e, 1e-3), np.arange(1, len(e) + 1) / len(e), where="post", color=COLOURS[k % len(COLOURS)], label=v)
+            x, y = cdf_points(df[col].to_numpy())
+            ax.step(x, y, where="post", color=COLOURS[k % len(COLOURS)], label=v)
         ax.set_xscale("log")
         ax.set_xlim(1e-3, 180)
         ax.set_ylim(0, 1)
