@@ -59,6 +59,9 @@ def repo(tmp_path_factory) -> Path:
             (work / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / f, work / f)
     sh(work, "git", "init", "-q")
+    # dvc exp commits through its own git library, which reads the repository's config.
+    sh(work, "git", "config", "user.name", "deepfepe tests")
+    sh(work, "git", "config", "user.email", "tests@deepfepe.invalid")
     sh(work, "deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml")
     sh(work, "git", "add", "-A")
     sh(work, "git", "commit", "-qm", "ci profile")
