@@ -1,0 +1,203 @@
+"""Keypoints from a SuperPoint heatmap: NMS, extraction, soft-argmax refinement, descriptor sampling.
+
+Conventions: heatmaps are (B, 1, H, W); keypoints are (x, y) pixel coordinates (x = column) with
+integer values at pixel centres; per-image results are lists of length B.
+"""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import torch
+import torch.nn.functional as F
+
+
+def _window_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Max over the (2 radius + 1)^2 window around each pixel (windows clipped at the border)."""
+    return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
+
+
+def nms(heatmap: torch.Tensor, radius: int) -> torch.Tensor:
+    """Exact greedy non-maximum suppression, batched in torch.
+
+    Result equals the classic greedy NMS: visit pixels by decreasing score (ties broken by raster
+    index, lower index first), keep a pixel unless a kept pixel lies within Chebyshev distance
+    ``radius`` (|dx| <= radius and |dy| <= radius), and suppress it otherwise. Pixels with a value
+    <= 0 are background: never kept and never suppress anything.
+
+    Implementation: scores are replaced by their unique per-image rank so ties cannot occur. Each
+    round keeps every undecided pixel that is the maximum among undecided pixels in its window
+    (all higher pixels nearby are already suppressed, so greedy keeps it too), then marks every
+    undecided pixel within radius of a newly kept one as suppressed. The best undecided pixel is
+    always kept, so the loop terminates; each round is two max_pool2d calls over the whole batch.
+
+    Guarantees: kept pixels are pairwise more than ``radius`` apart, and every suppressed pixel
+    has a kept pixel of higher or equal score within ``radius``.
+
+    Args:
+        heatmap: (B, 1, H, W) scores.
+        radius: suppression radius in pixels (0 keeps every positive pixel).
+
+    Returns:
+        (B, 1, H, W): the heatmap at kept pixels, 0 elsewhere.
+    """
+    if heatmap.ndim != 4 or heatmap.shape[1] != 1:
+        raise ValueError(f"expected a (B, 1, H, W) heatmap, got shape {tuple(heatmap.shape)}")
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    heat = heatmap.detach()
+    b, _, h, w = heat.shape
+    n = h * w
+    candidate = heat > 0
+    if radius == 0 or n == 0:
+        return torch.where(candidate, heatmap, torch.zeros_like(heatmap))
+    # Unique rank per image: n for the best pixel down to 1 (stable sort: lower index wins ties).
+    flat = heat.reshape(b, n)
+    order = torch.argsort(flat, dim=1, descending=True, stable=True)
+    rank_dtype = torch.float32 if n < 2**24 else torch.float64  # integers stay exact
+    ranks = torch.arange(n, 0, -1, device=heat.device, dtype=rank_dtype).expand(b, n)
+    key = torch.empty((b, n), device=heat.device, dtype=rank_dtype).scatter_(1, order, ranks)
+    key = key.reshape(b, 1, h, w)
+    background = torch.full_like(key, -1.0)
+
+    undecided = candidate.clone()
+    kept = torch.zeros_like(candidate)
+    while bool(undecided.any()):
+        k = torch.where(undecided, key, background)
+        new = undecided & (_window_max(k, radius) == k)
+        kept |= new
+        undecided &= _window_max(new.to(rank_dtype), radius) <= 0  # drops the new ones too
+    return torch.where(kept, heatmap, torch.zeros_like(heatmap))
+
+
+def extract_keypoints(
+    heatmap: torch.Tensor,
+    radius: int,
+    threshold: float,
+    border: int,
+    top_k: Optional[int],
+) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Keypoints of each image: threshold, NMS, border removal, top-k.
+
+    Pixels with score < ``threshold`` (or <= 0) are dropped before NMS, which gives the same result
+    as dropping them after (a dropped pixel could only suppress lower-scored pixels, also dropped).
+    Border pixels take part in NMS and are removed afterwards: a keypoint is kept only if
+    border <= x < W - border and border <= y < H - border.
+
+    Args:
+        heatmap: (B, 1, H, W) scores.
+        radius: NMS radius (Chebyshev, see :func:`nms`).
+        threshold: minimum score (inclusive).
+        border: number of pixels removed at each image side.
+        top_k: keep at most this many highest scores; None or <= 0 keeps all.
+
+    Returns:
+        keypoints: list of B float tensors (K_b, 2), (x, y) integer-valued pixel coordinates, sorted
+            by decreasing score (ties by raster index); scores: list of B tensors (K_b,).
+    """
+    if heatmap.ndim != 4 or heatmap.shape[1] != 1:
+        raise ValueError(f"expected a (B, 1, H, W) heatmap, got shape {tuple(heatmap.shape)}")
+    heat = heatmap.detach()
+    _, _, h, w = heat.shape
+    heat = torch.where(heat >= threshold, heat, torch.zeros_like(heat))
+    heat = nms(heat, radius)
+    if border > 0:
+        mask = torch.zeros_like(heat, dtype=torch.bool)
+        mask[..., border:h - border, border:w - border] = True
+        heat = torch.where(mask, heat, torch.zeros_like(heat))
+
+    keypoints, scores = [], []
+    for hb in heat[:, 0]:  # one iteration per image, not per point
+        flat = hb.reshape(-1)
+        idx = torch.nonzero(flat > 0, as_tuple=True)[0]
+        s = flat[idx]
+        order = torch.argsort(s, descending=True, stable=True)
+        if top_k is not None and top_k > 0:
+            order = order[:top_k]
+        idx, s = idx[order], s[order]
+        xy = torch.stack([idx % w, torch.div(idx, w, rounding_mode="floor")], dim=1)
+        keypoints.append(xy.to(torch.float32))
+        scores.append(s)
+    return keypoints, scores
+
+
+def softargmax_refine(
+    heatmap: torch.Tensor,
+    keypoints: Sequence[torch.Tensor],
+    patch: int = 5,
+) -> list[torch.Tensor]:
+    """Sub-pixel refinement: heatmap-weighted centroid of the patch x patch window of each keypoint.
+
+    For a keypoint at integer pixel (x, y) the window holds pixels (x + dx, y + dy) with
+    dx, dy in [-(patch // 2), patch // 2]; the result is (x, y) + sum(w * (dx, dy)) / sum(w), w the
+    heatmap values. Windows crossing the image border are zero padded (outside pixels get weight
+    0), so results stay inside the image. An all-zero window returns the integer point.
+    Differentiable w.r.t. the heatmap (gather by advanced indexing).
+
+    Args:
+        heatmap: (B, 1, H, W) non-negative scores.
+        keypoints: B tensors (K_b, 2) of (x, y) coordinates; they are rounded to integers.
+        patch: odd window size.
+
+    Returns:
+        B tensors (K_b, 2) of refined (x, y), dtype of the heatmap.
+    """
+    if patch < 1 or patch % 2 == 0:
+        raise ValueError(f"patch must be a positive odd integer, got {patch}")
+    if heatmap.ndim != 4 or heatmap.shape[1] != 1 or len(keypoints) != heatmap.shape[0]:
+        raise ValueError("expected a (B, 1, H, W) heatmap and B keypoint tensors")
+    r = patch // 2
+    padded = F.pad(heatmap[:, 0], (r, r, r, r))  # (B, H + 2r, W + 2r), zero padding
+    d = torch.arange(-r, r + 1, device=heatmap.device)
+    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    dx, dy = dx.reshape(-1), dy.reshape(-1)  # (P,), P = patch^2
+    offsets = torch.stack([dx, dy], dim=1).to(heatmap.dtype)  # (P, 2)
+
+    refined = []
+    for b, kp in enumerate(keypoints):
+        xy = torch.round(kp.to(heatmap.device)).long()  # (K, 2)
+        # Padded coordinates of the window pixels: (K, P).
+        cols = xy[:, :1] + r + dx[None, :]
+        rows = xy[:, 1:] + r + dy[None, :]
+        wgt = padded[b][rows, cols]  # (K, P)
+        mass = wgt.sum(dim=1, keepdim=True)  # (K, 1)
+        shift = (wgt @ offsets) / mass.clamp_min(torch.finfo(heatmap.dtype).tiny)
+        refined.append(xy.to(heatmap.dtype) + shift)
+    return refined
+
+
+def sample_descriptors(
+    desc_coarse: torch.Tensor,
+    keypoints: Sequence[torch.Tensor],
+    stride: int = 8,
+) -> list[torch.Tensor]:
+    """Bilinearly interpolated, L2-normalised descriptors at pixel positions.
+
+    Mapping: coarse cell i covers pixels stride*i .. stride*i + stride - 1, so its centre is pixel
+    u = stride*i + (stride - 1) / 2 (3.5 for stride 8); a pixel coordinate x therefore sits at the
+    coarse coordinate (x - (stride - 1) / 2) / stride. With W = stride * Wc this is exactly
+    grid_sample(align_corners=False) at the normalised coordinate (2 x + 1) / W - 1. Positions
+    beyond the outermost cell centres are clamped to them (padding_mode="border").
+
+    Args:
+        desc_coarse: (B, D, Hc, Wc).
+        keypoints: B tensors (K_b, 2) of (x, y) pixel coordinates (sub-pixel allowed).
+        stride: pixels per coarse cell.
+
+    Returns:
+        B tensors (K_b, D), unit L2 norm.
+    """
+    if desc_coarse.ndim != 4 or len(keypoints) != desc_coarse.shape[0]:
+        raise ValueError("expected (B, D, Hc, Wc) descriptors and B keypoint tensors")
+    _, d, hc, wc = desc_coarse.shape
+    size = torch.tensor([stride * wc, stride * hc], dtype=desc_coarse.dtype, device=desc_coarse.device)
+    out = []
+    for b, kp in enumerate(keypoints):
+        if len(kp) == 0:
+            out.append(desc_coarse.new_zeros((0, d)))
+            continue
+        grid = (2.0 * kp.to(desc_coarse) + 1.0) / size - 1.0  # (K, 2) in [-1, 1], (x, y) order
+        s = F.grid_sample(
+            desc_coarse[b:b + 1], grid[None, None], mode="bilinear", padding_mode="border", align_corners=False
+        )  # (1, D, 1, K)
+        out.append(F.normalize(s[0, :, 0].t(), p=2, dim=1))
+    return out

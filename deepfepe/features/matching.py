@@ -1,0 +1,122 @@
+"""Mutual nearest-neighbour matching and a SuperPoint extractor with the Sift duck-type.
+
+:class:`SuperPointExtractor` offers ``detect(image) -> Keypoints`` and ``match(a, b) -> Matches``
+like :class:`deepfepe.features.sift.Sift`, so the correspondence cache can use either. For
+SuperPoint, ``Matches.ratio`` holds the descriptor distance divided by 2,
+sqrt(2 - 2 d1.d2) / 2 in [0, 1] (lower is better), so ``fixed_size`` keeps the closest matches and
+its score 1 - ratio lies in [0, 1].
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
+from deepfepe.features.sift import Keypoints, Matches, to_gray
+from deepfepe.features.superpoint import CELL, heatmap_from_logits
+
+
+def descriptor_distance(desc1: torch.Tensor, desc2: torch.Tensor) -> torch.Tensor:
+    """Euclidean distance of unit descriptors, sqrt(2 - 2 d1.d2): (K1, D), (K2, D) -> (K1, K2)."""
+    return torch.sqrt((2.0 - 2.0 * desc1 @ desc2.t()).clamp_min(0.0))
+
+
+def mutual_nn_match(
+    desc1: torch.Tensor,
+    desc2: torch.Tensor,
+    max_distance: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Two-way nearest neighbours of L2-normalised descriptors.
+
+    Pair (i, j) is kept if j is the nearest neighbour of i in desc2, i is the nearest neighbour of
+    j in desc1 (ties: lowest index) and sqrt(2 - 2 d1_i.d2_j) < max_distance.
+
+    Args:
+        desc1: (K1, D) unit descriptors.
+        desc2: (K2, D) unit descriptors.
+        max_distance: strict upper bound on the distance (in [0, 2] for unit vectors).
+
+    Returns:
+        idx1 (M,), idx2 (M,) long indices sorted by idx1, dist (M,) their distances.
+    """
+    if desc1.ndim != 2 or desc2.ndim != 2 or desc1.shape[1] != desc2.shape[1]:
+        raise ValueError(f"expected (K1, D) and (K2, D) descriptors, got {tuple(desc1.shape)}, {tuple(desc2.shape)}")
+    device = desc1.device
+    if len(desc1) == 0 or len(desc2) == 0:
+        empty = torch.zeros(0, dtype=torch.long, device=device)
+        return empty, empty.clone(), torch.zeros(0, dtype=desc1.dtype, device=device)
+    dist = descriptor_distance(desc1, desc2)  # (K1, K2)
+    nn12 = dist.argmin(dim=1)  # (K1,)
+    nn21 = dist.argmin(dim=0)  # (K2,)
+    idx1 = torch.arange(len(desc1), device=device)
+    d = dist[idx1, nn12]
+    keep = (nn21[nn12] == idx1) & (d < max_distance)
+    return idx1[keep], nn12[keep], d[keep]
+
+
+class SuperPointExtractor:
+    """Keypoints and mutual-NN matches from a SuperPoint model (same interface as ``Sift``).
+
+    Images whose H or W is not divisible by 8 are padded at the bottom/right by edge replication
+    up to the next multiple of 8 before the forward pass; the heatmap is cropped back to H x W
+    before keypoint extraction, so coordinates are those of the input image and ``border`` is
+    measured from its sides. Descriptors are sampled from the coarse map of the padded image
+    (the padding is bottom/right only, so the pixel-to-cell mapping is unchanged).
+
+    Args:
+        model: a :class:`~deepfepe.features.superpoint.SuperPoint` (or any module returning
+            ``logits`` (B, 65, Hc, Wc) and ``desc_coarse`` (B, D, Hc, Wc)); it is put in eval mode.
+        params: nms_radius (int), threshold (float), border (int), top_k (int, <= 0 for all),
+            max_distance (float, descriptor distance bound of the matcher), softargmax (bool,
+            refine keypoints with a 5x5 soft-argmax), device (optional, default "cpu").
+    """
+
+    def __init__(self, model: nn.Module, params: Mapping[str, Any]):
+        self.nms_radius = int(params["nms_radius"])
+        self.threshold = float(params["threshold"])
+        self.border = int(params["border"])
+        self.top_k = int(params["top_k"])
+        self.max_distance = float(params["max_distance"])
+        self.softargmax = bool(params["softargmax"])
+        self.device = torch.device(params.get("device", "cpu"))
+        self.model = model.to(self.device).eval()
+
+    @torch.no_grad()
+    def detect(self, image: np.ndarray) -> Keypoints:
+        """(H, W) or (H, W, 3) uint8 RGB image -> Keypoints(xy (K, 2) float32, desc (K, D) float32)."""
+        grey = to_gray(image)
+        h, w = grey.shape
+        ph, pw = -h % CELL, -w % CELL
+        if ph or pw:
+            grey = np.pad(grey, ((0, ph), (0, pw)), mode="edge")
+        x = torch.from_numpy(np.ascontiguousarray(grey)).to(self.device, torch.float32).div_(255.0)[None, None]
+        out = self.model(x)
+        heat = heatmap_from_logits(out["logits"])[..., :h, :w]  # (1, 1, H, W)
+        kps, _ = extract_keypoints(heat, self.nms_radius, self.threshold, self.border, self.top_k)
+        if self.softargmax:
+            kps = softargmax_refine(heat, kps, patch=5)
+        desc = sample_descriptors(out["desc_coarse"], kps, stride=CELL)[0]
+        return Keypoints(
+            kps[0].cpu().numpy().astype(np.float32).reshape(-1, 2),
+            desc.cpu().numpy().astype(np.float32).reshape(len(kps[0]), -1),
+        )
+
+    @torch.no_grad()
+    def match(self, a: Keypoints, b: Keypoints) -> Matches:
+        """Mutual nearest neighbours a <-> b; ratio = descriptor distance / 2 (lower is better)."""
+        if len(a.xy) == 0 or len(b.xy) == 0:
+            z = np.zeros((0, 2), np.float32)
+            return Matches(z, z, np.zeros(0, np.float32))
+        d1 = F.normalize(torch.from_numpy(np.ascontiguousarray(a.desc, np.float32)), dim=1)
+        d2 = F.normalize(torch.from_numpy(np.ascontiguousarray(b.desc, np.float32)), dim=1)
+        i1, i2, dist = mutual_nn_match(d1, d2, self.max_distance)
+        i1, i2 = i1.numpy(), i2.numpy()
+        return Matches(
+            a.xy[i1].astype(np.float32),
+            b.xy[i2].astype(np.float32),
+            (dist.numpy() / 2.0).astype(np.float32),
+        )

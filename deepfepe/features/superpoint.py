@@ -1,0 +1,133 @@
+"""SuperPoint network: VGG-style encoder at stride 8, detector head and descriptor head.
+
+Shapes use B batch, H, W image size (divisible by 8), Hc = H / 8, Wc = W / 8, D descriptor size.
+Images are float32 (B, 1, H, W) grey in [0, 1].
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+CELL = 8  # stride of the coarse grid; one cell covers CELL x CELL pixels
+N_CELL = CELL * CELL  # 64 position channels, plus one "no keypoint" dustbin = 65 logits
+
+# Reference widths (width = 1.0): encoder conv pairs, then the hidden width of both heads.
+ENCODER_WIDTHS = (64, 64, 128, 128)
+HEAD_WIDTH = 256
+
+
+def scaled(channels: int, width: float) -> int:
+    """Hidden width ``channels * width`` rounded to the nearest integer, at least 8."""
+    return max(8, int(round(channels * width)))
+
+
+def conv_bn(c_in: int, c_out: int, kernel: int, relu: bool = True) -> nn.Sequential:
+    """Conv (no bias, 'same' padding) -> BatchNorm [-> ReLU]."""
+    layers: list[nn.Module] = [
+        nn.Conv2d(c_in, c_out, kernel, padding=kernel // 2, bias=False),
+        nn.BatchNorm2d(c_out),
+    ]
+    if relu:
+        layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class SuperPoint(nn.Module):
+    """SuperPoint-style interest point detector and descriptor.
+
+    Encoder: four blocks of two 3x3 conv-BN-ReLU layers (64,64 | 64,64 | 128,128 | 128,128 at
+    width 1), a 2x2 max-pool between blocks (stride 8 overall). Detector head: 3x3 conv to 256,
+    1x1 conv to 65 logits (64 cell positions + dustbin). Descriptor head: 3x3 conv to 256, 1x1 conv
+    to ``descriptor_dim``, then L2 normalisation over channels. The final 1x1 convs are followed by
+    BatchNorm but no ReLU.
+
+    Args:
+        width: multiplier of every hidden width (encoder and head hidden layers), each rounded to
+            the nearest integer and at least 8. The 65 logits and ``descriptor_dim`` are not scaled.
+        descriptor_dim: D, the descriptor size.
+    """
+
+    def __init__(self, width: float = 1.0, descriptor_dim: int = 256):
+        super().__init__()
+        if width <= 0:
+            raise ValueError(f"width must be positive, got {width}")
+        self.width = float(width)
+        self.descriptor_dim = int(descriptor_dim)
+        c1, c2, c3, c4 = (scaled(c, width) for c in ENCODER_WIDTHS)
+        ch = scaled(HEAD_WIDTH, width)
+        pool = nn.MaxPool2d(2, 2)
+        self.encoder = nn.Sequential(
+            conv_bn(1, c1, 3), conv_bn(c1, c1, 3), pool,
+            conv_bn(c1, c2, 3), conv_bn(c2, c2, 3), pool,
+            conv_bn(c2, c3, 3), conv_bn(c3, c3, 3), pool,
+            conv_bn(c3, c4, 3), conv_bn(c4, c4, 3),
+        )
+        self.detector = nn.Sequential(conv_bn(c4, ch, 3), conv_bn(ch, N_CELL + 1, 1, relu=False))
+        self.descriptor = nn.Sequential(conv_bn(c4, ch, 3), conv_bn(ch, self.descriptor_dim, 1, relu=False))
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """x (B, 1, H, W) grey in [0, 1] -> dict(logits (B, 65, Hc, Wc), desc_coarse (B, D, Hc, Wc))."""
+        if x.ndim != 4 or x.shape[1] != 1:
+            raise ValueError(f"expected a (B, 1, H, W) image batch, got shape {tuple(x.shape)}")
+        if x.shape[2] % CELL or x.shape[3] % CELL:
+            raise ValueError(f"H and W must be divisible by {CELL}, got {tuple(x.shape[2:])}")
+        feat = self.encoder(x)
+        logits = self.detector(feat)
+        desc = F.normalize(self.descriptor(feat), p=2, dim=1)
+        return {"logits": logits, "desc_coarse": desc}
+
+
+def heatmap_from_logits(logits: torch.Tensor) -> torch.Tensor:
+    """Keypoint probability map at full resolution.
+
+    Softmax over the 65 channels of each cell, the dustbin (channel 64) dropped, then
+    depth-to-space: channel c = dy * 8 + dx of cell (i, j) goes to pixel row 8 i + dy, column 8 j + dx.
+
+    Args:
+        logits: (B, 65, Hc, Wc).
+
+    Returns:
+        (B, 1, 8 Hc, 8 Wc) heatmap; within each cell, heatmap sum + dustbin probability = 1.
+    """
+    if logits.ndim != 4 or logits.shape[1] != N_CELL + 1:
+        raise ValueError(f"expected (B, {N_CELL + 1}, Hc, Wc) logits, got shape {tuple(logits.shape)}")
+    prob = torch.softmax(logits, dim=1)[:, :N_CELL]
+    # pixel_shuffle maps channel dy * r + dx (one output channel) to (r i + dy, r j + dx).
+    return F.pixel_shuffle(prob, CELL)
+
+
+def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
+    """Number of parameters (BatchNorm running statistics are buffers and not counted)."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
+
+
+def flops_per_image(model: nn.Module, height: int, width: int) -> int:
+    """Estimated FLOPs of one forward pass on a (1, 1, height, width) image.
+
+    Counts only convolutions: 2 x multiply-adds = 2 * C_out * H_out * W_out * (C_in / groups) * kh * kw
+    per conv (bias, BatchNorm, ReLU, pooling and normalisation are ignored). Output sizes are
+    recorded with forward hooks on one zero image, so any conv stack is handled.
+    """
+    total = 0
+
+    def hook(module: nn.Conv2d, _inp: tuple[torch.Tensor, ...], out: torch.Tensor) -> None:
+        nonlocal total
+        kh, kw = module.kernel_size
+        per_output = (module.in_channels // module.groups) * kh * kw
+        total += 2 * out.shape[1] * out.shape[2] * out.shape[3] * per_output
+
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, nn.Conv2d)]
+    was_training = model.training
+    try:
+        model.eval()
+        param = next(model.parameters(), None)
+        device = param.device if param is not None else torch.device("cpu")
+        dtype = param.dtype if param is not None else torch.float32
+        with torch.no_grad():
+            model(torch.zeros(1, 1, height, width, device=device, dtype=dtype))
+    finally:
+        for h in handles:
+            h.remove()
+        model.train(was_training)
+    return int(total)

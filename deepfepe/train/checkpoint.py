@@ -1,0 +1,107 @@
+"""Training discipline shared by every training stage: devices, per-step seeding, atomic
+checkpoints that resume to the same result, and a guard that keeps NaNs out of the optimiser.
+
+Per-step seeding: every random draw of step k comes from generators seeded with (seed, k), so a
+job resumed from the checkpoint of step k continues with exactly the draws an uninterrupted run
+would have made; the checkpoint then only needs the model, the optimiser and the counters.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file is unreadable or belongs to another configuration."""
+
+
+def device() -> torch.device:
+    """``cuda`` when available, else the CPU (the paper profile runs on a GPU unchanged)."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def step_generators(seed: int, step: int, dev: torch.device | None = None) -> tuple[np.random.Generator, torch.Generator]:
+    """Independent numpy and torch generators for one training step, from (seed, step) only."""
+    ss = np.random.SeedSequence([int(seed), int(step)])
+    np_rng = np.random.default_rng(ss)
+    g = torch.Generator(device="cpu")
+    g.manual_seed(int(ss.generate_state(1, dtype=np.uint64)[0] % (2**63 - 1)))
+    return np_rng, g
+
+
+def config_hash(cfg: Mapping[str, Any]) -> str:
+    """Stable hash of the parameters a training run depends on (guards resuming across edits)."""
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@dataclass
+class TrainState:
+    """Counters saved with a checkpoint."""
+
+    step: int = 0
+    best_metric: float = float("-inf")
+    best_step: int = -1
+    skipped_steps: int = 0
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def save_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, state: TrainState, cfg_hash: str) -> None:
+    """Write model/optimiser state dicts and counters atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    payload = {
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "state": state.__dict__,
+        "config_hash": cfg_hash,
+    }
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None, cfg_hash: str | None = None) -> TrainState:
+    """Load a checkpoint written by :func:`save_checkpoint` (``weights_only=True``: tensors and plain data only).
+
+    Raises:
+        CheckpointError: naming the file, when it is unreadable or was written for other parameters.
+    """
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        model.load_state_dict(payload["model"])
+    except Exception as exc:  # torch raises many types for truncated / foreign files
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); delete it and rerun the stage") from None
+    if cfg_hash is not None and payload.get("config_hash") != cfg_hash:
+        raise CheckpointError(f"checkpoint {path} was written for other parameters; delete it to start over")
+    if optimizer is not None and payload.get("optimizer") is not None:
+        optimizer.load_state_dict(payload["optimizer"])
+    return TrainState(**payload["state"])
+
+
+def finite_step(loss: torch.Tensor, model: torch.nn.Module, optimizer: torch.optim.Optimizer, max_grad_norm: float | None = None) -> tuple[bool, float]:
+    """Backward and step only when the loss and every gradient are finite.
+
+    Returns:
+        (stepped, grad_norm); a skipped step leaves parameters and optimiser state untouched.
+    """
+    optimizer.zero_grad(set_to_none=True)
+    if not torch.isfinite(loss):
+        return False, float("nan")
+    loss.backward()
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])) if grads else torch.tensor(0.0)
+    if not torch.isfinite(norm):
+        optimizer.zero_grad(set_to_none=True)
+        return False, float("nan")
+    if max_grad_norm is not None:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
+    optimizer.step()
+    return True, float(norm)

@@ -1,0 +1,138 @@
+"""SuperPoint: joint detector + descriptor training on (frame, homography-warped frame) pairs
+with homography-adaptation pseudo-labels.
+
+Loss per pair: detector cross-entropy on the frame and on the warped frame (labels blurred with
+``sigma_fe``, masked by the warp's valid region) plus ``lambda_desc`` times the sparse descriptor
+loss. Validation on held-out frames warped by random homographies: repeatability of detections
+and the fraction of mutual-nearest-neighbour matches that land within ``match_px`` of the true
+position; the checkpoint with the best matching accuracy is kept. Same per-step seeding and
+resume discipline as MagicPoint.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from deepfepe.data.augment import photometric_augment
+from deepfepe.data.homography import sample_homography, valid_mask, warp_images, warp_points
+from deepfepe.features.keypoints import extract_keypoints, sample_descriptors
+from deepfepe.features.losses import keypoint_label_map, superpoint_loss
+from deepfepe.features.matching import mutual_nn_match
+from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
+from deepfepe.train.checkpoint import (CheckpointError, TrainState, config_hash, device, finite_step, load_checkpoint,
+                                       save_checkpoint, step_generators)
+from deepfepe.train.magicpoint import MetricsLogger, _to_tensor
+
+
+def _inside(p: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    return (p[:, 0] >= 0) & (p[:, 0] <= w - 1) & (p[:, 1] >= 0) & (p[:, 1] <= h - 1)
+
+
+def make_pair_batch(images: np.ndarray, keypoints: list[np.ndarray], cfg: Mapping[str, Any], step: int, dev: torch.device):
+    """Frames, their warped copies, blurred labels of both, valid masks, homographies, and the step's torch generator."""
+    rng, g = step_generators(int(cfg["seed"]), step)
+    idx = rng.integers(0, len(images), int(cfg["batch_size"]))
+    h, w = images.shape[1:]
+    xa = _to_tensor(images[idx], dev)
+    Hs = torch.from_numpy(np.stack([sample_homography(rng, h, w, **cfg["homography"]) for _ in idx]).astype(np.float32)).to(dev)
+    xb = warp_images(xa, Hs)
+    valid_a = torch.ones_like(xa)
+    valid_b = valid_mask(Hs, h, w)
+    ka, kb = [], []
+    for i, H in zip(idx, Hs):
+        k = torch.from_numpy(keypoints[i].astype(np.float32)).to(dev)
+        ka.append(k)
+        p = warp_points(k, H) if len(k) else k
+        kb.append(p[_inside(p, h, w)] if len(p) else p)
+    if rng.random() < cfg["photometric_probability"]:
+        xa = photometric_augment(xa, g, cfg["photometric"])
+        xb = photometric_augment(xb, g, cfg["photometric"])
+    la = keypoint_label_map(ka, h, w, sigma=float(cfg["sigma_fe"]))
+    lb = keypoint_label_map(kb, h, w, sigma=float(cfg["sigma_fe"]))
+    return xa, xb, la, lb, valid_a, valid_b, Hs, g
+
+
+@torch.no_grad()
+def validate(model: SuperPoint, images: np.ndarray, cfg: Mapping[str, Any], dev: torch.device) -> dict[str, float]:
+    """Repeatability and matching accuracy on held-out frames under random homographies."""
+    model.eval()
+    rng = np.random.default_rng(int(cfg["seed"]) + 20_011)
+    h, w = images.shape[1:]
+    rep_hit = rep_n = match_ok = match_n = 0
+    for s in range(len(images)):
+        xa = _to_tensor(images[s : s + 1], dev)
+        H = torch.from_numpy(sample_homography(rng, h, w, **cfg["homography"]).astype(np.float32)).to(dev)[None]
+        xb = warp_images(xa, H)
+        outs = [model(x) for x in (xa, xb)]
+        pts = [extract_keypoints(heatmap_from_logits(o["logits"]), cfg["nms_radius"], cfg["threshold"], cfg["border"], cfg["top_k"])[0][0] for o in outs]
+        if len(pts[0]) == 0 or len(pts[1]) == 0:
+            continue
+        moved = warp_points(pts[0], H[0])
+        keep = _inside(moved, h, w)
+        d = torch.cdist(moved[keep], pts[1])
+        rep_hit += int((d.min(1).values <= cfg["match_px"]).sum()) if d.numel() else 0
+        rep_n += int(keep.sum())
+        da = sample_descriptors(outs[0]["desc_coarse"], [pts[0]])[0]
+        db = sample_descriptors(outs[1]["desc_coarse"], [pts[1]])[0]
+        i1, i2, _ = mutual_nn_match(da, db, float(cfg["max_distance"]))
+        if len(i1):
+            err = torch.linalg.vector_norm(warp_points(pts[0][i1], H[0]) - pts[1][i2], dim=1)
+            match_ok += int((err <= cfg["match_px"]).sum())
+            match_n += len(i1)
+    model.train()
+    return {"repeatability": rep_hit / max(rep_n, 1), "matching_accuracy": match_ok / max(match_n, 1), "matches": match_n / max(len(images), 1)}
+
+
+def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.ndarray]], val_images: np.ndarray, init: str | Path | None,
+                     out_dir: str | Path, log: MetricsLogger | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) SuperPoint from the MagicPoint weights ``init``; writes best.pt / last.pt."""
+    dev = device()
+    out_dir = Path(out_dir)
+    h = config_hash(dict(cfg))
+
+    def fresh() -> tuple[SuperPoint, torch.optim.Optimizer]:
+        torch.manual_seed(int(cfg["seed"]))
+        m = SuperPoint(width=float(cfg["width"])).to(dev)
+        if init is not None:
+            load_checkpoint(init, m)
+        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
+
+    model, opt = fresh()
+    state = TrainState()
+    last = out_dir / "last.pt"
+    if last.is_file():
+        try:
+            state = load_checkpoint(last, model, opt, h)
+        except CheckpointError:
+            model, opt = fresh()
+            state = TrainState()
+    model.train()
+    desc_kw = {k: cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")}
+    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="superpoint", disable=not progress, mininterval=5.0)
+    while state.step < int(cfg["iterations"]):
+        xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(train[0], train[1], cfg, state.step, dev)
+        total, parts = superpoint_loss(model(xa), model(xb), la, lb, va, vb, Hs, g, lambda_desc=float(cfg["lambda_desc"]), **desc_kw)
+        ok, gnorm = finite_step(total, model, opt, cfg.get("max_grad_norm"))
+        state.skipped_steps += int(not ok)
+        state.step += 1
+        bar.update(1)
+        if log:
+            log({"loss": float(total.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]),
+                 **{k: float(v) for k, v in parts.items() if isinstance(v, (int, float)) or (torch.is_tensor(v) and v.numel() == 1)}}, state.step)
+        if state.step % int(cfg["val_every"]) == 0 or state.step == int(cfg["iterations"]):
+            m = validate(model, val_images, cfg, dev)
+            state.history.append({"step": float(state.step), **m})
+            if log:
+                log({f"val_{k}": v for k, v in m.items()}, state.step)
+            if m["matching_accuracy"] > state.best_metric:
+                state.best_metric, state.best_step = m["matching_accuracy"], state.step
+                save_checkpoint(out_dir / "best.pt", model, None, state, h)
+        if state.step % int(cfg["checkpoint_every"]) == 0 or state.step == int(cfg["iterations"]):
+            save_checkpoint(last, model, opt, state, h)
+    bar.close()
+    best = next((e for e in state.history if e["step"] == state.best_step), {})
+    return {"best_step": state.best_step, "best": best, "skipped_steps": state.skipped_steps, "steps": state.step}

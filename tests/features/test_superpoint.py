@@ -1,0 +1,99 @@
+"""Tests for deepfepe.features.superpoint: heatmap layout, network outputs, width scaling, FLOPs."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from deepfepe.features.superpoint import (
+    SuperPoint,
+    count_parameters,
+    flops_per_image,
+    heatmap_from_logits,
+    scaled,
+)
+
+
+def expected_parameters(width: float, d: int) -> int:
+    """Closed-form parameter count of SuperPoint(width, d): conv weights (no bias) + BN affine."""
+    c1, c2, c3, c4 = (scaled(c, width) for c in (64, 64, 128, 128))
+    ch = scaled(256, width)
+    convs = [(1, c1, 3), (c1, c1, 3), (c1, c2, 3), (c2, c2, 3), (c2, c3, 3), (c3, c3, 3), (c3, c4, 3), (c4, c4, 3),
+             (c4, ch, 3), (ch, 65, 1), (c4, ch, 3), (ch, d, 1)]
+    return sum(ci * co * k * k + 2 * co for ci, co, k in convs)
+
+
+def expected_flops(width: float, d: int, h: int, w: int) -> int:
+    c1, c2, c3, c4 = (scaled(c, width) for c in (64, 64, 128, 128))
+    ch = scaled(256, width)
+    convs = [(1, c1, 3, 1), (c1, c1, 3, 1), (c1, c2, 3, 2), (c2, c2, 3, 2), (c2, c3, 3, 4), (c3, c3, 3, 4),
+             (c3, c4, 3, 8), (c4, c4, 3, 8), (c4, ch, 3, 8), (ch, 65, 1, 8), (c4, ch, 3, 8), (ch, d, 1, 8)]
+    return sum(2 * co * (h // s) * (w // s) * ci * k * k for ci, co, k, s in convs)
+
+
+@pytest.mark.parametrize("cell", [(0, 0), (1, 2), (2, 3)])
+@pytest.mark.parametrize("c", [0, 7, 8, 27, 63])
+def test_heatmap_one_hot_cell_lands_at_pixel(cell: tuple[int, int], c: int) -> None:
+    i, j = cell
+    logits = torch.zeros(1, 65, 3, 4)
+    logits[:, 64] = 50.0  # dustbin everywhere: no keypoint
+    logits[0, 64, i, j] = -50.0
+    logits[0, c, i, j] = 50.0  # cell (i, j) votes for position c = dy * 8 + dx
+    heat = heatmap_from_logits(logits)
+    assert heat.shape == (1, 1, 24, 32)
+    r, col = 8 * i + c // 8, 8 * j + c % 8
+    assert heat[0, 0, r, col].item() == pytest.approx(1.0, abs=1e-6)
+    rest = heat.clone()
+    rest[0, 0, r, col] = 0.0
+    assert rest.max().item() < 1e-20
+
+
+def test_heatmap_plus_dustbin_sums_to_one_per_cell() -> None:
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 65, 3, 5, generator=g) * 3.0
+    heat = heatmap_from_logits(logits)  # (2, 1, 24, 40)
+    cell_sum = heat.reshape(2, 3, 8, 5, 8).sum(dim=(2, 4))  # (2, 3, 5)
+    dustbin = torch.softmax(logits, dim=1)[:, 64]
+    torch.testing.assert_close(cell_sum + dustbin, torch.ones(2, 3, 5), atol=1e-6, rtol=0)
+    # Channel c of cell (i, j) is the pixel (8 i + c // 8, 8 j + c % 8).
+    prob = torch.softmax(logits, dim=1)
+    for c in (0, 5, 19, 63):
+        torch.testing.assert_close(heat[:, 0, c // 8::8, c % 8::8], prob[:, c])
+
+
+def test_forward_outputs_and_unit_descriptors() -> None:
+    torch.manual_seed(0)
+    model = SuperPoint(width=0.25, descriptor_dim=32).eval()
+    x = torch.rand(2, 1, 32, 48)
+    with torch.no_grad():
+        out = model(x)
+    assert out["logits"].shape == (2, 65, 4, 6)
+    assert out["desc_coarse"].shape == (2, 32, 4, 6)
+    norms = out["desc_coarse"].norm(dim=1)
+    torch.testing.assert_close(norms, torch.ones_like(norms), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError):
+        model(torch.rand(1, 1, 30, 48))
+
+
+@pytest.mark.parametrize("width,d", [(1.0, 256), (0.5, 256), (0.25, 128), (0.05, 64)])
+def test_parameter_count_closed_form(width: float, d: int) -> None:
+    assert count_parameters(SuperPoint(width=width, descriptor_dim=d)) == expected_parameters(width, d)
+
+
+def test_width_scales_parameters_quadratically() -> None:
+    full = count_parameters(SuperPoint(width=1.0))
+    half = count_parameters(SuperPoint(width=0.5))
+    double = count_parameters(SuperPoint(width=2.0))
+    assert full == 1_302_466  # reference widths: ~1.3 M parameters
+    # Most weights are (hidden x hidden) convs: ~width^2; the 1->64, 256->65 and 256->256 layers
+    # scale linearly, which keeps the ratios a little below 4.
+    assert 3.5 < full / half < 4.0
+    assert 3.5 < double / full < 4.0
+    assert scaled(64, 0.01) == 8  # never below 8 channels
+
+
+def test_flops_per_image_matches_closed_form() -> None:
+    model = SuperPoint(width=0.5, descriptor_dim=128)
+    assert flops_per_image(model, 64, 96) == expected_flops(0.5, 128, 64, 96)
+    assert model.training  # mode restored
+    full = flops_per_image(SuperPoint(), 128, 416)
+    assert full == expected_flops(1.0, 256, 128, 416)
