@@ -105,3 +105,30 @@ def finite_step(loss: torch.Tensor, model: torch.nn.Module, optimizer: torch.opt
         torch.nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
     optimizer.step()
     return True, float(norm)
+
+
+def end_of_step(state: TrainState, cfg: Mapping[str, Any], model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                out_dir: Path, cfg_hash: str, validate, metric: str, log=None) -> None:
+    """Validation, best-checkpoint and periodic-checkpoint bookkeeping after ``state.step`` advanced.
+
+    Every ``val_every`` steps (and at the last): ``validate()`` -> metrics dict, logged with a
+    ``val_`` prefix; ``best.pt`` is rewritten when ``metrics[metric]`` improves. Every
+    ``checkpoint_every`` steps (and at the last): ``last.pt`` for resuming.
+    """
+    last_step = state.step == int(cfg["iterations"])
+    if state.step % int(cfg["val_every"]) == 0 or last_step:
+        m = validate()
+        state.history.append({"step": float(state.step), **m})
+        if log:
+            log({f"val_{k}": v for k, v in m.items()}, state.step)
+        if m[metric] > state.best_metric:
+            state.best_metric, state.best_step = m[metric], state.step
+            save_checkpoint(out_dir / "best.pt", model, None, state, cfg_hash)
+    if state.step % int(cfg["checkpoint_every"]) == 0 or last_step:
+        save_checkpoint(out_dir / "last.pt", model, optimizer, state, cfg_hash)
+
+
+def summary(state: TrainState) -> dict[str, Any]:
+    """Best validation metrics, best step, steps and skipped (non-finite) steps of a finished run."""
+    best = next((e for e in state.history if e["step"] == state.best_step), {})
+    return {"best_step": state.best_step, "best": best, "skipped_steps": state.skipped_steps, "steps": state.step}

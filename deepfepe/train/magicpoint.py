@@ -22,7 +22,7 @@ from deepfepe.data.homography import sample_homography, valid_mask, warp_images,
 from deepfepe.features.keypoints import extract_keypoints
 from deepfepe.features.losses import detector_loss, keypoint_label_map
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import CheckpointError, TrainState, config_hash, device, finite_step, load_checkpoint, save_checkpoint, step_generators
+from deepfepe.train.checkpoint import CheckpointError, TrainState, config_hash, device, finite_step, end_of_step, load_checkpoint, step_generators, summary
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
 
@@ -142,16 +142,6 @@ def train_magicpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
         bar.update(1)
         if log:
             log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"])}, state.step)
-        if state.step % int(cfg["val_every"]) == 0 or state.step == int(cfg["iterations"]):
-            m = validate(model, val[0], val[1], cfg, dev)
-            state.history.append({"step": float(state.step), **m})
-            if log:
-                log({f"val_{k}": v for k, v in m.items()}, state.step)
-            if m["f1"] > state.best_metric:
-                state.best_metric, state.best_step = m["f1"], state.step
-                save_checkpoint(out_dir / "best.pt", model, None, state, h)
-        if state.step % int(cfg["checkpoint_every"]) == 0 or state.step == int(cfg["iterations"]):
-            save_checkpoint(last, model, opt, state, h)
+        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate(model, val[0], val[1], cfg, dev), "f1", log)
     bar.close()
-    best = next((e for e in state.history if e["step"] == state.best_step), {})
-    return {"best_step": state.best_step, "best": best, "skipped_steps": state.skipped_steps, "steps": state.step}
+    return summary(state)

@@ -24,7 +24,7 @@ from deepfepe.features.losses import keypoint_label_map, superpoint_loss
 from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import (CheckpointError, TrainState, config_hash, device, finite_step, load_checkpoint,
-                                       save_checkpoint, step_generators)
+                                       end_of_step, step_generators, summary)
 from deepfepe.train.magicpoint import MetricsLogger, _to_tensor
 
 
@@ -123,16 +123,6 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
         if log:
             log({"loss": float(total.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]),
                  **{k: float(v) for k, v in parts.items() if isinstance(v, (int, float)) or (torch.is_tensor(v) and v.numel() == 1)}}, state.step)
-        if state.step % int(cfg["val_every"]) == 0 or state.step == int(cfg["iterations"]):
-            m = validate(model, val_images, cfg, dev)
-            state.history.append({"step": float(state.step), **m})
-            if log:
-                log({f"val_{k}": v for k, v in m.items()}, state.step)
-            if m["matching_accuracy"] > state.best_metric:
-                state.best_metric, state.best_step = m["matching_accuracy"], state.step
-                save_checkpoint(out_dir / "best.pt", model, None, state, h)
-        if state.step % int(cfg["checkpoint_every"]) == 0 or state.step == int(cfg["iterations"]):
-            save_checkpoint(last, model, opt, state, h)
+        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate(model, val_images, cfg, dev), "matching_accuracy", log)
     bar.close()
-    best = next((e for e in state.history if e["step"] == state.best_step), {})
-    return {"best_step": state.best_step, "best": best, "skipped_steps": state.skipped_steps, "steps": state.step}
+    return summary(state)
