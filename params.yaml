@@ -109,6 +109,90 @@ features:
     ratio: 0.8                  # Lowe ratio test on the 2-NN distances
     max_matches: 1000           # fixed N per pair: best-ratio matches kept, padding masked invalid
 
+# Feature extraction (FE): synthetic shapes -> MagicPoint -> homography-adaptation labels ->
+# SuperPoint. Used by variants whose features are `superpoint` (none is enabled yet).
+fe:
+  width: 0.25                     # network width multiplier (1.0 = the reference SuperPoint)
+  shapes:
+    seed: 7
+    image_size: [120, 160]        # height, width (reference: drawn at 4x, blurred, downsampled)
+    n_per_primitive: {train: 200, val: 6, test: 6}
+  homography:                     # random homographies (reference sampler)
+    translation: true
+    rotation: true
+    scaling: true
+    perspective: true
+    n_scales: 5
+    n_angles: 25
+    scaling_amplitude: 0.2
+    perspective_amplitude_x: 0.2
+    perspective_amplitude_y: 0.2
+    patch_ratio: 0.85
+    max_angle: 1.5707963
+    allow_artifacts: false
+  photometric:                    # photometric augmentation (reference magnitudes, grey in [0, 1])
+    random_order: true
+    random_brightness: {prob: 0.5, max_abs_change: 0.294}
+    random_contrast: {prob: 0.5, strength_range: [0.3, 1.8]}
+    additive_gaussian_noise: {prob: 0.5, stddev_range: [0.0, 0.0588]}
+    additive_speckle_noise: {prob: 0.5, prob_range: [0.0, 0.0035]}
+    additive_shade: {prob: 0.5, nb_ellipses: 20, transparency_range: [-0.5, 0.8], kernel_size_range: [50, 100]}
+    motion_blur: {prob: 0.5, max_kernel_size: 7}
+  magicpoint:
+    iterations: 600
+    batch_size: 16
+    lr: 1.0e-3
+    seed: 0
+    val_every: 100
+    checkpoint_every: 50
+    warp_probability: 0.5
+    photometric_probability: 0.5
+    max_grad_norm: 10.0
+    nms_radius: 4
+    threshold: 0.015
+    border: 4
+    top_k: 300
+    match_px: 3.0
+  adaptation:
+    domain: synth-kitti
+    splits: [train, val]
+    n_homographies: 8             # the paper profile uses 100
+    batch_size: 8
+    nms_radius: 4
+    threshold: 0.015
+    top_k: 600
+    border: 4
+  superpoint:
+    iterations: 300
+    batch_size: 2
+    lr: 1.0e-4
+    seed: 0
+    val_every: 100
+    checkpoint_every: 50
+    val_frames: 16
+    photometric_probability: 0.5
+    max_grad_norm: 10.0
+    sigma_fe: 0.2
+    lambda_desc: 1.0
+    n_pos: 600
+    n_neg: 100
+    pos_margin: 1.0
+    neg_margin: 0.2
+    nms_radius: 4
+    threshold: 0.015
+    border: 4
+    top_k: 600
+    match_px: 3.0
+    max_distance: 1.0
+  extract:                        # SuperPoint correspondences for the cache
+    nms_radius: 4
+    threshold: 0.015
+    border: 4
+    top_k: 1000
+    max_distance: 1.0
+    softargmax: true
+    max_matches: 1000
+
 # Classical pose estimators (the -Ran and -MAGSAC variants).
 estimators:
   ransac:                       # reference baseline: findFundamentalMat(RANSAC) -> E -> recoverPose

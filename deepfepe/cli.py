@@ -76,8 +76,10 @@ def cmd_cache(args: argparse.Namespace) -> None:
     _check_choice(args.features, list(FEATURES), "features")
     _check_choice(args.domain, list(p["domains"]), "domain")
     _check_choice(args.split, ["train", "val", "test"], "split")
+    if args.features == "superpoint" and not args.model:
+        raise UserError("--model is required for --features superpoint (the trained SuperPoint checkpoint)")
     with _run(p, "cache", args.features, args.domain, features=args.features, domain=args.domain, split=args.split) as run:
-        out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet)
+        out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet, model=args.model)
         from deepfepe.data.cache import CorrespondenceCache
 
         with CorrespondenceCache(out) as c:
@@ -206,6 +208,56 @@ def cmd_dvc_yaml(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}")
 
 
+def cmd_shapes(args: argparse.Namespace) -> None:
+    from deepfepe.train.fe_stages import run_shapes
+
+    p = _params(args)
+    _check_choice(args.split, ["train", "val", "test"], "split")
+    with _run(p, "shapes", "none", "shapes", split=args.split) as run:
+        n = run_shapes(p, args.split, args.out)
+        run.log_metrics({"images": n})
+    print(f"wrote {n} shapes images to {args.out}")
+
+
+def _training_logger(run):
+    return lambda metrics, step: run.log_metrics(metrics, step=step)
+
+
+def cmd_magicpoint(args: argparse.Namespace) -> None:
+    from deepfepe.train.fe_stages import run_magicpoint
+
+    p = _params(args)
+    with _run(p, "magicpoint", "magicpoint", "shapes") as run:
+        summary = run_magicpoint(p, args.train, args.val, args.out_dir, _training_logger(run), progress=not args.quiet)
+        run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
+        run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
+        run.log_artifact(Path(args.out_dir) / "metrics.json")
+    print(f"MagicPoint: best step {summary['best_step']}: {summary['best']}")
+
+
+def cmd_ha_labels(args: argparse.Namespace) -> None:
+    from deepfepe.train.fe_stages import run_ha_labels
+
+    p = _params(args)
+    _check_choice(args.domain, list(p["domains"]), "domain")
+    with _run(p, "ha_labels", "magicpoint", args.domain, domain=args.domain, split=args.split) as run:
+        n = run_ha_labels(p, args.domain, args.split, args.model, args.out, progress=not args.quiet)
+        run.log_metrics({"frames": n})
+    print(f"wrote pseudo-labels of {n} frames to {args.out}")
+
+
+def cmd_superpoint(args: argparse.Namespace) -> None:
+    from deepfepe.train.fe_stages import run_superpoint
+
+    p = _params(args)
+    with _run(p, "superpoint", "superpoint", p["fe"]["adaptation"]["domain"]) as run:
+        summary = run_superpoint(p, args.train, args.val, args.init, args.out_dir, _training_logger(run), progress=not args.quiet)
+        run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
+        run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
+        run.log_artifact(Path(args.out_dir) / "metrics.json")
+    print(f"SuperPoint: best step {summary['best_step']}: {summary['best']}")
+
+
 def _parse_intrinsics(text: str) -> "Any":
     import numpy as np
 
@@ -299,6 +351,35 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--domain", required=True)
     sp.add_argument("--split", required=True)
     sp.add_argument("--out", required=True)
+    sp.add_argument("--model", default=None, help="SuperPoint checkpoint (features superpoint)")
+
+    sp = stage("shapes", cmd_shapes, "generate one split of the synthetic-shapes dataset",
+               "Reads: params fe.shapes.\nWrites: --out (HDF5: images, keypoints, primitive labels).")
+    sp.add_argument("--split", required=True)
+    sp.add_argument("--out", required=True)
+
+    sp = stage("magicpoint", cmd_magicpoint, "train MagicPoint (detector only) on synthetic shapes",
+               "Reads: --train / --val shapes files, params fe.magicpoint, fe.homography, fe.photometric, fe.width.\n"
+               "Writes: --out-dir/best.pt (best validation F1), last.pt (resume), metrics.json. Resumes from last.pt.")
+    sp.add_argument("--train", required=True)
+    sp.add_argument("--val", required=True)
+    sp.add_argument("--out-dir", required=True)
+
+    sp = stage("ha-labels", cmd_ha_labels, "homography-adaptation pseudo-labels for the frames of a split",
+               "Reads: --model (MagicPoint), the domain's frames, params fe.adaptation, fe.homography.\n"
+               "Writes: --out (HDF5: keypoints per frame).")
+    sp.add_argument("--domain", required=True)
+    sp.add_argument("--split", required=True)
+    sp.add_argument("--model", required=True)
+    sp.add_argument("--out", required=True)
+
+    sp = stage("superpoint", cmd_superpoint, "train SuperPoint (detector + descriptor) on pseudo-labelled frame pairs",
+               "Reads: --train / --val pseudo-label files (and their frames), --init (MagicPoint), params fe.superpoint.\n"
+               "Writes: --out-dir/best.pt (best validation matching accuracy), last.pt (resume), metrics.json.")
+    sp.add_argument("--train", nargs="+", required=True)
+    sp.add_argument("--val", nargs="*", default=[])
+    sp.add_argument("--init", required=True)
+    sp.add_argument("--out-dir", required=True)
 
     sp = stage("evaluate", cmd_evaluate, "estimate and score the pose of every pair of a cache for one variant",
                "Reads: --cache (test split of --domain), params variants.<variant>, estimators, evaluation.\n"

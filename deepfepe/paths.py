@@ -21,6 +21,12 @@ PATTERNS = {
     "figure_cdf": "reports/figures/cdf_{domain}.png",
     "figure_pair": "reports/figures/pair_{domain}.png",
     "mlflow_init": "{data}/mlflow/init.json",
+    "shapes": "{data}/fe/shapes/{split}.h5",
+    "magicpoint": "{data}/fe/magicpoint/best.pt",
+    "magicpoint_metrics": "{data}/fe/magicpoint/metrics.json",
+    "ha_labels": "{data}/fe/labels/{domain}/{split}.h5",
+    "superpoint": "{data}/fe/superpoint/best.pt",
+    "superpoint_metrics": "{data}/fe/superpoint/metrics.json",
 }
 
 # Per-rule log files; the dvc.yaml generator reads a job's wildcards back from its log path.
@@ -33,6 +39,10 @@ LOGS = {
     "vo": "{data}/logs/vo/{variant}.log",
     "figures": "{data}/logs/figures/{domain}.log",
     "tables": "{data}/logs/tables.log",
+    "shapes": "{data}/logs/shapes/{split}.log",
+    "magicpoint": "{data}/logs/magicpoint.log",
+    "ha_labels": "{data}/logs/ha_labels/{domain}/{split}.log",
+    "superpoint": "{data}/logs/superpoint.log",
 }
 
 

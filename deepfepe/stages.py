@@ -18,7 +18,8 @@ def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
-    keys = [f"features.{w['features']}", f"{d}.source", f"{d}.splits.{w['split']}"]
+    feat = [f"features.{w['features']}"] if w["features"] == "sift" else ["fe.extract", "fe.width"]
+    keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}"]
     if p["domains"][w["domain"]]["source"] == "disk":
         keys.append(f"{d}.root")
     return keys
@@ -50,6 +51,23 @@ def _figures(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return keys
 
 
+def _shapes(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return ["fe.shapes"]
+
+
+def _magicpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return ["fe.width", "fe.homography", "fe.photometric", "fe.magicpoint"]
+
+
+def _ha_labels(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    d = f"domains.{w['domain']}"
+    return ["fe.width", "fe.homography", "fe.adaptation", "fe.magicpoint.seed", f"{d}.splits.{w['split']}", f"{d}.source"]
+
+
+def _superpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return ["fe.width", "fe.homography", "fe.photometric", "fe.superpoint"]
+
+
 def _none(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return []
 
@@ -60,6 +78,10 @@ def _tables(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 STAGES: dict[str, Callable[[Mapping[str, Any], Wildcards], list[str]]] = {
     "mlflow_init": _none,
+    "shapes": _shapes,
+    "magicpoint": _magicpoint,
+    "ha_labels": _ha_labels,
+    "superpoint": _superpoint,
     "figures": _figures,
     "render": _render,
     "cache": _cache,

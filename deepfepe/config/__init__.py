@@ -142,6 +142,11 @@ def _check_semantics(p: Mapping[str, Any]) -> list[str]:
             problems.append(f"evaluation.domains: domain {d!r} has no test sequences")
     if ev["vo"]["domain"] not in ev["domains"]:
         problems.append(f"evaluation.vo.domain: {ev['vo']['domain']!r} must be one of evaluation.domains {ev['domains']}")
+    ad = p["fe"]["adaptation"]
+    if ad["domain"] not in p["domains"]:
+        problems.append(f"fe.adaptation.domain: unknown domain {ad['domain']!r}; defined: {sorted(p['domains'])}")
+    elif not p["domains"][ad["domain"]]["splits"]["train"]:
+        problems.append(f"fe.adaptation.domain: domain {ad['domain']!r} has no train sequences to pseudo-label")
     for key in ("source_domain", "target_domain"):
         if p["report"][key] not in ev["domains"]:
             problems.append(f"report.{key}: {p['report'][key]!r} must be one of evaluation.domains {ev['domains']}")

@@ -6,7 +6,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: deepfepe parameters
 type: object
 additionalProperties: false
-required: [profile, seeds, threads, domains, features, estimators, variants, evaluation, report]
+required: [profile, seeds, threads, domains, features, fe, estimators, variants, evaluation, report]
 $defs:
   posint: {type: integer, minimum: 1}
   nonneg: {type: number, minimum: 0}
@@ -130,11 +130,163 @@ $defs:
     additionalProperties: false
     required: [features, pose, loss, init, end_to_end]
     properties:
-      features: {type: string, enum: [sift]}
+      features: {type: string, enum: [sift, superpoint]}
       pose: {type: string, enum: [ransac, magsac]}
       loss: {type: string, enum: [none]}
       init: {type: string, minLength: 1}
       end_to_end: {type: boolean}
+  prob: {type: number, minimum: 0, maximum: 1}
+  range_any:
+    type: array
+    items: {type: number}
+    minItems: 2
+    maxItems: 2
+  detect:
+    nms_radius: {type: integer, minimum: 0, maximum: 32}
+    threshold: {type: number, minimum: 0, maximum: 1}
+    border: {type: integer, minimum: 0, maximum: 64}
+    top_k: {type: integer, minimum: 1, maximum: 100000}
+  fe:
+    type: object
+    additionalProperties: false
+    required: [width, shapes, homography, photometric, magicpoint, adaptation, superpoint, extract]
+    properties:
+      width: {type: number, exclusiveMinimum: 0, maximum: 4}
+      shapes:
+        type: object
+        additionalProperties: false
+        required: [seed, image_size, n_per_primitive]
+        properties:
+          seed: {type: integer, minimum: 0}
+          image_size: {type: array, items: {type: integer, minimum: 16, maximum: 2048}, minItems: 2, maxItems: 2}
+          n_per_primitive:
+            type: object
+            additionalProperties: false
+            required: [train, val, test]
+            properties:
+              train: {type: integer, minimum: 1}
+              val: {type: integer, minimum: 1}
+              test: {type: integer, minimum: 1}
+      homography:
+        type: object
+        additionalProperties: false
+        required: [translation, rotation, scaling, perspective, n_scales, n_angles, scaling_amplitude, perspective_amplitude_x, perspective_amplitude_y, patch_ratio, max_angle, allow_artifacts]
+        properties:
+          translation: {type: boolean}
+          rotation: {type: boolean}
+          scaling: {type: boolean}
+          perspective: {type: boolean}
+          n_scales: {type: integer, minimum: 1}
+          n_angles: {type: integer, minimum: 1}
+          scaling_amplitude: {type: number, minimum: 0, maximum: 1}
+          perspective_amplitude_x: {type: number, minimum: 0, maximum: 1}
+          perspective_amplitude_y: {type: number, minimum: 0, maximum: 1}
+          patch_ratio: {type: number, exclusiveMinimum: 0, maximum: 1}
+          max_angle: {type: number, minimum: 0, maximum: 3.1416}
+          allow_artifacts: {type: boolean}
+      photometric:
+        type: object
+        additionalProperties: false
+        properties:
+          random_order: {type: boolean}
+          random_brightness:
+            type: object
+            additionalProperties: false
+            properties: {prob: {$ref: "#/$defs/prob"}, max_abs_change: {type: number, minimum: 0, maximum: 1}}
+          random_contrast:
+            type: object
+            additionalProperties: false
+            properties: {prob: {$ref: "#/$defs/prob"}, strength_range: {$ref: "#/$defs/range_pos"}}
+          additive_gaussian_noise:
+            type: object
+            additionalProperties: false
+            properties: {prob: {$ref: "#/$defs/prob"}, stddev_range: {$ref: "#/$defs/range_pos"}}
+          additive_speckle_noise:
+            type: object
+            additionalProperties: false
+            properties: {prob: {$ref: "#/$defs/prob"}, prob_range: {$ref: "#/$defs/range_pos"}}
+          additive_shade:
+            type: object
+            additionalProperties: false
+            properties:
+              prob: {$ref: "#/$defs/prob"}
+              nb_ellipses: {type: integer, minimum: 0}
+              transparency_range: {$ref: "#/$defs/range_any"}
+              kernel_size_range: {$ref: "#/$defs/range_pos"}
+          motion_blur:
+            type: object
+            additionalProperties: false
+            properties: {prob: {$ref: "#/$defs/prob"}, max_kernel_size: {type: integer, minimum: 1}}
+      magicpoint:
+        type: object
+        additionalProperties: false
+        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, warp_probability, photometric_probability, max_grad_norm, nms_radius, threshold, border, top_k, match_px]
+        properties:
+          iterations: {type: integer, minimum: 1}
+          batch_size: {type: integer, minimum: 1}
+          lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          seed: {type: integer, minimum: 0}
+          val_every: {type: integer, minimum: 1}
+          checkpoint_every: {type: integer, minimum: 1}
+          warp_probability: {$ref: "#/$defs/prob"}
+          photometric_probability: {$ref: "#/$defs/prob"}
+          max_grad_norm: {type: number, exclusiveMinimum: 0}
+          nms_radius: {$ref: "#/$defs/detect/nms_radius"}
+          threshold: {$ref: "#/$defs/detect/threshold"}
+          border: {$ref: "#/$defs/detect/border"}
+          top_k: {$ref: "#/$defs/detect/top_k"}
+          match_px: {type: number, exclusiveMinimum: 0}
+      adaptation:
+        type: object
+        additionalProperties: false
+        required: [domain, splits, n_homographies, batch_size, nms_radius, threshold, top_k, border]
+        properties:
+          domain: {type: string}
+          splits: {type: array, items: {type: string, enum: [train, val]}, minItems: 1, uniqueItems: true}
+          n_homographies: {type: integer, minimum: 1, maximum: 1000}
+          batch_size: {type: integer, minimum: 1}
+          nms_radius: {$ref: "#/$defs/detect/nms_radius"}
+          threshold: {$ref: "#/$defs/detect/threshold"}
+          top_k: {$ref: "#/$defs/detect/top_k"}
+          border: {$ref: "#/$defs/detect/border"}
+      superpoint:
+        type: object
+        additionalProperties: false
+        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, val_frames, photometric_probability, max_grad_norm, sigma_fe, lambda_desc, n_pos, n_neg, pos_margin, neg_margin, nms_radius, threshold, border, top_k, match_px, max_distance]
+        properties:
+          iterations: {type: integer, minimum: 1}
+          batch_size: {type: integer, minimum: 1}
+          lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          seed: {type: integer, minimum: 0}
+          val_every: {type: integer, minimum: 1}
+          checkpoint_every: {type: integer, minimum: 1}
+          val_frames: {type: integer, minimum: 1}
+          photometric_probability: {$ref: "#/$defs/prob"}
+          max_grad_norm: {type: number, exclusiveMinimum: 0}
+          sigma_fe: {type: number, minimum: 0, maximum: 10}
+          lambda_desc: {type: number, minimum: 0}
+          n_pos: {type: integer, minimum: 1}
+          n_neg: {type: integer, minimum: 1}
+          pos_margin: {type: number}
+          neg_margin: {type: number}
+          nms_radius: {$ref: "#/$defs/detect/nms_radius"}
+          threshold: {$ref: "#/$defs/detect/threshold"}
+          border: {$ref: "#/$defs/detect/border"}
+          top_k: {$ref: "#/$defs/detect/top_k"}
+          match_px: {type: number, exclusiveMinimum: 0}
+          max_distance: {type: number, exclusiveMinimum: 0, maximum: 2}
+      extract:
+        type: object
+        additionalProperties: false
+        required: [nms_radius, threshold, border, top_k, max_distance, softargmax, max_matches]
+        properties:
+          nms_radius: {$ref: "#/$defs/detect/nms_radius"}
+          threshold: {$ref: "#/$defs/detect/threshold"}
+          border: {$ref: "#/$defs/detect/border"}
+          top_k: {$ref: "#/$defs/detect/top_k"}
+          max_distance: {type: number, exclusiveMinimum: 0, maximum: 2}
+          softargmax: {type: boolean}
+          max_matches: {type: integer, minimum: 8, maximum: 100000}
   variant_list:
     type: array
     items: {type: string}
@@ -152,6 +304,7 @@ properties:
     minProperties: 1
     propertyNames: {pattern: "^[a-z0-9][a-z0-9_-]*$"}
     additionalProperties: {$ref: "#/$defs/domain"}
+  fe: {$ref: "#/$defs/fe"}
   features:
     type: object
     additionalProperties: false

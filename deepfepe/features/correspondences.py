@@ -13,17 +13,34 @@ from deepfepe.data.kitti_poses import relative_poses
 from deepfepe.features.sift import Sift, fixed_size
 from deepfepe.paths import domain_root
 
-FEATURES = ("sift",)
+FEATURES = ("sift", "superpoint")
 
 
-def make_extractor(params: Mapping[str, Any], features: str) -> Sift:
-    """The feature extractor/matcher named by a variant's ``features``."""
+def feature_params(params: Mapping[str, Any], features: str) -> dict[str, Any]:
+    """The parameters an extractor reads: ``features.sift``, or ``fe.extract`` (+ width) for SuperPoint."""
     if features == "sift":
-        return Sift(params["features"]["sift"])
+        return dict(params["features"]["sift"])
+    if features == "superpoint":
+        return {**params["fe"]["extract"], "width": params["fe"]["width"]}
     raise ValueError(f"unknown features {features!r}; available: {FEATURES}")
 
 
-def build_cache(params: Mapping[str, Any], features: str, domain: str, split: str, out: str | Path, progress: bool = True) -> Path:
+def make_extractor(params: Mapping[str, Any], features: str, model: str | Path | None = None):
+    """The feature extractor/matcher named by a variant's ``features`` (SuperPoint needs ``model``)."""
+    fp = feature_params(params, features)
+    if features == "sift":
+        return Sift(fp)
+    if model is None:
+        raise ValueError("superpoint features need a trained model checkpoint (--model)")
+    from deepfepe.features.matching import SuperPointExtractor
+    from deepfepe.train.fe_stages import load_model
+
+    net = load_model(model, float(fp["width"]))
+    return SuperPointExtractor(net, {**fp, "device": str(next(net.parameters()).device)})
+
+
+def build_cache(params: Mapping[str, Any], features: str, domain: str, split: str, out: str | Path, progress: bool = True,
+                model: str | Path | None = None) -> Path:
     """Extract and match features on every consecutive frame pair of a split.
 
     Each frame is described once and reused for the pair before and after it.
@@ -34,9 +51,9 @@ def build_cache(params: Mapping[str, Any], features: str, domain: str, split: st
     dom = params["domains"][domain]
     seqs = [load_sequence(domain_root(params, domain), s) for s in dom["splits"][split]]
     n_pairs = sum(max(0, len(s) - 1) for s in seqs)
-    fparams = params["features"][features]
+    fparams = feature_params(params, features)
     n_max = int(fparams["max_matches"])
-    extractor = make_extractor(params, features)
+    extractor = make_extractor(params, features, model)
     attrs = {"features": features, "feature_params": dict(fparams), "domain": domain, "split": split}
     with CacheWriter(out, n_pairs, n_max, attrs) as w:
         bar = tqdm(total=n_pairs, desc=f"cache {features}/{domain}/{split}", disable=not progress, mininterval=2.0)

@@ -15,3 +15,18 @@ evaluation:
   vo:
     lengths_m: [10.0, 20.0, 30.0]
     step_frames: 5
+fe:
+  shapes:
+    n_per_primitive: {train: 12, val: 2, test: 2}
+  magicpoint:
+    iterations: 30
+    batch_size: 8
+    val_every: 15
+    checkpoint_every: 10
+  adaptation:
+    n_homographies: 3
+  superpoint:
+    iterations: 12
+    val_every: 6
+    checkpoint_every: 6
+    val_frames: 4

@@ -68,7 +68,7 @@ wildcard_constraints:
     domain="|".join(map(re.escape, config["domains"])),
     variant="|".join(map(re.escape, VARIANTS)) or "^$",
     split="train|val|test",
-    features="sift",
+    features="sift|superpoint",
     seq="[0-9A-Za-z_-]+",
 
 

@@ -5,11 +5,13 @@ rule cache:
     input:
         poses=split_pose_files,
         images=split_sequence_dirs,
+        model=lambda w: [P("superpoint")] if w.features == "superpoint" else [],
         tracking=P("mlflow_init"),
     output:
         P("cache"),
     params:
         reads=reads("cache"),
+        model_flag=lambda w, input: f"--model {input.model}" if input.model else "",
     log:
         LOG("cache"),
     benchmark:
@@ -17,7 +19,8 @@ rule cache:
     threads: 1
     shell:
         "deepfepe cache --configfile {CFG} --threads {threads} --features {wildcards.features} "
-        "--domain {wildcards.domain} --split {wildcards.split} --out {output} > {log} 2>&1"
+        "--domain {wildcards.domain} --split {wildcards.split} --out {output} "
+        "{params.model_flag} > {log} 2>&1"
 
 
 rule correspondences:
