@@ -1,5 +1,6 @@
 # Shared set-up: validate the merged parameters before any job, and the input functions.
 import os
+import re
 import sys
 
 from deepfepe import paths
@@ -36,7 +37,6 @@ BENCH = f"{DATA}/benchmarks"
 os.environ.setdefault("DEEPFEPE_ROOT", os.path.abspath(workflow.basedir))
 VARIANTS = list(config["variants"])
 EVAL_DOMAINS = list(config["evaluation"]["domains"])
-RENDER_DOMAINS = [d for d, v in config["domains"].items() if v["source"] == "render"]
 
 
 _WILDCARDS = ("features", "domain", "split", "variant", "seq")
@@ -95,10 +95,6 @@ def split_sequence_dirs(wildcards):
 def variant_cache(wildcards):
     """The test-split cache a variant is evaluated on."""
     return P("cache", features=paths.features_of(config, wildcards.variant), domain=wildcards.domain, split="test")
-
-
-def domain_params(domain):
-    return config["domains"][domain]
 
 
 def record_in_dvc():
