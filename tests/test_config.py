@@ -126,6 +126,7 @@ BAD_EDITS: list[tuple[str, Callable[[dict], None], str, tuple[str, ...]]] = [
     ("seeds-empty", _set("seeds", []), "seeds", ("non-empty",)),
     ("threads-zero", _set("threads", 0), "threads", ("minimum",)),
     ("source-domain-not-evaluated", _set("report.source_domain", "kitti"), "report.source_domain", ("'kitti'", "evaluation.domains")),
+    ("adaptation-domain-unknown", _set("fe.adaptation.domain", "kitti"), "fe.adaptation.domain", ("'kitti'", "unknown domain")),
     ("vo-domain-not-evaluated", _set("evaluation.vo.domain", "synth-moon"), "evaluation.vo.domain", ("'synth-moon'",)),
     ("too-few-frames", _set("domains.synth-apollo.render.frames.test", 1), "domains.synth-apollo.render.frames.test", ("at least 2",)),
     ("bad-variant-name", lambda p: p["variants"].update({"Xx-Ran": dict(p["variants"]["Si-Ran"])}), "variants", ("Xx-Ran",)),

@@ -297,6 +297,7 @@ def test_underscores_are_escaped(default_params):
     p["evaluation"]["domains"] = ["synth_kitti", "synth-apollo"]
     p["evaluation"]["vo"]["domain"] = "synth_kitti"
     p["report"]["source_domain"] = "synth_kitti"
+    p["fe"]["adaptation"]["domain"] = "synth_kitti"
     p["profile"] = "my_profile"
     p = validate(p)
     pose = {"Si-Ran": {"synth_kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0), "synth-apollo": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0)}}
