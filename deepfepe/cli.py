@@ -462,12 +462,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     from deepfepe.config import ConfigError
     from deepfepe.data.cache import CacheError
     from deepfepe.data.kitti import KittiLayoutError
+    from deepfepe.data.shapes import ShapesFileError
+    from deepfepe.train.checkpoint import CheckpointError
+    from deepfepe.train.fe_stages import LabelsFileError
 
     args = build_parser().parse_args(argv)
     try:
         _threads(args.threads)
         args.func(args)
-    except (UserError, ConfigError, CacheError, KittiLayoutError, FileNotFoundError) as exc:
+    except (UserError, ConfigError, CacheError, KittiLayoutError, FileNotFoundError, ShapesFileError, CheckpointError,
+            LabelsFileError) as exc:
         print(f"deepfepe {args.command}: error: {exc}", file=sys.stderr)
         sys.exit(2)
 

@@ -325,3 +325,25 @@ def test_console_script_error_is_one_line(tmp_path):
                        capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "synth-moon" in r.stderr and "Traceback" not in r.stderr
+
+
+# --- feature-extraction stages: bad files ---------------------------------------------------
+@pytest.fixture
+def tmp_store(tmp_path, monkeypatch):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    return tmp_path
+
+
+def test_magicpoint_names_a_missing_shapes_file(tmp_store, capsys):
+    missing = tmp_store / "nope" / "train.h5"
+    code, _, err = run(["magicpoint", "--configfile", str(PARAMS), "--train", str(missing), "--val", str(missing),
+                        "--out-dir", str(tmp_store / "mp"), "--quiet"], capsys)
+    assert code == 2 and str(missing) in err and "regenerate" in err.lower()
+
+
+def test_ha_labels_names_an_unreadable_checkpoint(tmp_store, capsys):
+    bad = tmp_store / "best.pt"
+    bad.write_bytes(b"not a checkpoint")
+    code, _, err = run(["ha-labels", "--configfile", str(PARAMS), "--domain", "synth-kitti", "--split", "train",
+                        "--model", str(bad), "--out", str(tmp_store / "l.h5"), "--quiet"], capsys)
+    assert code == 2 and str(bad) in err and "unreadable" in err

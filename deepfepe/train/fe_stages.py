@@ -27,6 +27,10 @@ from deepfepe.train.checkpoint import device, load_checkpoint
 LABELS_FORMAT_VERSION = 1
 
 
+class LabelsFileError(OSError):
+    """A pseudo-label file is missing or unreadable."""
+
+
 def trainer_config(params: Mapping[str, Any], stage: str) -> dict[str, Any]:
     """``fe.<stage>`` plus the shared width, homography and photometric settings."""
     fe = params["fe"]
@@ -115,7 +119,7 @@ def read_ha_labels(params: Mapping[str, Any], path: str | Path) -> tuple[np.ndar
             seq, frame = f["seq"][:].astype(str), f["frame"][:]
             domain = str(f.attrs["domain"])
     except (OSError, KeyError) as exc:
-        raise OSError(f"{path}: unreadable pseudo-label file ({exc}); delete it and rerun the ha_labels stage") from None
+        raise LabelsFileError(f"{path}: missing or unreadable pseudo-label file ({exc}); delete it and rerun the ha_labels stage") from None
     root = paths.domain_root(params, domain)
     cache: dict[str, Any] = {}
     images = []
