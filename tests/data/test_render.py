@@ -151,3 +151,23 @@ def test_domains_differ_visibly(ci_params):
     assert imgs["synth-kitti"].shape[:2] == tuple(k["image_size"])
     assert imgs["synth-apollo"].shape[:2] == tuple(a["image_size"])
     assert imgs["synth-apollo"].mean() > imgs["synth-kitti"].mean() + 10
+
+
+def test_a_kitti_poses_file_can_drive_the_camera(ci_params, tmp_path):
+    """domains.<d>.trajectory_files: the camera follows the file's poses, rebased to start at the identity."""
+    from deepfepe.data.kitti_poses import write_kitti_poses
+    from deepfepe.data.synth import sequence_poses
+
+    m = MotionParams.from_params(ci_params["domains"]["synth-kitti"]["render"]["motion"])
+    drive = generate_trajectory(90, m, np.random.default_rng(5))
+    offset = np.eye(4)
+    offset[:3, 3] = [3.0, 0.0, -7.0]  # a file whose first pose is not the identity
+    write_kitti_poses(tmp_path / "09.txt", offset @ drive)
+    dom = ci_params["domains"]["synth-kitti"]
+    dom["trajectory_files"] = {"09": str(tmp_path / "09.txt")}
+    poses = sequence_poses(dom, "09", np.random.default_rng(0))
+    n = dom["render"]["frames"]["test"]
+    np.testing.assert_allclose(poses, drive[:n], atol=1e-9)
+    dom["render"]["frames"]["test"] = 200
+    with pytest.raises(ValueError, match="fewer than the 200 frames"):
+        sequence_poses(dom, "09", np.random.default_rng(0))

@@ -1,0 +1,109 @@
+"""Print feature-extraction throughput on this machine (CPU threads as given), per profile.
+
+    python benchmarks/bench_features.py [--configfile params.yaml ...] [--threads 2]
+
+Reports: SuperPoint inference images/s and achieved GFLOP/s at the domain's resolution next to
+what a plain float32 matmul reaches (the practical ceiling); MagicPoint and SuperPoint training
+steps/s at the profile's batch sizes; homography adaptation seconds per frame; shapes images/s.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from deepfepe.config import load_params
+from deepfepe.data.homography import sample_homographies
+from deepfepe.data.shapes import generate_split
+from deepfepe.features.adaptation import homography_adaptation
+from deepfepe.features.superpoint import SuperPoint, flops_per_image, heatmap_from_logits
+from deepfepe.train.fe_stages import trainer_config
+from deepfepe.train.magicpoint import make_batch
+from deepfepe.train.superpoint import make_pair_batch
+from deepfepe.features.losses import detector_loss, superpoint_loss
+
+
+def timed(fn, repeat: int) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return (time.perf_counter() - t0) / repeat
+
+
+def matmul_gflops(n: int = 1024) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    return 2 * n**3 / timed(lambda: a @ b, 10) / 1e9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--configfile", nargs="+", default=["params.yaml"])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    p = load_params(args.configfile)
+    fe = p["fe"]
+    h, w = p["domains"][fe["adaptation"]["domain"]]["render"]["image_size"]
+    print(f"profile {p['profile']}, {args.threads} thread(s), width {fe['width']}")
+    print(f"matmul ceiling: {matmul_gflops():.1f} GFLOP/s")
+
+    net = SuperPoint(width=float(fe["width"])).eval()
+    x = torch.rand(1, 1, h, w)
+    with torch.inference_mode():
+        dt = timed(lambda: net(x), args.repeat)
+    gf = flops_per_image(net, h, w) / 1e9
+    print(f"SuperPoint inference {w}x{h}: {1 / dt:.1f} images/s, {gf:.2f} GFLOP/image -> {gf / dt:.1f} GFLOP/s")
+
+    t0 = time.perf_counter()
+    shapes = generate_split(20, tuple(fe["shapes"]["image_size"]), 0, "train")
+    print(f"shapes: {len(shapes[0]) / (time.perf_counter() - t0):.0f} images/s")
+
+    mp_cfg = trainer_config(p, "magicpoint")
+    model = SuperPoint(width=float(fe["width"])).train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    step = [0]
+
+    def mp_step():
+        xb, lb, vb = make_batch(shapes[0], shapes[1], mp_cfg, step[0], torch.device("cpu"))
+        loss = detector_loss(model(xb)["logits"], lb, vb)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step[0] += 1
+
+    dt = timed(mp_step, args.repeat)
+    print(f"MagicPoint training: {1 / dt:.2f} steps/s (batch {mp_cfg['batch_size']}) -> "
+          f"{mp_cfg['iterations'] * dt / 60:.1f} min for {mp_cfg['iterations']} steps")
+
+    frames = (np.random.default_rng(0).random((8, h, w)) * 255).astype(np.uint8)
+    kps = [np.random.default_rng(i).random((200, 2)).astype(np.float32) * [w - 1, h - 1] for i in range(8)]
+    sp_cfg = trainer_config(p, "superpoint")
+
+    def sp_step():
+        xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(frames, kps, sp_cfg, step[0], torch.device("cpu"))
+        total, _ = superpoint_loss(model(xa), model(xb), la, lb, va, vb, Hs, g, lambda_desc=1.0,
+                                   **{k: sp_cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")})
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+        step[0] += 1
+
+    dt = timed(sp_step, args.repeat)
+    print(f"SuperPoint training: {1 / dt:.2f} steps/s (batch {sp_cfg['batch_size']} pairs at {w}x{h}) -> "
+          f"{sp_cfg['iterations'] * dt / 60:.1f} min for {sp_cfg['iterations']} steps")
+
+    ha = fe["adaptation"]
+    net.eval()
+    Hs = torch.from_numpy(sample_homographies(np.random.default_rng(0), int(ha["n_homographies"]), h, w, **fe["homography"])).float()
+    det = lambda t: heatmap_from_logits(net(t)["logits"])
+    dt = timed(lambda: homography_adaptation(det, x, Hs, batch_size=int(ha["batch_size"])), max(1, args.repeat // 2))
+    n_frames = sum(p["domains"][ha["domain"]]["render"]["frames"][s] * len(p["domains"][ha["domain"]]["splits"][s]) for s in ha["splits"])
+    print(f"homography adaptation (K={ha['n_homographies']}): {dt:.2f} s/frame -> {n_frames * dt / 60:.1f} min for {n_frames} frames")
+
+
+if __name__ == "__main__":
+    main()
