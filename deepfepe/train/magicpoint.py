@@ -27,6 +27,11 @@ from deepfepe.train.checkpoint import CheckpointError, TrainState, config_hash, 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
 
 
+def inside_image(p: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(N,) mask of (N, 2) pixel points within the image's pixel centres [0, w-1] x [0, h-1]."""
+    return (p[:, 0] >= 0) & (p[:, 0] <= w - 1) & (p[:, 1] >= 0) & (p[:, 1] <= h - 1)
+
+
 def _to_tensor(images: np.ndarray, dev: torch.device) -> torch.Tensor:
     """(B, H, W) uint8 -> (B, 1, H, W) float32 in [0, 1]."""
     return torch.from_numpy(images.astype(np.float32) / 255.0)[:, None].to(dev)
@@ -50,8 +55,7 @@ def make_batch(images: np.ndarray, keypoints: list[np.ndarray], cfg: Mapping[str
     warped = []
     for k, H in zip(kps, Ht):
         p = warp_points(k.to(dev), H) if len(k) else k.to(dev)
-        inside = (p[:, 0] >= 0) & (p[:, 0] <= w - 1) & (p[:, 1] >= 0) & (p[:, 1] <= h - 1) if len(p) else torch.zeros(0, dtype=torch.bool)
-        warped.append(p[inside])
+        warped.append(p[inside_image(p, h, w)] if len(p) else p)
     x = photometric_augment(x, g, cfg["photometric"]) if cfg["photometric_probability"] > 0 and rng.random() < cfg["photometric_probability"] else x
     labels = keypoint_label_map(warped, h, w, sigma=0.0)
     return x, labels, valid
@@ -88,8 +92,7 @@ def validate(model: SuperPoint, images: np.ndarray, keypoints: list[np.ndarray],
             tp, n_pred, n_true = tp + a, n_pred + t, n_true + n
             if len(pts[b]):
                 moved = warp_points(pts[b], Hs[b]).cpu().numpy()
-                inside = (moved[:, 0] >= 0) & (moved[:, 0] <= w - 1) & (moved[:, 1] >= 0) & (moved[:, 1] <= h - 1)
-                moved = moved[inside]
+                moved = moved[inside_image(torch.from_numpy(moved), h, w).numpy()]
                 if len(moved):
                     other = pts_w[b].cpu().numpy()
                     hit = (np.linalg.norm(moved[:, None] - other[None], axis=-1).min(1) <= cfg["match_px"]).sum() if len(other) else 0

@@ -25,11 +25,7 @@ from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import (CheckpointError, TrainState, config_hash, device, finite_step, load_checkpoint,
                                        end_of_step, step_generators, summary)
-from deepfepe.train.magicpoint import MetricsLogger, _to_tensor
-
-
-def _inside(p: torch.Tensor, h: int, w: int) -> torch.Tensor:
-    return (p[:, 0] >= 0) & (p[:, 0] <= w - 1) & (p[:, 1] >= 0) & (p[:, 1] <= h - 1)
+from deepfepe.train.magicpoint import MetricsLogger, _to_tensor, inside_image
 
 
 def make_pair_batch(images: np.ndarray, keypoints: list[np.ndarray], cfg: Mapping[str, Any], step: int, dev: torch.device):
@@ -47,7 +43,7 @@ def make_pair_batch(images: np.ndarray, keypoints: list[np.ndarray], cfg: Mappin
         k = torch.from_numpy(keypoints[i].astype(np.float32)).to(dev)
         ka.append(k)
         p = warp_points(k, H) if len(k) else k
-        kb.append(p[_inside(p, h, w)] if len(p) else p)
+        kb.append(p[inside_image(p, h, w)] if len(p) else p)
     if rng.random() < cfg["photometric_probability"]:
         xa = photometric_augment(xa, g, cfg["photometric"])
         xb = photometric_augment(xb, g, cfg["photometric"])
@@ -72,7 +68,7 @@ def validate(model: SuperPoint, images: np.ndarray, cfg: Mapping[str, Any], dev:
         if len(pts[0]) == 0 or len(pts[1]) == 0:
             continue
         moved = warp_points(pts[0], H[0])
-        keep = _inside(moved, h, w)
+        keep = inside_image(moved, h, w)
         d = torch.cdist(moved[keep], pts[1])
         rep_hit += int((d.min(1).values <= cfg["match_px"]).sum()) if d.numel() else 0
         rep_n += int(keep.sum())
