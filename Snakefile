@@ -10,6 +10,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
 include: "workflow/rules/features.smk"
 include: "workflow/rules/correspondences.smk"
+include: "workflow/rules/pose.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/report.smk"
 
@@ -20,6 +21,7 @@ rule all:
         "reports/metrics.json",
         expand(P("figure_cdf"), domain=EVAL_DOMAINS),
         expand(P("figure_pair"), domain=EVAL_DOMAINS),
+        keypoint_figure(),
     default_target: True
 
 

@@ -32,6 +32,114 @@ stages:
     - domains.synth-kitti.splits.test
     outs:
     - data/default/cache/sift/synth-kitti/test.h5
+  cache_sift_synth-kitti_train:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules cache -- data/default/cache/sift/synth-kitti/train.h5
+    deps:
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/00.txt
+    - data/default/scenes/synth-kitti/poses/01.txt
+    - data/default/scenes/synth-kitti/poses/02.txt
+    - data/default/scenes/synth-kitti/poses/03.txt
+    - data/default/scenes/synth-kitti/sequences/00
+    - data/default/scenes/synth-kitti/sequences/01
+    - data/default/scenes/synth-kitti/sequences/02
+    - data/default/scenes/synth-kitti/sequences/03
+    - deepfepe
+    - workflow/rules/correspondences.smk
+    params:
+    - features.sift
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.train
+    outs:
+    - data/default/cache/sift/synth-kitti/train.h5
+  cache_sift_synth-kitti_val:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules cache -- data/default/cache/sift/synth-kitti/val.h5
+    deps:
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/04.txt
+    - data/default/scenes/synth-kitti/sequences/04
+    - deepfepe
+    - workflow/rules/correspondences.smk
+    params:
+    - features.sift
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.val
+    outs:
+    - data/default/cache/sift/synth-kitti/val.h5
+  cache_superpoint_synth-apollo_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules cache -- data/default/cache/superpoint/synth-apollo/test.h5
+    deps:
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-apollo/poses/00.txt
+    - data/default/scenes/synth-apollo/poses/01.txt
+    - data/default/scenes/synth-apollo/sequences/00
+    - data/default/scenes/synth-apollo/sequences/01
+    - deepfepe
+    - workflow/rules/correspondences.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-apollo.source
+    - domains.synth-apollo.splits.test
+    outs:
+    - data/default/cache/superpoint/synth-apollo/test.h5
+  cache_superpoint_synth-kitti_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules cache -- data/default/cache/superpoint/synth-kitti/test.h5
+    deps:
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
+    - deepfepe
+    - workflow/rules/correspondences.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.test
+    outs:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+  cache_superpoint_synth-kitti_train:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules cache -- data/default/cache/superpoint/synth-kitti/train.h5
+    deps:
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/00.txt
+    - data/default/scenes/synth-kitti/poses/01.txt
+    - data/default/scenes/synth-kitti/poses/02.txt
+    - data/default/scenes/synth-kitti/poses/03.txt
+    - data/default/scenes/synth-kitti/sequences/00
+    - data/default/scenes/synth-kitti/sequences/01
+    - data/default/scenes/synth-kitti/sequences/02
+    - data/default/scenes/synth-kitti/sequences/03
+    - deepfepe
+    - workflow/rules/correspondences.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.train
+    outs:
+    - data/default/cache/superpoint/synth-kitti/train.h5
+  cache_superpoint_synth-kitti_val:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules cache -- data/default/cache/superpoint/synth-kitti/val.h5
+    deps:
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/04.txt
+    - data/default/scenes/synth-kitti/sequences/04
+    - deepfepe
+    - workflow/rules/correspondences.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.val
+    outs:
+    - data/default/cache/superpoint/synth-kitti/val.h5
   correspondences_sift_synth-kitti:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules correspondences -- data/default/eval/correspondences/sift/synth-kitti.json
     deps:
@@ -43,6 +151,125 @@ stages:
     - evaluation.epipolar_thresholds_px
     outs:
     - data/default/eval/correspondences/sift/synth-kitti.json
+  correspondences_superpoint_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules correspondences -- data/default/eval/correspondences/superpoint/synth-kitti.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/correspondences.smk
+    params:
+    - evaluation.epipolar_thresholds_px
+    outs:
+    - data/default/eval/correspondences/superpoint/synth-kitti.json
+  evaluate_Si-Df-f_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-f/synth-apollo/pairs.csv data/default/eval/Si-Df-f/synth-apollo/metrics.json
+    deps:
+    - data/default/cache/sift/synth-apollo/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-f/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Si-Df-f
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Si-Df-f/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-f/synth-apollo/metrics.json
+  evaluate_Si-Df-f_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-f/synth-kitti/pairs.csv data/default/eval/Si-Df-f/synth-kitti/metrics.json
+    deps:
+    - data/default/cache/sift/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-f/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Si-Df-f
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Si-Df-f/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-f/synth-kitti/metrics.json
+  evaluate_Si-Df-fp_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-apollo/pairs.csv data/default/eval/Si-Df-fp/synth-apollo/metrics.json
+    deps:
+    - data/default/cache/sift/synth-apollo/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-fp/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Si-Df-fp
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Si-Df-fp/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-apollo/metrics.json
+  evaluate_Si-Df-fp_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-kitti/pairs.csv data/default/eval/Si-Df-fp/synth-kitti/metrics.json
+    deps:
+    - data/default/cache/sift/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-fp/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Si-Df-fp
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/metrics.json
+  evaluate_Si-Df-p_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-p/synth-apollo/pairs.csv data/default/eval/Si-Df-p/synth-apollo/metrics.json
+    deps:
+    - data/default/cache/sift/synth-apollo/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-p/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Si-Df-p
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Si-Df-p/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-p/synth-apollo/metrics.json
+  evaluate_Si-Df-p_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-p/synth-kitti/pairs.csv data/default/eval/Si-Df-p/synth-kitti/metrics.json
+    deps:
+    - data/default/cache/sift/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-p/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Si-Df-p
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Si-Df-p/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-p/synth-kitti/metrics.json
   evaluate_Si-MAGSAC_synth-apollo:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv data/default/eval/Si-MAGSAC/synth-apollo/metrics.json
     deps:
@@ -111,11 +338,123 @@ stages:
     outs:
     - data/default/eval/Si-Ran/synth-kitti/pairs.csv
     - data/default/eval/Si-Ran/synth-kitti/metrics.json
+  evaluate_Sp-Df-f_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f/synth-apollo/pairs.csv data/default/eval/Sp-Df-f/synth-apollo/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-f
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-f/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-apollo/metrics.json
+  evaluate_Sp-Df-f_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f/synth-kitti/pairs.csv data/default/eval/Sp-Df-f/synth-kitti/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-f
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
+  evaluate_Sp-Df-p_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p/synth-apollo/pairs.csv data/default/eval/Sp-Df-p/synth-apollo/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-p/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-p
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-p/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-apollo/metrics.json
+  evaluate_Sp-Df-p_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p/synth-kitti/pairs.csv data/default/eval/Sp-Df-p/synth-kitti/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-p/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-p
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
+  evaluate_Sp-Ran_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Ran/synth-apollo/pairs.csv data/default/eval/Sp-Ran/synth-apollo/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Ran
+    - estimators.ransac
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Ran/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Ran/synth-apollo/metrics.json
+  evaluate_Sp-Ran_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Ran/synth-kitti/pairs.csv data/default/eval/Sp-Ran/synth-kitti/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Ran
+    - estimators.ransac
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Ran/synth-kitti/metrics.json
   figures_synth-apollo:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-apollo.png reports/figures/pair_synth-apollo.png
     deps:
+    - data/default/eval/Si-Df-f/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-p/synth-apollo/pairs.csv
     - data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv
     - data/default/eval/Si-Ran/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Ran/synth-apollo/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -135,8 +474,14 @@ stages:
   figures_synth-kitti:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-kitti.png reports/figures/pair_synth-kitti.png
     deps:
+    - data/default/eval/Si-Df-f/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-p/synth-kitti/pairs.csv
     - data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv
     - data/default/eval/Si-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -153,6 +498,87 @@ stages:
         cache: false
     - reports/figures/pair_synth-kitti.png:
         cache: false
+  ha_labels_synth-kitti_train:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules ha_labels -- data/default/fe/labels/synth-kitti/train.h5
+    deps:
+    - data/default/fe/magicpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/00.txt
+    - data/default/scenes/synth-kitti/poses/01.txt
+    - data/default/scenes/synth-kitti/poses/02.txt
+    - data/default/scenes/synth-kitti/poses/03.txt
+    - data/default/scenes/synth-kitti/sequences/00
+    - data/default/scenes/synth-kitti/sequences/01
+    - data/default/scenes/synth-kitti/sequences/02
+    - data/default/scenes/synth-kitti/sequences/03
+    - deepfepe
+    - workflow/rules/features.smk
+    params:
+    - fe.width
+    - fe.homography
+    - fe.adaptation
+    - fe.magicpoint.seed
+    - domains.synth-kitti.splits.train
+    - domains.synth-kitti.source
+    outs:
+    - data/default/fe/labels/synth-kitti/train.h5
+  ha_labels_synth-kitti_val:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules ha_labels -- data/default/fe/labels/synth-kitti/val.h5
+    deps:
+    - data/default/fe/magicpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/04.txt
+    - data/default/scenes/synth-kitti/sequences/04
+    - deepfepe
+    - workflow/rules/features.smk
+    params:
+    - fe.width
+    - fe.homography
+    - fe.adaptation
+    - fe.magicpoint.seed
+    - domains.synth-kitti.splits.val
+    - domains.synth-kitti.source
+    outs:
+    - data/default/fe/labels/synth-kitti/val.h5
+  keypoint_figure:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules keypoint_figure -- reports/figures/keypoints.png
+    deps:
+    - data/default/fe/magicpoint/best.pt
+    - data/default/fe/shapes/test.h5
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
+    - deepfepe
+    - workflow/rules/report.smk
+    params:
+    - report.source_domain
+    - features.sift
+    - fe.extract
+    - fe.width
+    - fe.magicpoint
+    - domains.synth-kitti.splits.test
+    - domains.synth-kitti.source
+    outs:
+    - reports/figures/keypoints.png
+  magicpoint:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules magicpoint -- data/default/fe/magicpoint/best.pt data/default/fe/magicpoint/metrics.json
+    deps:
+    - data/default/fe/shapes/train.h5
+    - data/default/fe/shapes/val.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/features.smk
+    params:
+    - fe.width
+    - fe.homography
+    - fe.photometric
+    - fe.magicpoint
+    outs:
+    - data/default/fe/magicpoint/best.pt
+    - data/default/fe/magicpoint/metrics.json
   mlflow_init:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules mlflow_init -- data/default/mlflow/init.json
     deps:
@@ -160,6 +586,92 @@ stages:
     - workflow/rules/data.smk
     outs:
     - data/default/mlflow/init.json
+  pe_train_Si-Df-f:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-f/best.pt data/default/pe/Si-Df-f/metrics.json
+    deps:
+    - data/default/cache/sift/synth-kitti/train.h5
+    - data/default/cache/sift/synth-kitti/val.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/pose.smk
+    params:
+    - pe
+    - variants.Si-Df-f
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/pe/Si-Df-f/best.pt
+    - data/default/pe/Si-Df-f/metrics.json
+  pe_train_Si-Df-fp:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-fp/best.pt data/default/pe/Si-Df-fp/metrics.json
+    deps:
+    - data/default/cache/sift/synth-kitti/train.h5
+    - data/default/cache/sift/synth-kitti/val.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-f/best.pt
+    - deepfepe
+    - workflow/rules/pose.smk
+    params:
+    - pe
+    - variants.Si-Df-fp
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/pe/Si-Df-fp/best.pt
+    - data/default/pe/Si-Df-fp/metrics.json
+  pe_train_Si-Df-p:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-p/best.pt data/default/pe/Si-Df-p/metrics.json
+    deps:
+    - data/default/cache/sift/synth-kitti/train.h5
+    - data/default/cache/sift/synth-kitti/val.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/pose.smk
+    params:
+    - pe
+    - variants.Si-Df-p
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/pe/Si-Df-p/best.pt
+    - data/default/pe/Si-Df-p/metrics.json
+  pe_train_Sp-Df-f:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-f/best.pt data/default/pe/Sp-Df-f/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/train.h5
+    - data/default/cache/superpoint/synth-kitti/val.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/pose.smk
+    params:
+    - pe
+    - variants.Sp-Df-f
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/pe/Sp-Df-f/metrics.json
+  pe_train_Sp-Df-p:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-p/best.pt data/default/pe/Sp-Df-p/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/train.h5
+    - data/default/cache/superpoint/synth-kitti/val.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/pose.smk
+    params:
+    - pe
+    - variants.Sp-Df-p
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/pe/Sp-Df-p/best.pt
+    - data/default/pe/Sp-Df-p/metrics.json
   render_synth-apollo_00:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-apollo/sequences/00 data/default/scenes/synth-apollo/poses/00.txt
     deps:
@@ -188,6 +700,76 @@ stages:
     outs:
     - data/default/scenes/synth-apollo/sequences/01
     - data/default/scenes/synth-apollo/poses/01.txt
+  render_synth-kitti_00:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/00 data/default/scenes/synth-kitti/poses/00.txt
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/data.smk
+    params:
+    - domains.synth-kitti.source
+    - domains.synth-kitti.render
+    - domains.synth-kitti.splits
+    - domains.synth-kitti.trajectory_files
+    outs:
+    - data/default/scenes/synth-kitti/sequences/00
+    - data/default/scenes/synth-kitti/poses/00.txt
+  render_synth-kitti_01:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/01 data/default/scenes/synth-kitti/poses/01.txt
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/data.smk
+    params:
+    - domains.synth-kitti.source
+    - domains.synth-kitti.render
+    - domains.synth-kitti.splits
+    - domains.synth-kitti.trajectory_files
+    outs:
+    - data/default/scenes/synth-kitti/sequences/01
+    - data/default/scenes/synth-kitti/poses/01.txt
+  render_synth-kitti_02:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/02 data/default/scenes/synth-kitti/poses/02.txt
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/data.smk
+    params:
+    - domains.synth-kitti.source
+    - domains.synth-kitti.render
+    - domains.synth-kitti.splits
+    - domains.synth-kitti.trajectory_files
+    outs:
+    - data/default/scenes/synth-kitti/sequences/02
+    - data/default/scenes/synth-kitti/poses/02.txt
+  render_synth-kitti_03:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/03 data/default/scenes/synth-kitti/poses/03.txt
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/data.smk
+    params:
+    - domains.synth-kitti.source
+    - domains.synth-kitti.render
+    - domains.synth-kitti.splits
+    - domains.synth-kitti.trajectory_files
+    outs:
+    - data/default/scenes/synth-kitti/sequences/03
+    - data/default/scenes/synth-kitti/poses/03.txt
+  render_synth-kitti_04:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/04 data/default/scenes/synth-kitti/poses/04.txt
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/data.smk
+    params:
+    - domains.synth-kitti.source
+    - domains.synth-kitti.render
+    - domains.synth-kitti.splits
+    - domains.synth-kitti.trajectory_files
+    outs:
+    - data/default/scenes/synth-kitti/sequences/04
+    - data/default/scenes/synth-kitti/poses/04.txt
   render_synth-kitti_09:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/09 data/default/scenes/synth-kitti/poses/09.txt
     deps:
@@ -216,20 +798,83 @@ stages:
     outs:
     - data/default/scenes/synth-kitti/sequences/10
     - data/default/scenes/synth-kitti/poses/10.txt
+  shapes_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules shapes -- data/default/fe/shapes/test.h5
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/features.smk
+    params:
+    - fe.shapes
+    outs:
+    - data/default/fe/shapes/test.h5
+  shapes_train:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules shapes -- data/default/fe/shapes/train.h5
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/features.smk
+    params:
+    - fe.shapes
+    outs:
+    - data/default/fe/shapes/train.h5
+  shapes_val:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules shapes -- data/default/fe/shapes/val.h5
+    deps:
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/features.smk
+    params:
+    - fe.shapes
+    outs:
+    - data/default/fe/shapes/val.h5
+  superpoint:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules superpoint -- data/default/fe/superpoint/best.pt data/default/fe/superpoint/metrics.json
+    deps:
+    - data/default/fe/labels/synth-kitti/train.h5
+    - data/default/fe/labels/synth-kitti/val.h5
+    - data/default/fe/magicpoint/best.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/features.smk
+    params:
+    - fe.width
+    - fe.homography
+    - fe.photometric
+    - fe.superpoint
+    outs:
+    - data/default/fe/superpoint/best.pt
+    - data/default/fe/superpoint/metrics.json
   tables:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules tables -- reports/tables.tex reports/metrics.json
     deps:
+    - data/default/eval/Si-Df-f/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-f/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-fp/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-fp/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-fp/vo/vo.json
+    - data/default/eval/Si-Df-p/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-p/synth-kitti/metrics.json
     - data/default/eval/Si-MAGSAC/synth-apollo/metrics.json
     - data/default/eval/Si-MAGSAC/synth-kitti/metrics.json
     - data/default/eval/Si-MAGSAC/vo/vo.json
     - data/default/eval/Si-Ran/synth-apollo/metrics.json
     - data/default/eval/Si-Ran/synth-kitti/metrics.json
     - data/default/eval/Si-Ran/vo/vo.json
+    - data/default/eval/Sp-Df-f/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-p/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
+    - data/default/eval/Sp-Ran/synth-apollo/metrics.json
+    - data/default/eval/Sp-Ran/synth-kitti/metrics.json
+    - data/default/eval/Sp-Ran/vo/vo.json
     - data/default/eval/correspondences/sift/synth-kitti.json
+    - data/default/eval/correspondences/superpoint/synth-kitti.json
     - data/default/mlflow/init.json
     - deepfepe
     - reports/figures/cdf_synth-apollo.png
     - reports/figures/cdf_synth-kitti.png
+    - reports/figures/keypoints.png
     - reports/figures/pair_synth-apollo.png
     - reports/figures/pair_synth-kitti.png
     - workflow/rules/report.smk
@@ -245,6 +890,21 @@ stages:
     metrics:
     - reports/metrics.json:
         cache: false
+  vo_Si-Df-fp:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-Df-fp/vo/vo.json
+    deps:
+    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - evaluation.vo
+    - domains.synth-kitti.splits.test
+    - domains.synth-kitti.source
+    outs:
+    - data/default/eval/Si-Df-fp/vo/vo.json
   vo_Si-MAGSAC:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-MAGSAC/vo/vo.json
     deps:
@@ -275,3 +935,18 @@ stages:
     - domains.synth-kitti.source
     outs:
     - data/default/eval/Si-Ran/vo/vo.json
+  vo_Sp-Ran:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Sp-Ran/vo/vo.json
+    deps:
+    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - evaluation.vo
+    - domains.synth-kitti.splits.test
+    - domains.synth-kitti.source
+    outs:
+    - data/default/eval/Sp-Ran/vo/vo.json

@@ -110,7 +110,7 @@ features:
     max_matches: 1000           # fixed N per pair: best-ratio matches kept, padding masked invalid
 
 # Feature extraction (FE): synthetic shapes -> MagicPoint -> homography-adaptation labels ->
-# SuperPoint. Used by variants whose features are `superpoint` (none is enabled yet).
+# SuperPoint. Used by variants whose features are `superpoint` (Sp-*).
 fe:
   width: 0.25                     # network width multiplier (1.0 = the reference SuperPoint)
   shapes:
@@ -139,12 +139,12 @@ fe:
     additive_shade: {prob: 0.5, nb_ellipses: 20, transparency_range: [-0.5, 0.8], kernel_size_range: [50, 100]}
     motion_blur: {prob: 0.5, max_kernel_size: 7}
   magicpoint:
-    iterations: 600
+    iterations: 1500              # the detector locks onto fixed in-cell positions until ~1000 steps (corner error 2.6 px at 600, 0.7 px at 1200)
     batch_size: 16
-    lr: 1.0e-3
+    lr: 3.0e-3                    # reference 1.0e-3 over 200k steps; short runs need a larger step
     seed: 0
-    val_every: 100
-    checkpoint_every: 50
+    val_every: 300
+    checkpoint_every: 100
     warp_probability: 0.5
     photometric_probability: 0.5
     max_grad_norm: 10.0
@@ -156,16 +156,17 @@ fe:
   adaptation:
     domain: synth-kitti
     splits: [train, val]
+    frame_step: 2                 # label every 2nd frame: neighbours are near duplicates
     n_homographies: 8             # the paper profile uses 100
     batch_size: 8
     nms_radius: 4
-    threshold: 0.015
+    threshold: 0.005              # reference 0.015, for a MagicPoint trained 200k steps; ours is less confident
     top_k: 600
     border: 4
   superpoint:
-    iterations: 300
+    iterations: 400
     batch_size: 2
-    lr: 1.0e-4
+    lr: 1.0e-3                    # reference 1.0e-4 over 50k steps
     seed: 0
     val_every: 100
     checkpoint_every: 50
@@ -179,19 +180,45 @@ fe:
     pos_margin: 1.0
     neg_margin: 0.2
     nms_radius: 4
-    threshold: 0.015
+    threshold: 0.005
     border: 4
     top_k: 600
     match_px: 3.0
     max_distance: 1.0
   extract:                        # SuperPoint correspondences for the cache
     nms_radius: 4
-    threshold: 0.015
+    threshold: 0.005
     border: 4
     top_k: 1000
     max_distance: 1.0
     softargmax: true
     max_matches: 1000
+
+# Pose estimation (PE): DeepF trained from the correspondence cache (the *-Df-* variants).
+pe:
+  domain: synth-kitti             # trains on this domain's train split, validates on its val split
+  model:
+    width: 0.25                   # DeepF width multiplier (1.0 = the reference 64-128-1024-512-256-1)
+    passes: 5                     # D: weight prediction + weighted 8-point, iterated
+    residual_clamp: 0.5           # clamp of the epipolar residual fed to passes 2..D
+  train:
+    iterations: 600
+    batch_size: 8
+    lr: 1.0e-3                    # reference 1.0e-4 over tens of thousands of steps
+    seed: 0
+    val_every: 100
+    checkpoint_every: 100
+    max_grad_norm: 10.0
+  f_loss:
+    grid: 10                      # virtual correspondences on a grid x grid lattice
+    clamp: 0.02                   # in [-1, 1]-normalised image coordinates (the reference)
+    coords: normalized
+  pose_loss:
+    c_r: 0.1
+    c_t: 0.5
+    lambda_rt: 0.1
+    selection: closest_to_gt      # the reference code; `cheirality` is the paper's wording
+    schedule: []                  # e.g. [{from_step: 3000, c_r: 0.01, c_t: 0.3}] (the reference tightens at 3k and 6k)
 
 # Classical pose estimators (the -Ran and -MAGSAC variants).
 estimators:
@@ -208,6 +235,13 @@ estimators:
 variants:
   Si-Ran:    {features: sift, pose: ransac, loss: none, init: none, end_to_end: false}
   Si-MAGSAC: {features: sift, pose: magsac, loss: none, init: none, end_to_end: false}
+  Sp-Ran:    {features: superpoint, pose: ransac, loss: none, init: none, end_to_end: false}
+  # DeepF: `loss` is what it is trained with; `init` names the variant whose checkpoint it starts from.
+  Si-Df-f:   {features: sift, pose: deepf, loss: f, init: none, end_to_end: false}
+  Si-Df-p:   {features: sift, pose: deepf, loss: pose, init: none, end_to_end: false}
+  Si-Df-fp:  {features: sift, pose: deepf, loss: pose, init: Si-Df-f, end_to_end: false}
+  Sp-Df-f:   {features: superpoint, pose: deepf, loss: f, init: none, end_to_end: false}
+  Sp-Df-p:   {features: superpoint, pose: deepf, loss: pose, init: none, end_to_end: false}
 
 evaluation:
   domains: [synth-kitti, synth-apollo]

@@ -96,7 +96,9 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     p = _params(args)
     _check_choice(args.variant, list(p["variants"]), "variant")
     with _run(p, "evaluate", args.variant, args.domain, variant=args.variant, domain=args.domain) as run:
-        df = estimate_pairs(p, args.variant, args.cache, progress=not args.quiet)
+        if p["variants"][args.variant]["pose"] == "deepf" and not args.model:
+            raise UserError(f"variant {args.variant} estimates with DeepF: --model (its trained checkpoint) is required")
+        df = estimate_pairs(p, args.variant, args.cache, progress=not args.quiet, model=args.model)
         metrics = summarize(df, p["evaluation"])
         metrics.update(variant=args.variant, domain=args.domain, cache=str(args.cache))
         with atomic_path(args.pairs) as tmp:
@@ -166,6 +168,20 @@ def cmd_figures(args: argparse.Namespace) -> None:
     print(f"wrote {args.cdf} and {args.pair} (pair {shown})")
 
 
+def cmd_keypoint_figure(args: argparse.Namespace) -> None:
+    from deepfepe.report.keypoints_figure import keypoints_figure
+
+    p = _params(args)
+    for f in (args.superpoint, args.magicpoint, args.shapes):
+        if not Path(f).is_file():
+            raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
+    with _run(p, "keypoint_figure", "superpoint", p["report"]["source_domain"]) as run:
+        shown = keypoints_figure(p, args.superpoint, args.magicpoint, args.shapes, args.out)
+        run.log_metrics({k: v for k, v in shown.items() if isinstance(v, (int, float))})
+        run.log_artifact(args.out, "figures")
+    print(f"wrote {args.out}: {shown}")
+
+
 def cmd_mlflow_init(args: argparse.Namespace) -> None:
     from deepfepe.io import write_json
     from deepfepe.tracking import EXPERIMENT, init_store, tracking_uri
@@ -221,6 +237,34 @@ def cmd_shapes(args: argparse.Namespace) -> None:
 
 def _training_logger(run):
     return lambda metrics, step: run.log_metrics(metrics, step=step)
+
+
+def cmd_pe_train(args: argparse.Namespace) -> None:
+    from deepfepe.io import write_json
+    from deepfepe.train.deepf import read_pairs, train_deepf, trainer_config
+
+    p = _params(args)
+    _check_choice(args.variant, list(p["variants"]), "variant")
+    v = p["variants"][args.variant]
+    if v["pose"] != "deepf":
+        raise UserError(f"variant {args.variant} uses pose {v['pose']!r}: only deepf variants are trained")
+    if v["init"] != "none" and not args.init:
+        raise UserError(f"variant {args.variant} starts from the checkpoint of {v['init']}: pass it with --init")
+    for f in [args.train, args.val] + ([args.init] if args.init else []):
+        if not Path(f).is_file():
+            raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
+    with _run(p, "pe_train", args.variant, p["pe"]["domain"], variant=args.variant) as run:
+        train, val = read_pairs(args.train), read_pairs(args.val)
+        log = run.step_logger()
+        summary = train_deepf(trainer_config(p, args.variant), train, val, p["evaluation"], args.init, args.out_dir, log,
+                              progress=not args.quiet)
+        log.flush()
+        write_json(Path(args.out_dir) / "metrics.json", json.loads(json.dumps(summary, default=float)))
+        run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"], "train_pairs": len(train), "val_pairs": len(val)})
+        run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
+        run.log_artifact(Path(args.out_dir) / "last.pt", "checkpoints")
+        run.log_artifact(Path(args.out_dir) / "metrics.json")
+    print(f"DeepF {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
 
 
 def cmd_magicpoint(args: argparse.Namespace) -> None:
@@ -390,6 +434,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--cache", required=True)
     sp.add_argument("--pairs", required=True)
     sp.add_argument("--metrics", required=True)
+    sp.add_argument("--model", help="the trained DeepF checkpoint (deepf variants)")
+
+    sp = stage("pe-train", cmd_pe_train, "train DeepF (pose estimation) from the correspondence cache with the F- or pose-loss",
+               "Reads: --train / --val caches (train and val splits of pe.domain for the variant's features), --init\n"
+               "(the checkpoint of the variant named by variants.<variant>.init), params pe, variants.<variant>.\n"
+               "Writes: --out-dir/best.pt (best validation score), last.pt (resume), metrics.json. Logged to MLflow.")
+    sp.add_argument("--variant", required=True)
+    sp.add_argument("--train", required=True)
+    sp.add_argument("--val", required=True)
+    sp.add_argument("--init")
+    sp.add_argument("--out-dir", required=True)
 
     sp = stage("vo", cmd_vo, "visual odometry of one variant on the test sequences (KITTI metric)",
                "Reads: --pairs (the evaluate stage's CSV on evaluation.vo.domain) and the ground-truth poses.\n"
@@ -418,6 +473,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--domain", required=True)
     sp.add_argument("--cdf", required=True)
     sp.add_argument("--pair", required=True)
+
+    sp = stage("keypoint-figure", cmd_keypoint_figure, "detected keypoints: SIFT and SuperPoint on a test frame, MagicPoint on shapes",
+               "Reads: --superpoint and --magicpoint checkpoints, --shapes (the shapes test split) and the middle\n"
+               "frame of the source domain's first test sequence.\n"
+               "Writes: --out (PNG, three panels). Logged to MLflow.")
+    sp.add_argument("--superpoint", required=True)
+    sp.add_argument("--magicpoint", required=True)
+    sp.add_argument("--shapes", required=True)
+    sp.add_argument("--out", required=True)
 
     sp = stage("mlflow-init", cmd_mlflow_init, "create the MLflow store and the 'deepfepe' experiment (once, before parallel jobs)",
                "Reads: MLFLOW_TRACKING_URI if set, else uses sqlite:///<repo>/mlflow.db.\n"

@@ -173,6 +173,16 @@ def generated_for(dvc_yaml: str | Path) -> list[str] | None:
     return configfiles_of(p.read_text()) if p.is_file() else None
 
 
+def _file_times(paths: Sequence[Path]) -> dict[Path, tuple[int, int]]:
+    """(atime, mtime) in ns of every file and folder at or under ``paths``."""
+    out: dict[Path, tuple[int, int]] = {}
+    for p in paths:
+        for f in [p, *p.rglob("*")] if p.is_dir() else [p]:
+            st = f.lstat()
+            out[f] = (st.st_atime_ns, st.st_mtime_ns)
+    return out
+
+
 def record_in_dvc(configfiles: Sequence[str], root: str | Path = ".") -> None:
     """``dvc commit`` the stages whose outputs exist, after a Snakemake run that DVC did not start.
 
@@ -185,7 +195,7 @@ def record_in_dvc(configfiles: Sequence[str], root: str | Path = ".") -> None:
     if generated_for(root / "dvc.yaml") != list(configfiles):
         return
     stages = yaml.safe_load((root / "dvc.yaml").read_text())["stages"]
-    ready = []
+    ready, paths = [], []
     for name, st in stages.items():
         outs = []
         for kind in ("outs", "metrics", "plots"):
@@ -193,10 +203,18 @@ def record_in_dvc(configfiles: Sequence[str], root: str | Path = ".") -> None:
                 outs.append(next(iter(o)) if isinstance(o, dict) else o)
         if outs and all((root / o).exists() for o in outs):
             ready.append(name)
+            paths += [root / o for o in outs]
     if not ready:
         return
+    # dvc commit re-creates workspace files from its cache (copy links), which gives them new
+    # modification times in whatever order it visits them; Snakemake would then see inputs newer
+    # than outputs and rerun finished jobs. Their times are put back afterwards.
+    times = _file_times(paths)
     r = subprocess.run(["dvc", "commit", "--force", "--quiet", *ready], cwd=root, capture_output=True, text=True,
                        env=dict(os.environ, DVC_NO_ANALYTICS="1"))
+    for f, (atime, mtime) in times.items():
+        if f.exists():
+            os.utime(f, ns=(atime, mtime), follow_symlinks=False)
     if r.returncode != 0:
         print(f"deepfepe: dvc commit failed (dvc repro may redo finished stages):\n{r.stderr[-2000:]}", file=sys.stderr)
     else:

@@ -20,6 +20,7 @@ PATTERNS = {
     "report_metrics": "reports/metrics.json",
     "figure_cdf": "reports/figures/cdf_{domain}.png",
     "figure_pair": "reports/figures/pair_{domain}.png",
+    "figure_keypoints": "reports/figures/keypoints.png",
     "mlflow_init": "{data}/mlflow/init.json",
     "shapes": "{data}/fe/shapes/{split}.h5",
     "magicpoint": "{data}/fe/magicpoint/best.pt",
@@ -27,6 +28,8 @@ PATTERNS = {
     "ha_labels": "{data}/fe/labels/{domain}/{split}.h5",
     "superpoint": "{data}/fe/superpoint/best.pt",
     "superpoint_metrics": "{data}/fe/superpoint/metrics.json",
+    "pe_model": "{data}/pe/{variant}/best.pt",
+    "pe_metrics": "{data}/pe/{variant}/metrics.json",
 }
 
 # Per-rule log files; the dvc.yaml generator reads a job's wildcards back from its log path.
@@ -38,11 +41,13 @@ LOGS = {
     "evaluate": "{data}/logs/evaluate/{variant}/{domain}.log",
     "vo": "{data}/logs/vo/{variant}.log",
     "figures": "{data}/logs/figures/{domain}.log",
+    "keypoint_figure": "{data}/logs/keypoint_figure.log",
     "tables": "{data}/logs/tables.log",
     "shapes": "{data}/logs/shapes/{split}.log",
     "magicpoint": "{data}/logs/magicpoint.log",
     "ha_labels": "{data}/logs/ha_labels/{domain}/{split}.log",
     "superpoint": "{data}/logs/superpoint.log",
+    "pe_train": "{data}/logs/pe_train/{variant}.log",
 }
 
 
@@ -59,6 +64,11 @@ def path(params: Mapping[str, Any], kind: str, **fields: str) -> Path:
 def features_of(params: Mapping[str, Any], variant: str) -> str:
     """The correspondence cache a variant reads (its features)."""
     return str(params["variants"][variant]["features"])
+
+
+def uses_superpoint(params: Mapping[str, Any]) -> bool:
+    """Whether any variant reads SuperPoint features (the FE stages and the keypoint figure are then built)."""
+    return any(v["features"] == "superpoint" for v in params["variants"].values())
 
 
 def domain_root(params: Mapping[str, Any], domain: str) -> Path:

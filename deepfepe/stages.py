@@ -27,7 +27,8 @@ def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _evaluate(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     pose = p["variants"][w["variant"]]["pose"]
-    return [f"variants.{w['variant']}", f"estimators.{pose}", "evaluation.thresholds_deg",
+    method = "pe.model" if pose == "deepf" else f"estimators.{pose}"
+    return [f"variants.{w['variant']}", method, "evaluation.thresholds_deg",
             "evaluation.rotation_threshold_deg", "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
 
 
@@ -51,6 +52,15 @@ def _figures(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return keys
 
 
+def _keypoint_figure(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    src = p["report"]["source_domain"]
+    keys = ["report.source_domain", "features.sift", "fe.extract", "fe.width", "fe.magicpoint",
+            f"domains.{src}.splits.test", f"domains.{src}.source"]
+    if p["domains"][src]["source"] == "disk":
+        keys.append(f"domains.{src}.root")
+    return keys
+
+
 def _shapes(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return ["fe.shapes"]
 
@@ -68,6 +78,11 @@ def _superpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return ["fe.width", "fe.homography", "fe.photometric", "fe.superpoint"]
 
 
+def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return ["pe", f"variants.{w['variant']}", "evaluation.rotation_threshold_deg", "evaluation.translation_threshold_deg",
+            "evaluation.failure_error_deg"]
+
+
 def _none(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return []
 
@@ -82,7 +97,9 @@ STAGES: dict[str, Callable[[Mapping[str, Any], Wildcards], list[str]]] = {
     "magicpoint": _magicpoint,
     "ha_labels": _ha_labels,
     "superpoint": _superpoint,
+    "pe_train": _pe_train,
     "figures": _figures,
+    "keypoint_figure": _keypoint_figure,
     "render": _render,
     "cache": _cache,
     "evaluate": _evaluate,

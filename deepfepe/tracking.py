@@ -116,8 +116,41 @@ class StageRun:
         for i in range(0, len(batch), 900):
             _retry(lambda: self.client.log_batch(self.run_id, metrics=batch[i : i + 900]))
 
+    def log_metric_rows(self, rows: list[tuple[Mapping[str, float], int]]) -> None:
+        """Log many (metrics, step) rows in as few store transactions as possible."""
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        batch = [Metric(k, float(v), now, step) for metrics, step in rows for k, v in flatten(metrics).items() if _is_number(v)]
+        for i in range(0, len(batch), 900):
+            _retry(lambda: self.client.log_batch(self.run_id, metrics=batch[i : i + 900]))
+
+    def step_logger(self, flush_every: int = 50) -> "StepLogger":
+        """A per-step metrics logger that writes every ``flush_every`` steps (one SQLite transaction each)."""
+        return StepLogger(self, flush_every)
+
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         _retry(lambda: self.client.log_artifact(self.run_id, str(path), artifact_path))
+
+
+class StepLogger:
+    """Callable ``(metrics, step)`` that buffers rows and logs them in batches; ``flush()`` at the end.
+
+    Validation rows (keys starting ``val_``) are written at once, so the UI shows them while training runs.
+    """
+
+    def __init__(self, run: StageRun, flush_every: int):
+        self.run, self.flush_every, self.rows = run, int(flush_every), []
+
+    def __call__(self, metrics: Mapping[str, float], step: int) -> None:
+        self.rows.append((dict(metrics), int(step)))
+        if len(self.rows) >= self.flush_every or any(str(k).startswith("val_") for k in metrics):
+            self.flush()
+
+    def flush(self) -> None:
+        if self.rows:
+            self.run.log_metric_rows(self.rows)
+            self.rows = []
 
 
 def _is_number(v: str) -> bool:

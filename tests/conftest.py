@@ -42,3 +42,14 @@ def default_params(_default_params) -> dict:
 def ci_params(_ci_params) -> dict:
     """params.yaml + the ci overlay, validated (a fresh deep copy per test)."""
     return copy.deepcopy(_ci_params)
+
+
+@pytest.fixture(scope="session")
+def ci_run(tmp_path_factory) -> Path:
+    """The whole ci-profile pipeline (`snakemake -c2 reports/tables.tex`), once per session, in a copy."""
+    from tests.pipeline import copy_project, snakemake
+
+    work = copy_project(tmp_path_factory.mktemp("pipeline"))
+    r = snakemake(work, "reports/tables.tex", "--configfile", "workflow/params/ci.yaml")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
+    return work

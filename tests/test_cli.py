@@ -23,7 +23,7 @@ PARAMS = str(REPO / "params.yaml")
 CI = str(REPO / "workflow" / "params" / "ci.yaml")
 SCRIPT = Path(sys.executable).with_name("deepfepe")
 STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "figures", "mlflow-init", "runs",
-          "shapes", "magicpoint", "ha-labels", "superpoint",
+          "shapes", "magicpoint", "ha-labels", "superpoint", "keypoint-figure", "pe-train",
           "dvc-yaml", "estimate", "kitti-metric"}
 
 

@@ -19,7 +19,7 @@ PROFILES = REPO / "workflow" / "params"
 def test_default_params_validate():
     p = load_params([PARAMS])
     assert p["profile"] == "default"
-    assert list(p["variants"]) == ["Si-Ran", "Si-MAGSAC"]
+    assert list(p["variants"])[:3] == ["Si-Ran", "Si-MAGSAC", "Sp-Ran"]
     assert p["domains"]["synth-kitti"]["render"]["frames"]["test"] == 640
     assert p["estimators"]["ransac"]["threshold_px"] == pytest.approx(0.1)
     # Floats written as 1.0e-5 are floats, not strings.

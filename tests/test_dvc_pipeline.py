@@ -16,7 +16,14 @@ import yaml
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
-CI = ["--configfile", "workflow/params/ci.yaml"]
+# The ci profile plus a test overlay with token FE training: DVC's behaviour does not depend on
+# how well SuperPoint learns, and the pipeline test already trains the ci profile's networks.
+OVERLAY = "workflow/params/test-tiny-fe.yaml"
+TINY_FE = """fe:
+  magicpoint: {iterations: 20, val_every: 10, checkpoint_every: 10}
+  superpoint: {iterations: 8, val_every: 4, checkpoint_every: 4}
+"""
+CI = ["--configfile", "workflow/params/ci.yaml", OVERLAY]
 
 
 def _env() -> dict[str, str]:
@@ -62,9 +69,10 @@ def repo(tmp_path_factory) -> Path:
     # dvc exp commits through its own git library, which reads the repository's config.
     sh(work, "git", "config", "user.name", "deepfepe tests")
     sh(work, "git", "config", "user.email", "tests@deepfepe.invalid")
-    sh(work, "deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml")
+    (work / OVERLAY).write_text(TINY_FE)
+    sh(work, "deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml", OVERLAY)
     sh(work, "git", "add", "-A")
-    sh(work, "git", "commit", "-qm", "ci profile")
+    sh(work, "git", "commit", "-qm", "ci profile with token FE training")
     out = sh(work, "dvc", "repro")
     assert "Running stage 'tables'" in out
     sh(work, "git", "add", "-A")
@@ -88,7 +96,7 @@ def test_evaluation_parameter_reruns_evaluation_only(repo):
     out = sh(repo, "dvc", "repro")
     ran = ran_stages(out)
     assert {"evaluate_Si-MAGSAC_synth-kitti", "evaluate_Si-MAGSAC_synth-apollo", "tables"} <= ran
-    assert not any(s.startswith(("render", "cache", "evaluate_Si-Ran", "correspondences", "mlflow")) for s in ran), ran
+    assert not any(s.startswith(("render", "cache", "evaluate_Si-Ran", "evaluate_Sp-Ran", "correspondences", "mlflow", "shapes", "magicpoint", "ha_labels", "superpoint")) for s in ran), ran
     after = lock_hashes(repo)
     for name in before:
         if name.startswith(("render", "cache")):
@@ -101,18 +109,21 @@ def test_evaluation_parameter_reruns_evaluation_only(repo):
 
 
 def test_renderer_parameter_reruns_everything_downstream(repo):
+    """The target domain's renderer: its test renders, both feature caches of it, its evaluations
+    and figures rerun; the source domain (and with it the FE training chain) is untouched."""
     before = lock_hashes(repo)
-    edit(repo / "params.yaml", "        noise_std: 1.5                  # gray levels", "        noise_std: 2.5                  # gray levels")
+    edit(repo / "params.yaml", "        noise_std: 3.0\n", "        noise_std: 4.0\n")
     out = sh(repo, "dvc", "repro")
     ran = ran_stages(out)
-    expect = {"render_synth-kitti_09", "render_synth-kitti_10", "cache_sift_synth-kitti_test", "correspondences_sift_synth-kitti",
-              "evaluate_Si-Ran_synth-kitti", "evaluate_Si-MAGSAC_synth-kitti", "vo_Si-Ran", "vo_Si-MAGSAC", "figures_synth-kitti", "tables"}
+    expect = {"render_synth-apollo_00", "render_synth-apollo_01", "cache_sift_synth-apollo_test", "cache_superpoint_synth-apollo_test",
+              "evaluate_Si-Ran_synth-apollo", "evaluate_Si-MAGSAC_synth-apollo", "evaluate_Sp-Ran_synth-apollo",
+              "figures_synth-apollo", "tables"}
     assert expect <= ran, expect - ran
-    # The other domain's data is untouched.
-    assert not any("synth-apollo" in s for s in ran), ran
+    assert not any("synth-kitti" in s or s.startswith(("magicpoint", "superpoint", "ha_labels", "shapes", "vo_")) for s in ran), ran
     after = lock_hashes(repo)
-    assert after["render_synth-kitti_09"] != before["render_synth-kitti_09"]
-    assert after["render_synth-apollo_00"] == before["render_synth-apollo_00"]
+    assert after["render_synth-apollo_00"] != before["render_synth-apollo_00"]
+    assert after["render_synth-kitti_09"] == before["render_synth-kitti_09"]
+    assert after["superpoint"] == before["superpoint"]
     sh(repo, "git", "add", "-A")
     sh(repo, "git", "commit", "-qm", "noise")
 

@@ -5,48 +5,19 @@ import json
 import math
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
 
-PROJECT_FILES = ("Snakefile", "params.yaml", "workflow", "dvc.yaml")
+from tests.pipeline import copy_project as _copy_project, env as _pipeline_env, snakemake as _snakemake
 
-
-def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "DEEPFEPE_ROOT", "DEEPFEPE_FROM_DVC")}
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    env.update(DVC_NO_ANALYTICS="1", MLFLOW_DISABLE_TELEMETRY="true")
-    return env
-
-
-def _copy_project(dst: Path) -> Path:
-    for name in PROJECT_FILES:
-        src = REPO / name
-        if src.is_dir():
-            shutil.copytree(src, dst / name, symlinks=False)
-        else:
-            shutil.copy2(src, dst / name)
-    return dst
-
-
-def _snakemake(cwd: Path, *args: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "snakemake", "-c2", *args]
-    return subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=1500)
-
-
-@pytest.fixture(scope="module")
-def ci_run(tmp_path_factory) -> Path:
-    work = _copy_project(tmp_path_factory.mktemp("pipeline"))
-    r = _snakemake(work, "reports/tables.tex", "--configfile", "workflow/params/ci.yaml")
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
-    return work
+VARIANTS = ("Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")
+DEEPF = ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")
 
 
 def _numbers(row: str) -> list[float]:
@@ -54,22 +25,26 @@ def _numbers(row: str) -> list[float]:
     return [float(re.sub(r"\\textbf\{|\}|\\\\.*", "", c).strip()) for c in cells]
 
 
-def test_tables_have_the_baseline_rows(ci_run):
+def test_tables_have_the_rows_of_every_defined_variant(ci_run):
     tex = (ci_run / "reports/tables.tex").read_text()
     assert tex.count(r"\begin{table}") == 6
     assert tex.count("Base(Si-Ran) &") == 3 and tex.count("Base(Si-MAGSAC) &") == 3  # Tables III, V, VI
-    assert re.search(r"^Si-Ran & ", tex, re.M)  # Table VII (SIFT correspondences)
-    assert tex.count("no variant of this table is defined") == 2  # Tables II and IV: no learned model yet
+    assert tex.count("Base(Sp-Ran) &") == 3  # Tables II, IV, VI
+    for v in ("Sp-Df-f", "Sp-Df-p", "Si-Df-f", "Si-Df-p"):
+        assert len(re.findall(rf"^{v} & ", tex, re.M)) == 2, v  # Tables II and IV, or III and V
+    assert len(re.findall(r"^Si-Df-fp & ", tex, re.M)) == 3  # Tables III, V and VI
+    assert re.search(r"^Si-Ran & ", tex, re.M) and re.search(r"^Sp-Ran & ", tex, re.M)  # Table VII
+    assert "no variant of this table is defined" not in tex
     assert "profile \\texttt{ci}" in tex and "rendered synth-kitti" in tex and "rendered synth-apollo" in tex
     for line in tex.splitlines():
-        if line.startswith(("Base(", "Si-Ran &")):
+        if line.startswith(("Base(", "Si-", "Sp-")):
             vals = _numbers(line)
             assert vals and all(math.isfinite(v) for v in vals), line
 
 
 def test_metrics_are_finite_and_si_magsac_is_accurate(ci_run):
     m = json.loads((ci_run / "reports/metrics.json").read_text())
-    for v in ("Si-Ran", "Si-MAGSAC"):
+    for v in VARIANTS:
         for d in ("synth-kitti", "synth-apollo"):
             h = m[v][d]
             assert h["n_pairs"] > 20 and all(math.isfinite(x) for x in h.values())
@@ -114,12 +89,14 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
     jobs = sorted((r.data.tags["stage"], r.data.tags["variant"], r.data.tags["domain"], r.data.tags.get("seq", "")) for r in runs)
     assert len(jobs) == len(set(jobs))
     evaluate = [j[1:3] for j in jobs if j[0] == "evaluate"]
-    assert sorted(evaluate) == sorted((v, d) for v in ("Si-Ran", "Si-MAGSAC") for d in ("synth-kitti", "synth-apollo"))
+    assert sorted(evaluate) == sorted((v, d) for v in VARIANTS for d in ("synth-kitti", "synth-apollo"))
+    assert sorted(j[1] for j in jobs if j[0] == "pe_train") == sorted(DEEPF)
     assert sum(j[0] == "render" for j in jobs) == 4 and sum(j[0] == "tables" for j in jobs) == 1
     for r in runs:
         assert r.data.tags["profile"] == "ci" and r.data.tags["git_commit"]
         if r.data.tags["stage"] == "evaluate":
-            assert "headline.rot_median" in r.data.metrics and "estimators." + ("magsac" if r.data.tags["variant"] == "Si-MAGSAC" else "ransac") + ".threshold_px" in r.data.params
+            method = {"Si-MAGSAC": "estimators.magsac.threshold_px"}.get(r.data.tags["variant"], "estimators.ransac.threshold_px")
+            assert "headline.rot_median" in r.data.metrics and (r.data.tags["variant"] in DEEPF or method in r.data.params)
             assert {f.path for f in c.list_artifacts(r.info.run_id)} == {"metrics.json", "pairs.csv"}
 
 
@@ -140,7 +117,7 @@ def test_mlflow_ui_serves_the_runs_of_each_variant(ci_run):
     port = _free_port()
     cmd = [str(Path(sys.executable).parent / "mlflow"), "ui", "--backend-store-uri", f"sqlite:///{ci_run / 'mlflow.db'}",
            "--host", "127.0.0.1", "--port", str(port)]
-    proc = subprocess.Popen(cmd, cwd=ci_run, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(cmd, cwd=ci_run, env=_pipeline_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     try:
         for _ in range(240):
@@ -160,7 +137,7 @@ def test_mlflow_ui_serves_the_runs_of_each_variant(ci_run):
                 return json.loads(r.read())
 
         exp = api("experiments/get-by-name?experiment_name=deepfepe")["experiment"]
-        for variant in ("Si-Ran", "Si-MAGSAC"):
+        for variant in VARIANTS:
             found = api("runs/search", {"experiment_ids": [exp["experiment_id"]],
                                         "filter": f"tags.variant = '{variant}' and tags.stage = 'evaluate'"})
             runs = found.get("runs", [])
@@ -178,12 +155,31 @@ def test_snakemake_html_report_holds_tables_and_figures(ci_run):
     r = _snakemake(ci_run, "--report", "reports/report.html", "--configfile", "workflow/params/ci.yaml")
     assert r.returncode == 0, r.stderr[-3000:]
     html = (ci_run / "reports/report.html").read_text(errors="replace")
-    for name in ("tables.tex", "metrics.json", "cdf_synth-kitti.png", "pair_synth-apollo.png"):
+    for name in ("tables.tex", "metrics.json", "cdf_synth-kitti.png", "pair_synth-apollo.png", "keypoints.png"):
         assert name in html
 
 
 def test_figures_are_pngs(ci_run):
-    for d in ("synth-kitti", "synth-apollo"):
-        for kind in ("cdf", "pair"):
-            data = (ci_run / f"reports/figures/{kind}_{d}.png").read_bytes()
-            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    files = [f"reports/figures/{kind}_{d}.png" for d in ("synth-kitti", "synth-apollo") for kind in ("cdf", "pair")]
+    for f in files + ["reports/figures/keypoints.png"]:
+        data = (ci_run / f).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, f
+
+
+def test_deepf_training_runs_log_steps_validations_and_checkpoints(ci_run):
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(f"sqlite:///{ci_run / 'mlflow.db'}")
+    exp = c.get_experiment_by_name("deepfepe")
+    for v in DEEPF:
+        (run,) = c.search_runs([exp.experiment_id], f"tags.stage = 'pe_train' and tags.variant = '{v}'")
+        assert run.data.params["variants." + v + ".loss"] in ("f", "pose")
+        losses = c.get_metric_history(run.info.run_id, "loss")
+        assert [m.step for m in losses] == list(range(1, 21)) and all(math.isfinite(m.value) for m in losses)
+        assert len(c.get_metric_history(run.info.run_id, "grad_norm")) == 20
+        assert [m.step for m in c.get_metric_history(run.info.run_id, "val_score")] == [10, 20]
+        assert run.data.metrics["skipped_steps"] == 0
+        arts = {a.path for a in c.list_artifacts(run.info.run_id, "checkpoints")}
+        assert arts == {"checkpoints/best.pt", "checkpoints/last.pt"}
+        m = json.loads((ci_run / f"data/ci/pe/{v}/metrics.json").read_text())
+        assert m["steps"] == 20 and m["best_step"] in (10, 20)

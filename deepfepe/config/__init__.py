@@ -154,8 +154,29 @@ def _check_semantics(p: Mapping[str, Any]) -> list[str]:
     for name, v in variants.items():
         if v["init"] != "none" and v["init"] not in variants:
             problems.append(f"variants.{name}.init: names variant {v['init']!r}, which is not defined")
-        if v["pose"] in ("ransac", "magsac") and (v["loss"] != "none" or v["end_to_end"]):
-            problems.append(f"variants.{name}: a {v['pose']} variant trains nothing: loss must be 'none' and end_to_end false")
+        if v["pose"] in ("ransac", "magsac") and (v["loss"] != "none" or v["end_to_end"] or v["init"] != "none"):
+            problems.append(f"variants.{name}: a {v['pose']} variant trains nothing: loss and init must be 'none' and end_to_end false")
+        if v["pose"] == "deepf":
+            if v["loss"] == "none":
+                problems.append(f"variants.{name}.loss: a deepf variant is trained: loss must be 'f' or 'pose'")
+            if v["end_to_end"]:
+                problems.append(f"variants.{name}.end_to_end: end-to-end training is not available yet; set it to false")
+            src = variants.get(v["init"]) if v["init"] != "none" else None
+            if src is not None and (src["pose"] != "deepf" or src["features"] != v["features"]):
+                problems.append(f"variants.{name}.init: {v['init']!r} must be a deepf variant on the same features ({v['features']})")
+            if v["init"] == name:
+                problems.append(f"variants.{name}.init: a variant cannot start from its own checkpoint")
+    pe = p["pe"]
+    if any(v["pose"] == "deepf" for v in variants.values()):
+        if pe["domain"] not in p["domains"]:
+            problems.append(f"pe.domain: unknown domain {pe['domain']!r}; defined: {sorted(p['domains'])}")
+        else:
+            for split in ("train", "val"):
+                if not p["domains"][pe["domain"]]["splits"][split]:
+                    problems.append(f"pe.domain: domain {pe['domain']!r} has no {split} sequences to train DeepF on")
+    steps = [s["from_step"] for s in pe["pose_loss"]["schedule"]]
+    if steps != sorted(set(steps)):
+        problems.append(f"pe.pose_loss.schedule: from_step values must be strictly increasing, got {steps}")
     known = set(PAPER_VARIANTS) | set(variants)
     for table, names in p["report"]["tables"].items():
         for n in names:

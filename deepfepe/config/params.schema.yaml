@@ -6,7 +6,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: deepfepe parameters
 type: object
 additionalProperties: false
-required: [profile, seeds, threads, domains, features, fe, estimators, variants, evaluation, report]
+required: [profile, seeds, threads, domains, features, fe, pe, estimators, variants, evaluation, report]
 $defs:
   posint: {type: integer, minimum: 1}
   nonneg: {type: number, minimum: 0}
@@ -131,8 +131,8 @@ $defs:
     required: [features, pose, loss, init, end_to_end]
     properties:
       features: {type: string, enum: [sift, superpoint]}
-      pose: {type: string, enum: [ransac, magsac]}
-      loss: {type: string, enum: [none]}
+      pose: {type: string, enum: [ransac, magsac, deepf]}
+      loss: {type: string, enum: [none, f, pose]}
       init: {type: string, minLength: 1}
       end_to_end: {type: boolean}
   prob: {type: number, minimum: 0, maximum: 1}
@@ -239,10 +239,11 @@ $defs:
       adaptation:
         type: object
         additionalProperties: false
-        required: [domain, splits, n_homographies, batch_size, nms_radius, threshold, top_k, border]
+        required: [domain, splits, frame_step, n_homographies, batch_size, nms_radius, threshold, top_k, border]
         properties:
           domain: {type: string}
           splits: {type: array, items: {type: string, enum: [train, val]}, minItems: 1, uniqueItems: true}
+          frame_step: {type: integer, minimum: 1}
           n_homographies: {type: integer, minimum: 1, maximum: 1000}
           batch_size: {type: integer, minimum: 1}
           nms_radius: {$ref: "#/$defs/detect/nms_radius"}
@@ -305,6 +306,60 @@ properties:
     propertyNames: {pattern: "^[a-z0-9][a-z0-9_-]*$"}
     additionalProperties: {$ref: "#/$defs/domain"}
   fe: {$ref: "#/$defs/fe"}
+  pe:
+    type: object
+    additionalProperties: false
+    required: [domain, model, train, f_loss, pose_loss]
+    properties:
+      domain: {type: string}
+      model:
+        type: object
+        additionalProperties: false
+        required: [width, passes, residual_clamp]
+        properties:
+          width: {type: number, exclusiveMinimum: 0, maximum: 4}
+          passes: {type: integer, minimum: 1, maximum: 20}
+          residual_clamp: {type: number, exclusiveMinimum: 0}
+      train:
+        type: object
+        additionalProperties: false
+        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, max_grad_norm]
+        properties:
+          iterations: {type: integer, minimum: 1}
+          batch_size: {type: integer, minimum: 1}
+          lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          seed: {type: integer, minimum: 0}
+          val_every: {type: integer, minimum: 1}
+          checkpoint_every: {type: integer, minimum: 1}
+          max_grad_norm: {type: number, exclusiveMinimum: 0}
+      f_loss:
+        type: object
+        additionalProperties: false
+        required: [grid, clamp, coords]
+        properties:
+          grid: {type: integer, minimum: 3, maximum: 100}
+          clamp: {type: number, exclusiveMinimum: 0}
+          coords: {type: string, enum: [normalized, pixel]}
+      pose_loss:
+        type: object
+        additionalProperties: false
+        required: [c_r, c_t, lambda_rt, selection, schedule]
+        properties:
+          c_r: {type: number, exclusiveMinimum: 0}
+          c_t: {type: number, exclusiveMinimum: 0}
+          lambda_rt: {type: number, minimum: 0}
+          selection: {type: string, enum: [closest_to_gt, cheirality]}
+          schedule:
+            description: clamps tightened from a step on (the reference's 3k / 6k schedule)
+            type: array
+            items:
+              type: object
+              additionalProperties: false
+              required: [from_step, c_r, c_t]
+              properties:
+                from_step: {type: integer, minimum: 0}
+                c_r: {type: number, exclusiveMinimum: 0}
+                c_t: {type: number, exclusiveMinimum: 0}
   features:
     type: object
     additionalProperties: false

@@ -7,7 +7,7 @@ fails on gets ``evaluation.failure_error_deg`` for both, and is counted in ``n_f
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from deepfepe.data.cache import CorrespondenceCache
 from deepfepe.geometry import rotation_error_deg, translation_error_deg
-from deepfepe.pose.classical import get_estimator
+from deepfepe.pose.classical import FAILED, MIN_MATCHES, PoseEstimate, get_estimator
 
 POSE_COLUMNS = [f"R{i}{j}" for i in range(3) for j in range(3)] + ["t0", "t1", "t2"]
 
@@ -29,28 +29,72 @@ def pose_errors(R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np
     return r, t
 
 
-def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Path, progress: bool = True) -> pd.DataFrame:
-    """Run a classical variant's estimator on every pair of a cache file.
+def classical_batch_estimator(params: Mapping[str, Any], variant: str) -> Callable[[Mapping[str, np.ndarray]], list[PoseEstimate]]:
+    """Per-batch pose estimates of a classical variant (its estimator on each pair's valid matches)."""
+    pose = params["variants"][variant]["pose"]
+    estimator, est_params = get_estimator(pose), params["estimators"][pose]
+
+    def run(b: Mapping[str, np.ndarray]) -> list[PoseEstimate]:
+        return [estimator(b["pts1"][i][b["valid"][i]], b["pts2"][i][b["valid"][i]], b["K1"][i], b["K2"][i], est_params)
+                for i in range(len(b["seq"]))]
+
+    return run
+
+
+def deepf_batch_estimator(params: Mapping[str, Any], model_path: str | Path) -> Callable[[Mapping[str, np.ndarray]], list[PoseEstimate]]:
+    """Per-batch pose estimates of a trained DeepF: its final F of each pair, then E = K2^T F K1 and
+    cv2.recoverPose on all valid matches. Pairs with fewer than 8 valid matches fail."""
+    from deepfepe.pose.deepf_pose import pose_from_fundamental
+    from deepfepe.train.deepf import load_deepf, trimmed_length
+
+    model, dev = load_deepf(params, model_path)
+
+    @torch.no_grad()
+    def run(b: Mapping[str, np.ndarray]) -> list[PoseEstimate]:
+        n = b["valid"].sum(1)
+        out: list[PoseEstimate] = [FAILED] * len(n)
+        ok = np.flatnonzero(n >= MIN_MATCHES)
+        if len(ok):
+            n = trimmed_length(b["valid"][ok])
+            t = lambda k: torch.from_numpy(np.ascontiguousarray(b[k][ok][:, :n] if k in ("pts1", "pts2", "valid") else b[k][ok])).to(dev)
+            F = model(t("pts1").float(), t("pts2").float(), t("valid").bool(), t("image_size").float())["F"][:, -1]
+            for j, i in enumerate(ok):
+                m = b["valid"][i]
+                out[i] = pose_from_fundamental(F[j].double().cpu().numpy(), b["pts1"][i][m].astype(np.float64),
+                                               b["pts2"][i][m].astype(np.float64), b["K1"][i], b["K2"][i])
+        return out
+
+    return run
+
+
+def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Path, progress: bool = True,
+                   model: str | Path | None = None) -> pd.DataFrame:
+    """Estimate the pose of every pair of a cache file with a variant's estimator.
+
+    Classical variants (``ransac``, ``magsac``) run OpenCV; ``deepf`` variants need ``model``, the
+    trained checkpoint.
 
     Returns:
         One row per pair: seq, frame1, frame2, n_matches, n_valid, inliers, failed, the
         estimated pose (R00..R22, t0..t2) and rot_err_deg, trans_err_deg.
     """
-    v = params["variants"][variant]
-    estimator = get_estimator(v["pose"])
-    est_params = params["estimators"][v["pose"]]
+    pose = params["variants"][variant]["pose"]
+    if pose == "deepf":
+        if model is None:
+            raise ValueError(f"variant {variant} estimates with DeepF: pass its trained checkpoint (--model)")
+        estimate = deepf_batch_estimator(params, model)
+    else:
+        estimate = classical_batch_estimator(params, variant)
     rows = []
     with CorrespondenceCache(cache_path) as cache:
         bar = tqdm(total=len(cache), desc=f"evaluate {variant}", disable=not progress, mininterval=2.0)
         for b in cache.batches(256):
-            for i in range(len(b["seq"])):
-                m = b["valid"][i]
-                e = estimator(b["pts1"][i][m], b["pts2"][i][m], b["K1"][i], b["K2"][i], est_params)
+            for i, e in enumerate(estimate(b)):
                 rows.append({"seq": b["seq"][i], "frame1": int(b["frame1"][i]), "frame2": int(b["frame2"][i]),
-                             "n_matches": int(b["n_matches"][i]), "n_valid": int(m.sum()), "inliers": e.inliers,
+                             "n_matches": int(b["n_matches"][i]), "n_valid": int(b["valid"][i].sum()), "inliers": e.inliers,
                              "failed": int(not e.ok), **dict(zip(POSE_COLUMNS, np.concatenate([e.R.ravel(), e.t]))),
                              "_R_gt": b["R"][i], "_t_gt": b["t"][i]})
-                bar.update(1)
+            bar.update(len(b["seq"]))
         bar.close()
     df = pd.DataFrame(rows)
     if df.empty:

@@ -39,8 +39,15 @@ class SuperPoint(nn.Module):
     Encoder: four blocks of two 3x3 conv-BN-ReLU layers (64,64 | 64,64 | 128,128 | 128,128 at
     width 1), a 2x2 max-pool between blocks (stride 8 overall). Detector head: 3x3 conv to 256,
     1x1 conv to 65 logits (64 cell positions + dustbin). Descriptor head: 3x3 conv to 256, 1x1 conv
-    to ``descriptor_dim``, then L2 normalisation over channels. The final 1x1 convs are followed by
-    BatchNorm but no ReLU.
+    to ``descriptor_dim``, then L2 normalisation over channels.
+
+    The detector's final 1x1 conv is a plain convolution with a bias (no BatchNorm); the
+    descriptor's is followed by BatchNorm as in the reference (the L2 normalisation removes its
+    scale anyway). The reference also puts BatchNorm on the detector's logits; that pins every
+    logit channel to zero mean and unit variance, so the dustbin can only win through the
+    BatchNorm shift, which Adam moves by about ``lr`` per step: after the default profile's 600
+    MagicPoint steps the heatmap was still a flat 1/65 everywhere (loss 2.8 against 0.2 without
+    it). The original SuperPoint has no BatchNorm there either.
 
     Args:
         width: multiplier of every hidden width (encoder and head hidden layers), each rounded to
@@ -63,7 +70,7 @@ class SuperPoint(nn.Module):
             conv_bn(c2, c3, 3), conv_bn(c3, c3, 3), pool,
             conv_bn(c3, c4, 3), conv_bn(c4, c4, 3),
         )
-        self.detector = nn.Sequential(conv_bn(c4, ch, 3), conv_bn(ch, N_CELL + 1, 1, relu=False))
+        self.detector = nn.Sequential(conv_bn(c4, ch, 3), nn.Conv2d(ch, N_CELL + 1, 1))
         self.descriptor = nn.Sequential(conv_bn(c4, ch, 3), conv_bn(ch, self.descriptor_dim, 1, relu=False))
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -86,6 +86,18 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.o
     return TrainState(**payload["state"])
 
 
+def start_or_resume(fresh, last: str | Path, cfg_hash: str) -> tuple[torch.nn.Module, torch.optim.Optimizer, TrainState]:
+    """A new (model, optimiser) from ``fresh()`` at step 0, or resumed from ``last`` when it holds a
+    checkpoint of this configuration; another configuration's or a broken one starts over."""
+    model, opt = fresh()
+    if Path(last).is_file():
+        try:
+            return model, opt, load_checkpoint(last, model, opt, cfg_hash)
+        except CheckpointError:
+            model, opt = fresh()  # the failed load may have changed some weights
+    return model, opt, TrainState()
+
+
 def finite_step(loss: torch.Tensor, model: torch.nn.Module, optimizer: torch.optim.Optimizer, max_grad_norm: float | None = None) -> tuple[bool, float]:
     """Backward and step only when the loss and every gradient are finite.
 

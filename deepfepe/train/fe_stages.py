@@ -66,7 +66,8 @@ def run_magicpoint(params: Mapping[str, Any], train_h5: str | Path, val_h5: str 
 
 def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path: str | Path, out: str | Path,
                   progress: bool = True) -> int:
-    """Homography-adaptation pseudo-labels for every frame of a split; returns the frame count.
+    """Homography-adaptation pseudo-labels for every ``fe.adaptation.frame_step``-th frame of each
+    sequence of a split (consecutive frames are nearly duplicates); returns the frame count.
 
     HDF5 layout: ``keypoints`` (M, 2) float32 of all frames, ``offsets`` (F + 1,) int64 (frame f
     owns rows offsets[f]:offsets[f+1]), ``seq`` (F,) bytes, ``frame`` (F,) int32; attrs
@@ -80,12 +81,13 @@ def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path
     seqs = [load_sequence(root, s, check_images=False) for s in params["domains"][domain]["splits"][split]]
     all_kp, offsets, seq_ids, frames = [], [0], [], []
     rng = np.random.default_rng([int(params["fe"]["magicpoint"]["seed"]), 99])
-    total = sum(len(s) for s in seqs)
+    step = int(ha["frame_step"])
+    total = sum(len(range(0, len(s), step)) for s in seqs)
     bar = tqdm(total=total, desc=f"ha_labels {domain}/{split}", disable=not progress, mininterval=5.0)
     with torch.no_grad():
         for s in seqs:
             h, w = s.image_size
-            for i in range(len(s)):
+            for i in range(0, len(s), step):
                 img = torch.from_numpy(to_gray(s.image(i)).astype(np.float32) / 255.0)[None, None].to(dev)
                 Hs = sample_homographies(rng, int(ha["n_homographies"]), h, w, identity_first=True, **params["fe"]["homography"])
                 heat, _ = homography_adaptation(detector, img, torch.from_numpy(Hs).float().to(dev), batch_size=int(ha["batch_size"]))

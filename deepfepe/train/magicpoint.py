@@ -22,7 +22,7 @@ from deepfepe.data.homography import sample_homography, valid_mask, warp_images,
 from deepfepe.features.keypoints import extract_keypoints
 from deepfepe.features.losses import detector_loss, keypoint_label_map
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import CheckpointError, TrainState, config_hash, device, finite_step, end_of_step, load_checkpoint, step_generators, summary
+from deepfepe.train.checkpoint import config_hash, device, end_of_step, finite_step, start_or_resume, step_generators, summary
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
 
@@ -120,20 +120,14 @@ def train_magicpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     """
     dev = device()
     out_dir = Path(out_dir)
-    torch.manual_seed(int(cfg["seed"]))
-    model = SuperPoint(width=float(cfg["width"])).to(dev)
-    opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]))
     h = config_hash(dict(cfg))
-    last = out_dir / "last.pt"
-    state = TrainState()
-    if last.is_file():
-        try:
-            state = load_checkpoint(last, model, opt, h)
-        except CheckpointError:
-            state = TrainState()  # another configuration's (or a broken) checkpoint: start over
-            torch.manual_seed(int(cfg["seed"]))
-            model = SuperPoint(width=float(cfg["width"])).to(dev)
-            opt = torch.optim.Adam(model.parameters(), lr=float(cfg["lr"]))
+
+    def fresh() -> tuple[SuperPoint, torch.optim.Optimizer]:
+        torch.manual_seed(int(cfg["seed"]))
+        m = SuperPoint(width=float(cfg["width"])).to(dev)
+        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
+
+    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h)
     model.train()
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="magicpoint", disable=not progress, mininterval=5.0)
     while state.step < int(cfg["iterations"]):

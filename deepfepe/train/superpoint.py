@@ -23,7 +23,7 @@ from deepfepe.features.keypoints import extract_keypoints, sample_descriptors
 from deepfepe.features.losses import keypoint_label_map, superpoint_loss
 from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import (CheckpointError, TrainState, config_hash, device, finite_step, load_checkpoint,
+from deepfepe.train.checkpoint import (config_hash, device, finite_step, load_checkpoint, start_or_resume,
                                        end_of_step, step_generators, summary)
 from deepfepe.train.magicpoint import MetricsLogger, _to_tensor, inside_image
 
@@ -97,15 +97,7 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
             load_checkpoint(init, m)
         return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
 
-    model, opt = fresh()
-    state = TrainState()
-    last = out_dir / "last.pt"
-    if last.is_file():
-        try:
-            state = load_checkpoint(last, model, opt, h)
-        except CheckpointError:
-            model, opt = fresh()
-            state = TrainState()
+    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h)
     model.train()
     desc_kw = {k: cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")}
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="superpoint", disable=not progress, mininterval=5.0)

@@ -14,12 +14,13 @@ from deepfepe.features.superpoint import (
 
 
 def expected_parameters(width: float, d: int) -> int:
-    """Closed-form parameter count of SuperPoint(width, d): conv weights (no bias) + BN affine."""
+    """Closed-form parameter count of SuperPoint(width, d): conv weights (no bias) + BN affine, except
+    the detector's last conv, which has a bias and no BatchNorm."""
     c1, c2, c3, c4 = (scaled(c, width) for c in (64, 64, 128, 128))
     ch = scaled(256, width)
     convs = [(1, c1, 3), (c1, c1, 3), (c1, c2, 3), (c2, c2, 3), (c2, c3, 3), (c3, c3, 3), (c3, c4, 3), (c4, c4, 3),
-             (c4, ch, 3), (ch, 65, 1), (c4, ch, 3), (ch, d, 1)]
-    return sum(ci * co * k * k + 2 * co for ci, co, k in convs)
+             (c4, ch, 3), (c4, ch, 3), (ch, d, 1)]
+    return sum(ci * co * k * k + 2 * co for ci, co, k in convs) + ch * 65 + 65
 
 
 def expected_flops(width: float, d: int, h: int, w: int) -> int:
@@ -83,7 +84,7 @@ def test_width_scales_parameters_quadratically() -> None:
     full = count_parameters(SuperPoint(width=1.0))
     half = count_parameters(SuperPoint(width=0.5))
     double = count_parameters(SuperPoint(width=2.0))
-    assert full == 1_302_466  # reference widths: ~1.3 M parameters
+    assert full == 1_302_401  # reference widths: ~1.3 M parameters
     # Most weights are (hidden x hidden) convs: ~width^2; the 1->64, 256->65 and 256->256 layers
     # scale linearly, which keeps the ratios a little below 4.
     assert 3.5 < full / half < 4.0

@@ -298,6 +298,7 @@ def test_underscores_are_escaped(default_params):
     p["evaluation"]["vo"]["domain"] = "synth_kitti"
     p["report"]["source_domain"] = "synth_kitti"
     p["fe"]["adaptation"]["domain"] = "synth_kitti"
+    p["pe"]["domain"] = "synth_kitti"
     p["profile"] = "my_profile"
     p = validate(p)
     pose = {"Si-Ran": {"synth_kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0), "synth-apollo": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0)}}
@@ -327,11 +328,25 @@ def _write_metrics(params, pose, vo, corr) -> None:
         write_json(paths.path(params, "correspondences", features=f, domain=params["report"]["source_domain"]), m)
 
 
+def _complete(params, pose, vo, corr) -> None:
+    """Metrics for every variant params.yaml defines beyond the fixtures' (numbers from its index)."""
+    listed = set().union(*map(set, params["report"]["tables"].values()))
+    for k, v in enumerate(params["variants"]):
+        if v not in listed:
+            continue
+        pose.setdefault(v, {d: pose_metrics(0.1 + 0.01 * k, 0.3, 0.2, 0.4, 4.0, 2.0 + k) for d in params["evaluation"]["domains"]})
+        if v in params["report"]["tables"]["vo"]:
+            vo.setdefault(v, vo_metrics(4.0 + k, 1.0, 5.0, 2.0))
+        if v in params["report"]["tables"]["correspondences"]:
+            corr.setdefault(params["variants"][v]["features"], corr_metrics(0.05, 0.1, 0.2, 0.3, 200.0 + k, 180.0))
+
+
 def test_collect_reads_the_listed_variants(default_params, pose, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     p = default_params
     vo = {"Si-Ran": vo_metrics(3.0, 1.0, 4.0, 2.0), "Si-MAGSAC": vo_metrics(2.0, 1.5, 5.0, 1.0)}
     corr = {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 100.0, 90.0)}
+    _complete(p, pose, vo, corr)
     _write_metrics(p, pose, vo, corr)
     got_pose, got_vo, got_corr = collect(p)
     assert got_pose == pose and got_vo == vo and got_corr == corr
@@ -349,6 +364,7 @@ def test_tables_stage_writes_tex_and_metrics(repo, pose, tmp_path, monkeypatch):
     p = load_params([repo / "params.yaml"])
     vo = {"Si-Ran": vo_metrics(3.0, 1.0, 4.0, 2.0), "Si-MAGSAC": vo_metrics(2.0, 1.5, 5.0, 1.0)}
     corr = {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 100.0, 90.0)}
+    _complete(p, pose, vo, corr)
     _write_metrics(p, pose, vo, corr)
     main(["tables", "--configfile", str(repo / "params.yaml"), "--out", "out/tables.tex", "--metrics", "out/metrics.json"])
     assert (tmp_path / "out/tables.tex").read_text() == render_tables(p, pose, vo, corr)

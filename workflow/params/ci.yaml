@@ -18,15 +18,21 @@ evaluation:
 fe:
   shapes:
     n_per_primitive: {train: 12, val: 2, test: 2}
-  magicpoint:
-    iterations: 30
+  magicpoint:                      # enough training for the pipeline test's matching check (about a minute)
+    iterations: 600
     batch_size: 8
-    val_every: 15
-    checkpoint_every: 10
+    val_every: 300
+    checkpoint_every: 100
   adaptation:
     n_homographies: 3
   superpoint:
-    iterations: 12
-    val_every: 6
-    checkpoint_every: 6
+    iterations: 150
+    val_every: 75
+    checkpoint_every: 75
     val_frames: 4
+pe:
+  train:
+    iterations: 20
+    batch_size: 4
+    val_every: 10
+    checkpoint_every: 10

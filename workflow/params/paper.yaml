@@ -22,3 +22,43 @@ evaluation:
   vo:
     lengths_m: [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0]
     step_frames: 10
+# Feature extraction at the reference's scale (REFERENCE.md): full-width SuperPoint, 10k shapes
+# per primitive, 100 homographies for adaptation on every frame, the reference schedules.
+fe:
+  width: 1.0
+  shapes:
+    n_per_primitive: {train: 10000, val: 200, test: 500}
+  magicpoint:
+    iterations: 200000
+    batch_size: 64
+    lr: 1.0e-3
+    val_every: 2000
+    checkpoint_every: 1000
+    threshold: 0.015
+  adaptation:
+    frame_step: 1
+    n_homographies: 100
+    batch_size: 25
+    threshold: 0.015
+  superpoint:
+    iterations: 50000
+    batch_size: 4
+    lr: 1.0e-4
+    val_every: 2000
+    checkpoint_every: 1000
+    val_frames: 100
+    threshold: 0.015
+  extract:
+    threshold: 0.015
+# DeepF at the reference's widths and schedule (Adam 1e-4, clamps tightened at 3k and 6k steps).
+pe:
+  model:
+    width: 1.0
+  train:
+    iterations: 10000
+    batch_size: 8
+    lr: 1.0e-4
+    val_every: 200
+    checkpoint_every: 200
+  pose_loss:
+    schedule: [{from_step: 3000, c_r: 0.01, c_t: 0.3}, {from_step: 6000, c_r: 0.001, c_t: 0.1}]

@@ -4,12 +4,14 @@
 rule evaluate:
     input:
         cache=variant_cache,
+        model=lambda w: [P("pe_model", variant=w.variant)] if config["variants"][w.variant]["pose"] == "deepf" else [],
         tracking=P("mlflow_init"),
     output:
         pairs=P("pairs"),
         metrics=P("metrics"),
     params:
         reads=reads("evaluate"),
+        model_flag=lambda w, input: f"--model {input.model}" if input.model else "",
     log:
         LOG("evaluate"),
     benchmark:
@@ -17,7 +19,8 @@ rule evaluate:
     threads: 1
     shell:
         "deepfepe evaluate --configfile {CFG} --threads {threads} --variant {wildcards.variant} "
-        "--domain {wildcards.domain} --cache {input.cache} --pairs {output.pairs} --metrics {output.metrics} > {log} 2>&1"
+        "--domain {wildcards.domain} --cache {input.cache} --pairs {output.pairs} --metrics {output.metrics} "
+        "{params.model_flag} > {log} 2>&1"
 
 
 rule vo:

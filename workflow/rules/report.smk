@@ -16,6 +16,7 @@ def table_inputs(wildcards):
             files.append(P("correspondences", features=paths.features_of(config, v), domain=config["report"]["source_domain"]))
     # The main target also builds the figures (Snakemake report, DVC plots).
     files += [P(k, domain=d) for k in ("figure_cdf", "figure_pair") for d in EVAL_DOMAINS]
+    files += keypoint_figure()
     return sorted(set(files)) + [P("mlflow_init")]
 
 
@@ -38,6 +39,33 @@ rule figures:
     shell:
         "deepfepe figures --configfile {CFG} --threads {threads} --domain {wildcards.domain} "
         "--cdf {output.cdf} --pair {output.pair} > {log} 2>&1"
+
+
+def keypoint_figure():
+    """The keypoint figure, built when a variant uses SuperPoint features."""
+    return [P("figure_keypoints")] if paths.uses_superpoint(config) else []
+
+
+rule keypoint_figure:
+    input:
+        superpoint=P("superpoint"),
+        magicpoint=P("magicpoint"),
+        shapes=P("shapes", split="test"),
+        poses=lambda w: pose_files(config["report"]["source_domain"], "test"),
+        images=lambda w: sequence_dirs(config["report"]["source_domain"], "test"),
+        tracking=P("mlflow_init"),
+    output:
+        report(P("figure_keypoints"), category="Figures", subcategory="keypoints", caption="../report/keypoints.rst"),
+    params:
+        reads=reads("keypoint_figure"),
+    log:
+        LOG("keypoint_figure"),
+    benchmark:
+        BENCHMARK("keypoint_figure")
+    threads: 1
+    shell:
+        "deepfepe keypoint-figure --configfile {CFG} --threads {threads} --superpoint {input.superpoint} "
+        "--magicpoint {input.magicpoint} --shapes {input.shapes} --out {output} > {log} 2>&1"
 
 
 rule tables:

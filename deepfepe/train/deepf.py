@@ -1,0 +1,194 @@
+"""DeepF training from the HDF5 correspondence cache with the F-loss or the pose-loss.
+
+The cache is read once, in slices, into memory (a default-profile train split is about 13 MB),
+so steps never wait on disk or decode images. Each step draws ``batch_size`` pairs from
+(seed, step) generators, so a job resumed from ``last.pt`` makes the same draws as an
+uninterrupted run (see :mod:`deepfepe.train.checkpoint`). Validation every ``val_every`` steps
+scores the final estimate of every validation pair exactly as the evaluation stage does
+(E = K2^T F K1, cv2.recoverPose on all valid matches) and keeps the checkpoint with the best
+mean of the rotation and translation inlier ratios.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from deepfepe.data.cache import CorrespondenceCache
+from deepfepe.geometry import GeometryError
+from deepfepe.pose.deepf import DeepF
+from deepfepe.pose.deepf_pose import poses_from_fundamentals
+from deepfepe.pose.losses import clamp_schedule, f_loss, pose_loss, virtual_correspondences
+from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step,
+                                       load_checkpoint, start_or_resume, step_generators, summary)
+from deepfepe.evaluate.pose_eval import pose_errors
+
+MetricsLogger = Callable[[Mapping[str, float], int], None]
+FIELDS = ("pts1", "pts2", "valid", "K1", "K2", "R", "t", "image_size")
+
+
+@dataclass
+class PairSet:
+    """All pairs of one cache file as tensors: pts1, pts2 (P, N, 2) float32 pixels; valid (P, N) bool;
+    K1, K2 (P, 3, 3), R (P, 3, 3), t (P, 3) float64; image_size (P, 2) float32 (h, w)."""
+
+    pts1: torch.Tensor
+    pts2: torch.Tensor
+    valid: torch.Tensor
+    K1: torch.Tensor
+    K2: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    image_size: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.pts1.shape[0])
+
+    def take(self, idx: torch.Tensor | np.ndarray, dev: torch.device) -> dict[str, torch.Tensor]:
+        """The pairs ``idx`` (B,) as a dict of tensors on ``dev``, trailing all-padding columns cut
+        (DeepF is invariant to padding, and caches put the valid matches first: about 2x less work)."""
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        b = {k: getattr(self, k)[idx] for k in FIELDS}
+        n = trimmed_length(b["valid"])
+        for k in ("pts1", "pts2", "valid"):
+            b[k] = b[k][:, :n]
+        return {k: v.to(dev) for k, v in b.items()}
+
+
+def trimmed_length(valid: torch.Tensor | np.ndarray) -> int:
+    """Length N' such that columns N'.. of ``valid`` (B, N) are invalid in every row (at least 1)."""
+    any_valid = np.asarray(valid).any(axis=0)
+    idx = np.flatnonzero(any_valid)
+    return int(idx[-1]) + 1 if len(idx) else 1
+
+
+def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8) -> PairSet:
+    """Read every pair of a cache with at least ``min_valid`` valid matches (the 8-point needs 8)."""
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
+    with CorrespondenceCache(path) as cache:
+        for b in cache.batches(batch_size, FIELDS):
+            keep = b["valid"].sum(1) >= min_valid
+            for k in FIELDS:
+                parts[k].append(b[k][keep])
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    if len(arrays["pts1"]) == 0:
+        raise ValueError(f"{path}: no pair has {min_valid} or more valid matches to train on")
+    f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))
+    f64 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float64))
+    return PairSet(f32(arrays["pts1"]), f32(arrays["pts2"]), torch.from_numpy(arrays["valid"].astype(bool)),
+                   f64(arrays["K1"]), f64(arrays["K2"]), f64(arrays["R"]), f64(arrays["t"]), f32(arrays["image_size"]))
+
+
+def make_model(cfg: Mapping[str, Any]) -> DeepF:
+    """DeepF with the ``pe.model`` settings (width, passes, residual_clamp)."""
+    m = cfg["model"]
+    return DeepF(width=float(m["width"]), iterations=int(m["passes"]), residual_clamp=float(m["residual_clamp"]))
+
+
+def batch_loss(model: DeepF, b: Mapping[str, torch.Tensor], cfg: Mapping[str, Any], step: int) -> tuple[torch.Tensor, dict[str, float]]:
+    """Loss of one batch: the F-loss on virtual correspondences or the pose-loss, by ``cfg['loss']``."""
+    out = model(b["pts1"], b["pts2"], b["valid"], b["image_size"])
+    F = out["F"]  # (B, D, 3, 3)
+    if cfg["loss"] == "f":
+        fl = cfg["f_loss"]
+        v1, v2, vv = virtual_correspondences(b["K1"], b["K2"], b["R"], b["t"], b["image_size"], grid=int(fl["grid"]))
+        loss = f_loss(F, v1, v2, vv, b["image_size"], clamp=float(fl["clamp"]), coords=str(fl["coords"]))
+        return loss, {"f_loss": float(loss.detach())}
+    pl = cfg["pose_loss"]
+    c_r, c_t = clamp_schedule(step, [{"from_step": 0, "c_r": pl["c_r"], "c_t": pl["c_t"]}, *pl["schedule"]])
+    loss, stats = pose_loss(F, b["K1"], b["K2"], b["R"], b["t"], c_r=c_r, c_t=c_t, lambda_rt=float(pl["lambda_rt"]),
+                            rule=str(pl["selection"]), pts1=b["pts1"], pts2=b["pts2"], valid=b["valid"])
+    return loss, {"pose_loss": float(loss.detach()), "c_r": c_r, "c_t": c_t, **{k: float(v) for k, v in stats.items()}}
+
+
+@torch.no_grad()
+def predict_fundamentals(model: DeepF, pairs: PairSet, dev: torch.device, batch_size: int = 64) -> np.ndarray:
+    """Final-pass F (P, 3, 3) float64 of every pair, in eval mode."""
+    was = model.training
+    model.eval()
+    out = []
+    for s in range(0, len(pairs), batch_size):
+        b = pairs.take(torch.arange(s, min(len(pairs), s + batch_size)), dev)
+        out.append(model(b["pts1"], b["pts2"], b["valid"], b["image_size"])["F"][:, -1].double().cpu().numpy())
+    model.train(was)
+    return np.concatenate(out)
+
+
+def validate(model: DeepF, pairs: PairSet, cfg: Mapping[str, Any], ev: Mapping[str, Any], dev: torch.device) -> dict[str, float]:
+    """Inlier ratios at the headline thresholds, mean / median errors and their score on ``pairs``."""
+    F = predict_fundamentals(model, pairs, dev)
+    R, t, ok = poses_from_fundamentals(F, pairs.pts1.numpy(), pairs.pts2.numpy(), pairs.valid.numpy(), pairs.K1.numpy(), pairs.K2.numpy())
+    r, tr = pose_errors(R, t, pairs.R.numpy(), pairs.t.numpy())
+    fail = float(ev["failure_error_deg"])
+    r, tr = np.where(ok, r, fail), np.where(ok, tr, fail)
+    rot_in = float(np.mean(r < float(ev["rotation_threshold_deg"])))
+    trans_in = float(np.mean(tr < float(ev["translation_threshold_deg"])))
+    return {"rot_inlier": rot_in, "trans_inlier": trans_in, "score": 0.5 * (rot_in + trans_in),
+            "rot_mean": float(r.mean()), "rot_median": float(np.median(r)), "trans_mean": float(tr.mean()),
+            "trans_median": float(np.median(tr)), "failed": float((~ok).sum())}
+
+
+def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mapping[str, Any], init: str | Path | None,
+                out_dir: str | Path, log: MetricsLogger | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) DeepF; writes ``best.pt`` and ``last.pt`` under ``out_dir``.
+
+    Args:
+        cfg: ``pe.train`` settings (iterations, batch_size, lr, seed, val_every, checkpoint_every,
+            max_grad_norm) plus ``model``, ``f_loss``, ``pose_loss`` and ``loss`` ('f' or 'pose').
+        train, val: the pairs (:func:`read_pairs`).
+        ev: ``evaluation`` (headline thresholds, failure error) for validation.
+        init: checkpoint to start from (the ``-fp`` variants start from ``-f``), or None.
+    Returns:
+        summary: best validation metrics, best step, skipped (non-finite) steps, steps.
+    """
+    dev = device()
+    out_dir = Path(out_dir)
+    h = config_hash({**dict(cfg), "init": str(init) if init else None})
+
+    def fresh() -> tuple[DeepF, torch.optim.Optimizer]:
+        torch.manual_seed(int(cfg["seed"]))
+        m = make_model(cfg).to(dev)
+        if init is not None:
+            load_checkpoint(init, m)
+        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
+
+    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h)
+    model.train()
+    bs = min(int(cfg["batch_size"]), len(train))
+    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=f"deepf ({cfg['loss']}-loss)", disable=not progress, mininterval=5.0)
+    while state.step < int(cfg["iterations"]):
+        rng, _ = step_generators(int(cfg["seed"]), state.step)
+        idx = rng.choice(len(train), size=bs, replace=False)
+        try:
+            loss, parts = batch_loss(model, train.take(idx, dev), cfg, state.step)
+            ok, gnorm = finite_step(loss, model, opt, cfg.get("max_grad_norm"))
+        except GeometryError:  # a degenerate weighted design: skipped like a non-finite step
+            loss, parts, ok, gnorm = torch.tensor(float("nan")), {}, False, float("nan")
+        state.skipped_steps += int(not ok)
+        state.step += 1
+        bar.update(1)
+        if log:
+            log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]), "skipped_steps": float(state.skipped_steps),
+                 **parts}, state.step)
+        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate(model, val, cfg, ev, dev), "score", log)
+    bar.close()
+    return summary(state)
+
+
+def trainer_config(params: Mapping[str, Any], variant: str) -> dict[str, Any]:
+    """``pe.train`` plus the model and loss settings, and the variant's loss ('f' or 'pose')."""
+    pe = params["pe"]
+    return {**pe["train"], "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"],
+            "loss": params["variants"][variant]["loss"]}
+
+
+def load_deepf(params: Mapping[str, Any], path: str | Path) -> tuple[DeepF, torch.device]:
+    """A trained DeepF checkpoint (``pe.model`` settings) on the training device, in eval mode."""
+    dev = device()
+    m = make_model({"model": params["pe"]["model"]})
+    load_checkpoint(path, m)
+    return m.to(dev).eval(), dev

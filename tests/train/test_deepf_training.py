@@ -1,0 +1,151 @@
+"""DeepF training from a correspondence cache: resume equals an uninterrupted run, the trained
+model beats the unweighted 8-point on validation, the evaluation stage scores a DeepF variant,
+and the -fp variant starts from the -f checkpoint."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from deepfepe.data.cache import CacheWriter, PairRecord
+from deepfepe.evaluate.pose_eval import estimate_pairs, summarize
+from deepfepe.train.checkpoint import load_checkpoint
+from deepfepe.train.deepf import make_model, read_pairs, train_deepf, trainer_config, validate
+
+_spec = importlib.util.spec_from_file_location("synthetic_two_view", Path(__file__).parents[1] / "pose" / "synthetic_two_view.py")
+S = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(S)
+
+N_MAX = 160
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Training results depend on the float summation order, hence on the thread count: pin it
+    (the same seed on one CPU thread gives the same numbers)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _record(seed: int, n_valid: int, frame: int) -> PairRecord:
+    """A pair with 40 % gross outliers among its valid matches and garbage padding."""
+    sc = S.make_scene(seed, n=N_MAX, noise_px=0.3, outlier_frac=0.4)
+    valid = np.arange(N_MAX) < n_valid
+    p1, p2 = sc.x1.astype(np.float32).copy(), sc.x2.astype(np.float32).copy()
+    rng = np.random.default_rng(seed)
+    p1[~valid] = rng.uniform(0, 416, ((~valid).sum(), 2))
+    p2[~valid] = rng.uniform(0, 128, ((~valid).sum(), 2))
+    return PairRecord(p1, p2, valid.astype(np.float32), valid, n_valid, sc.K1, sc.K2, sc.R, sc.t, "00", frame, frame + 1, (128, 416))
+
+
+def _write(path: Path, seeds: range, split: str) -> Path:
+    with CacheWriter(path, len(seeds), N_MAX, {"features": "sift", "feature_params": {}, "domain": "synth-kitti", "split": split}) as w:
+        for k, s in enumerate(seeds):
+            w.add(_record(s, N_MAX - 20 * (k % 3), k))
+    return path
+
+
+@pytest.fixture(scope="module")
+def caches(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pe_cache")
+    return _write(d / "train.h5", range(1000, 1024), "train"), _write(d / "val.h5", range(2000, 2008), "val")
+
+
+def _params(ci_params: dict, **train) -> dict:
+    p = ci_params
+    p["pe"]["train"].update({"iterations": 40, "batch_size": 4, "val_every": 20, "checkpoint_every": 10, **train})
+    p["variants"].update({
+        "Si-Df-f": {"features": "sift", "pose": "deepf", "loss": "f", "init": "none", "end_to_end": False},
+        "Si-Df-p": {"features": "sift", "pose": "deepf", "loss": "pose", "init": "none", "end_to_end": False},
+        "Si-Df-fp": {"features": "sift", "pose": "deepf", "loss": "pose", "init": "Si-Df-f", "end_to_end": False},
+    })
+    return p
+
+
+def _weights(path: Path, cfg: dict) -> list[torch.Tensor]:
+    m = make_model(cfg)
+    load_checkpoint(path, m)
+    return [t.detach().clone() for t in m.state_dict().values()]
+
+
+class Interrupted(Exception):
+    pass
+
+
+@pytest.mark.parametrize("variant", ["Si-Df-f", "Si-Df-p"])
+def test_resume_equals_uninterrupted(caches, ci_params, tmp_path, variant):
+    p = _params(ci_params)
+    cfg = trainer_config(p, variant)
+    train, val = read_pairs(caches[0]), read_pairs(caches[1])
+    full = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "full", progress=False)
+
+    def kill_at_25(metrics, step):
+        if step == 25:  # the job dies mid-run; last.pt holds step 20
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed", kill_at_25, progress=False)
+    assert torch.load(tmp_path / "resumed" / "last.pt", weights_only=True)["state"]["step"] == 20
+    resumed = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed", progress=False)
+    assert resumed["steps"] == full["steps"] == 40 and full["skipped_steps"] == 0
+    assert resumed["best"] == full["best"]
+    for a, b in zip(_weights(tmp_path / "full" / "last.pt", cfg), _weights(tmp_path / "resumed" / "last.pt", cfg)):
+        assert torch.equal(a, b)
+
+
+def test_trained_deepf_beats_the_unweighted_eight_point(caches, ci_params, tmp_path):
+    p = _params(ci_params, iterations=300, lr=1.0e-3, val_every=100, checkpoint_every=100)
+    # 40 % gross outliers: at the reference clamp (0.02) nearly every virtual point of a random
+    # start's estimate is clamped and there is no gradient; real caches have far fewer outliers.
+    p["pe"]["f_loss"]["clamp"] = 0.5
+    cfg = trainer_config(p, "Si-Df-f")
+    train, val = read_pairs(caches[0]), read_pairs(caches[1])
+    torch.manual_seed(0)
+    before = validate(make_model(cfg), val, cfg, p["evaluation"], torch.device("cpu"))
+    summary = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path, progress=False)
+    m = make_model(cfg)
+    load_checkpoint(tmp_path / "best.pt", m)
+    after = validate(m, val, cfg, p["evaluation"], torch.device("cpu"))
+    assert summary["skipped_steps"] == 0
+    # 40 % gross outliers: near-uniform weights give errors of degrees; learned weights fix most pairs.
+    assert after["rot_median"] < 0.25 * before["rot_median"], (before, after)
+    assert after["trans_median"] < 0.5 * before["trans_median"], (before, after)
+
+
+def test_evaluation_stage_scores_a_deepf_variant_and_fp_starts_from_f(caches, ci_params, tmp_path):
+    p = _params(ci_params, iterations=20, val_every=10)
+    train, val = read_pairs(caches[0]), read_pairs(caches[1])
+    train_deepf(trainer_config(p, "Si-Df-f"), train, val, p["evaluation"], None, tmp_path / "f", progress=False)
+    cfg_fp = dict(trainer_config(p, "Si-Df-fp"), iterations=1, val_every=1)
+    cfg_fp["lr"] = 1.0e-12  # one step that changes nothing measurable: the start must be -f's weights
+    train_deepf(cfg_fp, train, val, p["evaluation"], tmp_path / "f" / "best.pt", tmp_path / "fp", progress=False)
+    for a, b in zip(_weights(tmp_path / "f" / "best.pt", cfg_fp), _weights(tmp_path / "fp" / "last.pt", cfg_fp)):
+        assert torch.allclose(a.float(), b.float(), atol=1e-6)
+
+    df = estimate_pairs(p, "Si-Df-f", caches[1], progress=False, model=tmp_path / "f" / "best.pt")
+    m = summarize(df, p["evaluation"])
+    assert m["n_pairs"] == 8 and m["n_failed"] == 0
+    # The evaluation stage and the trainer's validation score the same estimates.
+    mod = make_model(trainer_config(p, "Si-Df-f"))
+    load_checkpoint(tmp_path / "f" / "best.pt", mod)
+    v = validate(mod, val, trainer_config(p, "Si-Df-f"), p["evaluation"], torch.device("cpu"))
+    assert m["rotation"]["median"] == pytest.approx(v["rot_median"], rel=1e-6)
+    with pytest.raises(ValueError, match="--model"):
+        estimate_pairs(p, "Si-Df-f", caches[1], progress=False)
+
+
+def test_pairs_with_too_few_matches_are_not_trained_on(tmp_path):
+    path = tmp_path / "few.h5"
+    with CacheWriter(path, 2, N_MAX, {"features": "sift", "feature_params": {}, "domain": "d", "split": "train"}) as w:
+        w.add(_record(1, 5, 0))
+        w.add(_record(2, 100, 1))
+    assert len(read_pairs(path)) == 1
+    with CacheWriter(tmp_path / "none.h5", 1, N_MAX, {"features": "sift", "feature_params": {}, "domain": "d", "split": "train"}) as w:
+        w.add(_record(1, 5, 0))
+    with pytest.raises(ValueError, match="none.h5.*8 or more valid"):
+        read_pairs(tmp_path / "none.h5")
