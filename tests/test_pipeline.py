@@ -49,8 +49,9 @@ def test_metrics_are_finite_and_si_magsac_is_accurate(ci_run):
             h = m[v][d]
             assert h["n_pairs"] > 20 and all(math.isfinite(x) for x in h.values())
             assert 0.0 <= h["rot_inlier_0.1"] <= 1.0
-        for seq, vo in m[v]["vo"].items():
+        for seq, vo in m[v].get("vo", {}).items():
             assert math.isfinite(vo["t_err_percent"]) and vo["t_err_percent"] > 0
+    assert {v for v in VARIANTS if "vo" in m[v]} == {"Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-fp"}  # report.tables.vo
     # Data, ground truth and evaluation agree: a wrong pose, intrinsics or frame convention
     # would give errors of degrees to tens of degrees.
     k = m["Si-MAGSAC"]["synth-kitti"]
@@ -86,7 +87,8 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
     exp = c.get_experiment_by_name("deepfepe")
     runs = c.search_runs([exp.experiment_id], max_results=1000)
     assert all(r.info.status == "FINISHED" for r in runs)
-    jobs = sorted((r.data.tags["stage"], r.data.tags["variant"], r.data.tags["domain"], r.data.tags.get("seq", "")) for r in runs)
+    jobs = sorted((r.data.tags["stage"], r.data.tags["variant"], r.data.tags["domain"], r.data.tags.get("seq", ""), r.data.tags.get("split", ""))
+                  for r in runs)
     assert len(jobs) == len(set(jobs))
     evaluate = [j[1:3] for j in jobs if j[0] == "evaluate"]
     assert sorted(evaluate) == sorted((v, d) for v in VARIANTS for d in ("synth-kitti", "synth-apollo"))

@@ -86,15 +86,23 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.o
     return TrainState(**payload["state"])
 
 
-def start_or_resume(fresh, last: str | Path, cfg_hash: str) -> tuple[torch.nn.Module, torch.optim.Optimizer, TrainState]:
-    """A new (model, optimiser) from ``fresh()`` at step 0, or resumed from ``last`` when it holds a
-    checkpoint of this configuration; another configuration's or a broken one starts over."""
+def start_or_resume(fresh, last: str | Path, cfg_hash: str, iterations: int) -> tuple[torch.nn.Module, torch.optim.Optimizer, TrainState]:
+    """A new (model, optimiser) from ``fresh()`` at step 0, or resumed from ``last`` when it holds an
+    unfinished checkpoint of this configuration.
+
+    Another configuration's or a broken checkpoint starts over, and so does a finished one
+    (``step >= iterations``): the workflow only reruns a finished job when something it depends on
+    changed, and it has removed that job's outputs (``best.pt``) before the rerun.
+    """
     model, opt = fresh()
     if Path(last).is_file():
         try:
-            return model, opt, load_checkpoint(last, model, opt, cfg_hash)
+            state = load_checkpoint(last, model, opt, cfg_hash)
+            if state.step < int(iterations):
+                return model, opt, state
         except CheckpointError:
-            model, opt = fresh()  # the failed load may have changed some weights
+            pass
+        model, opt = fresh()  # a failed or discarded load may have changed some weights
     return model, opt, TrainState()
 
 

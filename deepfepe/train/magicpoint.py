@@ -127,7 +127,7 @@ def train_magicpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
         m = SuperPoint(width=float(cfg["width"])).to(dev)
         return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
 
-    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h)
+    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h, int(cfg["iterations"]))
     model.train()
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="magicpoint", disable=not progress, mininterval=5.0)
     while state.step < int(cfg["iterations"]):

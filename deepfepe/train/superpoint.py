@@ -97,7 +97,7 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
             load_checkpoint(init, m)
         return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
 
-    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h)
+    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h, int(cfg["iterations"]))
     model.train()
     desc_kw = {k: cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")}
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="superpoint", disable=not progress, mininterval=5.0)

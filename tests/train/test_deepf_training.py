@@ -149,3 +149,18 @@ def test_pairs_with_too_few_matches_are_not_trained_on(tmp_path):
         w.add(_record(1, 5, 0))
     with pytest.raises(ValueError, match="none.h5.*8 or more valid"):
         read_pairs(tmp_path / "none.h5")
+
+
+def test_rerun_of_a_finished_job_trains_again(caches, ci_params, tmp_path):
+    """The workflow reruns a finished job only after removing its outputs (best.pt): the finished
+    last.pt must not be taken as a resume point (that would train nothing and write no best.pt)."""
+    p = _params(ci_params, iterations=20, val_every=10)
+    cfg = trainer_config(p, "Si-Df-f")
+    train, val = read_pairs(caches[0]), read_pairs(caches[1])
+    first = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path, progress=False)
+    before = _weights(tmp_path / "best.pt", cfg)
+    (tmp_path / "best.pt").unlink()
+    again = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path, progress=False)
+    assert again == first and (tmp_path / "best.pt").is_file()
+    for a, b in zip(before, _weights(tmp_path / "best.pt", cfg)):
+        assert torch.equal(a, b)
