@@ -347,3 +347,23 @@ def test_ha_labels_names_an_unreadable_checkpoint(tmp_store, capsys):
     code, _, err = run(["ha-labels", "--configfile", str(PARAMS), "--domain", "synth-kitti", "--split", "train",
                         "--model", str(bad), "--out", str(tmp_store / "l.h5"), "--quiet"], capsys)
     assert code == 2 and str(bad) in err and "unreadable" in err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--variant", "Si-Ran", "--train", "t.h5", "--val", "v.h5"], "only deepf variants are trained"),
+    (["--variant", "Si-Df-fp", "--train", "t.h5", "--val", "v.h5"], "starts from the checkpoint of Si-Df-f"),
+    (["--variant", "Si-Df-f", "--train", "missing/train.h5", "--val", "v.h5"], "missing/train.h5"),
+    (["--variant", "Nope", "--train", "t.h5", "--val", "v.h5"], "unknown variant 'Nope'"),
+])
+def test_pe_train_bad_input_names_the_problem(args, needle, repo, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(["pe-train", "--configfile", str(repo / "params.yaml"), *args, "--out-dir", "out"], capsys)
+    assert code == 2 and needle in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_evaluate_of_a_deepf_variant_needs_its_model(repo, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(["evaluate", "--configfile", str(repo / "params.yaml"), "--variant", "Si-Df-f", "--domain", "synth-kitti",
+                        "--cache", "c.h5", "--pairs", "p.csv", "--metrics", "m.json"], capsys)
+    assert code == 2 and "--model" in err, err

@@ -93,7 +93,8 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
     evaluate = [j[1:3] for j in jobs if j[0] == "evaluate"]
     assert sorted(evaluate) == sorted((v, d) for v in VARIANTS for d in ("synth-kitti", "synth-apollo"))
     assert sorted(j[1] for j in jobs if j[0] == "pe_train") == sorted(DEEPF)
-    assert sum(j[0] == "render" for j in jobs) == 4 and sum(j[0] == "tables" for j in jobs) == 1
+    # Rendered: synth-kitti train 00, 01, val 04, test 09, 10 (FE and DeepF train on them) and synth-apollo test 00, 01.
+    assert sum(j[0] == "render" for j in jobs) == 7 and sum(j[0] == "tables" for j in jobs) == 1
     for r in runs:
         assert r.data.tags["profile"] == "ci" and r.data.tags["git_commit"]
         if r.data.tags["stage"] == "evaluate":
