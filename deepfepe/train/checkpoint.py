@@ -86,19 +86,29 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.o
     return TrainState(**payload["state"])
 
 
-def start_or_resume(fresh, last: str | Path, cfg_hash: str, iterations: int) -> tuple[torch.nn.Module, torch.optim.Optimizer, TrainState]:
-    """A new (model, optimiser) from ``fresh()`` at step 0, or resumed from ``last`` when it holds an
-    unfinished checkpoint of this configuration.
+def start_or_resume(build, cfg: Mapping[str, Any], last: str | Path, cfg_hash: str,
+                    init: str | Path | None = None) -> tuple[torch.nn.Module, torch.optim.Optimizer, TrainState]:
+    """The model of ``build()`` (seeded with ``cfg['seed']``, weights from ``init`` if given) and its
+    Adam optimiser (``cfg['lr']``) at step 0, or resumed from ``last`` when it holds an unfinished
+    checkpoint of this configuration.
 
     Another configuration's or a broken checkpoint starts over, and so does a finished one
-    (``step >= iterations``): the workflow only reruns a finished job when something it depends on
-    changed, and it has removed that job's outputs (``best.pt``) before the rerun.
+    (``step >= cfg['iterations']``): the workflow only reruns a finished job when something it
+    depends on changed, and it has removed that job's outputs (``best.pt``) before the rerun.
     """
+
+    def fresh() -> tuple[torch.nn.Module, torch.optim.Optimizer]:
+        torch.manual_seed(int(cfg["seed"]))
+        m = build()
+        if init is not None:
+            load_checkpoint(init, m)
+        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
+
     model, opt = fresh()
     if Path(last).is_file():
         try:
             state = load_checkpoint(last, model, opt, cfg_hash)
-            if state.step < int(iterations):
+            if state.step < int(cfg["iterations"]):
                 return model, opt, state
         except CheckpointError:
             pass

@@ -150,14 +150,7 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
     # The evaluation thresholds pick the best checkpoint, so they belong to the configuration too.
     h = config_hash({**dict(cfg), "init": str(init) if init else None, "evaluation": dict(ev)})
 
-    def fresh() -> tuple[DeepF, torch.optim.Optimizer]:
-        torch.manual_seed(int(cfg["seed"]))
-        m = make_model(cfg).to(dev)
-        if init is not None:
-            load_checkpoint(init, m)
-        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
-
-    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h, int(cfg["iterations"]))
+    model, opt, state = start_or_resume(lambda: make_model(cfg).to(dev), cfg, out_dir / "last.pt", h, init)
     model.train()
     bs = min(int(cfg["batch_size"]), len(train))
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=f"deepf ({cfg['loss']}-loss)", disable=not progress, mininterval=5.0)

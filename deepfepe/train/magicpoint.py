@@ -122,12 +122,7 @@ def train_magicpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     out_dir = Path(out_dir)
     h = config_hash(dict(cfg))
 
-    def fresh() -> tuple[SuperPoint, torch.optim.Optimizer]:
-        torch.manual_seed(int(cfg["seed"]))
-        m = SuperPoint(width=float(cfg["width"])).to(dev)
-        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
-
-    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h, int(cfg["iterations"]))
+    model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"])).to(dev), cfg, out_dir / "last.pt", h)
     model.train()
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="magicpoint", disable=not progress, mininterval=5.0)
     while state.step < int(cfg["iterations"]):

@@ -23,7 +23,7 @@ from deepfepe.features.keypoints import extract_keypoints, sample_descriptors
 from deepfepe.features.losses import keypoint_label_map, superpoint_loss
 from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import (config_hash, device, finite_step, load_checkpoint, start_or_resume,
+from deepfepe.train.checkpoint import (config_hash, device, finite_step, start_or_resume,
                                        end_of_step, step_generators, summary)
 from deepfepe.train.magicpoint import MetricsLogger, _to_tensor, inside_image
 
@@ -90,14 +90,7 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     out_dir = Path(out_dir)
     h = config_hash(dict(cfg))
 
-    def fresh() -> tuple[SuperPoint, torch.optim.Optimizer]:
-        torch.manual_seed(int(cfg["seed"]))
-        m = SuperPoint(width=float(cfg["width"])).to(dev)
-        if init is not None:
-            load_checkpoint(init, m)
-        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
-
-    model, opt, state = start_or_resume(fresh, out_dir / "last.pt", h, int(cfg["iterations"]))
+    model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"])).to(dev), cfg, out_dir / "last.pt", h, init)
     model.train()
     desc_kw = {k: cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")}
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="superpoint", disable=not progress, mininterval=5.0)
