@@ -11,6 +11,7 @@ include: "workflow/rules/data.smk"
 include: "workflow/rules/features.smk"
 include: "workflow/rules/correspondences.smk"
 include: "workflow/rules/pose.smk"
+include: "workflow/rules/end_to_end.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/report.smk"
 
@@ -22,8 +23,12 @@ rule all:
         expand(P("figure_cdf"), domain=EVAL_DOMAINS),
         expand(P("figure_pair"), domain=EVAL_DOMAINS),
         keypoint_figure(),
+        P("summary"),
+        paper_figures(),
+        keypoint_distribution(),
     default_target: True
 
 
 onsuccess:
+    write_benchmarks_report()
     record_in_dvc()

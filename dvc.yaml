@@ -162,6 +162,258 @@ stages:
     - evaluation.epipolar_thresholds_px
     outs:
     - data/default/eval/correspondences/superpoint/synth-kitti.json
+  e2e_cache_Sp-Df-f-end_synth-apollo_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/cache/synth-apollo/test.h5
+    deps:
+    - data/default/e2e/Sp-Df-f-end/superpoint.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-apollo/poses/00.txt
+    - data/default/scenes/synth-apollo/poses/01.txt
+    - data/default/scenes/synth-apollo/sequences/00
+    - data/default/scenes/synth-apollo/sequences/01
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-apollo.source
+    - domains.synth-apollo.splits.test
+    outs:
+    - data/default/e2e/Sp-Df-f-end/cache/synth-apollo/test.h5
+  e2e_cache_Sp-Df-f-end_synth-kitti_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
+    deps:
+    - data/default/e2e/Sp-Df-f-end/superpoint.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.test
+    outs:
+    - data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
+  e2e_cache_Sp-Df-fp-end_synth-apollo_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/cache/synth-apollo/test.h5
+    deps:
+    - data/default/e2e/Sp-Df-fp-end/superpoint.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-apollo/poses/00.txt
+    - data/default/scenes/synth-apollo/poses/01.txt
+    - data/default/scenes/synth-apollo/sequences/00
+    - data/default/scenes/synth-apollo/sequences/01
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-apollo.source
+    - domains.synth-apollo.splits.test
+    outs:
+    - data/default/e2e/Sp-Df-fp-end/cache/synth-apollo/test.h5
+  e2e_cache_Sp-Df-fp-end_synth-kitti_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    deps:
+    - data/default/e2e/Sp-Df-fp-end/superpoint.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.test
+    outs:
+    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+  e2e_cache_Sp-Df-p-end_synth-apollo_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/cache/synth-apollo/test.h5
+    deps:
+    - data/default/e2e/Sp-Df-p-end/superpoint.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-apollo/poses/00.txt
+    - data/default/scenes/synth-apollo/poses/01.txt
+    - data/default/scenes/synth-apollo/sequences/00
+    - data/default/scenes/synth-apollo/sequences/01
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-apollo.source
+    - domains.synth-apollo.splits.test
+    outs:
+    - data/default/e2e/Sp-Df-p-end/cache/synth-apollo/test.h5
+  e2e_cache_Sp-Df-p-end_synth-kitti_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
+    deps:
+    - data/default/e2e/Sp-Df-p-end/superpoint.pt
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - fe.extract
+    - fe.width
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.test
+    outs:
+    - data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
+  e2e_correspondences_Sp-Df-f-end_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-f-end/correspondences/synth-kitti.json
+    deps:
+    - data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - evaluation.epipolar_thresholds_px
+    outs:
+    - data/default/e2e/Sp-Df-f-end/correspondences/synth-kitti.json
+  e2e_correspondences_Sp-Df-fp-end_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-fp-end/correspondences/synth-kitti.json
+    deps:
+    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - evaluation.epipolar_thresholds_px
+    outs:
+    - data/default/e2e/Sp-Df-fp-end/correspondences/synth-kitti.json
+  e2e_correspondences_Sp-Df-p-end_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-p-end/correspondences/synth-kitti.json
+    deps:
+    - data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - evaluation.epipolar_thresholds_px
+    outs:
+    - data/default/e2e/Sp-Df-p-end/correspondences/synth-kitti.json
+  e2e_train_Sp-Df-f-end:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-f-end/superpoint.pt data/default/e2e/Sp-Df-f-end/deepf.pt data/default/e2e/Sp-Df-f-end/metrics.json
+    deps:
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/scenes/synth-kitti/poses/00.txt
+    - data/default/scenes/synth-kitti/poses/01.txt
+    - data/default/scenes/synth-kitti/poses/02.txt
+    - data/default/scenes/synth-kitti/poses/03.txt
+    - data/default/scenes/synth-kitti/poses/04.txt
+    - data/default/scenes/synth-kitti/sequences/00
+    - data/default/scenes/synth-kitti/sequences/01
+    - data/default/scenes/synth-kitti/sequences/02
+    - data/default/scenes/synth-kitti/sequences/03
+    - data/default/scenes/synth-kitti/sequences/04
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - e2e
+    - fe.extract
+    - fe.width
+    - pe.domain
+    - pe.model
+    - pe.f_loss
+    - pe.pose_loss
+    - variants.Sp-Df-f-end
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.train
+    - domains.synth-kitti.splits.val
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/e2e/Sp-Df-f-end/superpoint.pt
+    - data/default/e2e/Sp-Df-f-end/deepf.pt
+    - data/default/e2e/Sp-Df-f-end/metrics.json
+  e2e_train_Sp-Df-fp-end:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-fp-end/superpoint.pt data/default/e2e/Sp-Df-fp-end/deepf.pt data/default/e2e/Sp-Df-fp-end/metrics.json
+    deps:
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/scenes/synth-kitti/poses/00.txt
+    - data/default/scenes/synth-kitti/poses/01.txt
+    - data/default/scenes/synth-kitti/poses/02.txt
+    - data/default/scenes/synth-kitti/poses/03.txt
+    - data/default/scenes/synth-kitti/poses/04.txt
+    - data/default/scenes/synth-kitti/sequences/00
+    - data/default/scenes/synth-kitti/sequences/01
+    - data/default/scenes/synth-kitti/sequences/02
+    - data/default/scenes/synth-kitti/sequences/03
+    - data/default/scenes/synth-kitti/sequences/04
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - e2e
+    - fe.extract
+    - fe.width
+    - pe.domain
+    - pe.model
+    - pe.f_loss
+    - pe.pose_loss
+    - variants.Sp-Df-fp-end
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.train
+    - domains.synth-kitti.splits.val
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/e2e/Sp-Df-fp-end/superpoint.pt
+    - data/default/e2e/Sp-Df-fp-end/deepf.pt
+    - data/default/e2e/Sp-Df-fp-end/metrics.json
+  e2e_train_Sp-Df-p-end:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-p-end/superpoint.pt data/default/e2e/Sp-Df-p-end/deepf.pt data/default/e2e/Sp-Df-p-end/metrics.json
+    deps:
+    - data/default/fe/superpoint/best.pt
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-p/best.pt
+    - data/default/scenes/synth-kitti/poses/00.txt
+    - data/default/scenes/synth-kitti/poses/01.txt
+    - data/default/scenes/synth-kitti/poses/02.txt
+    - data/default/scenes/synth-kitti/poses/03.txt
+    - data/default/scenes/synth-kitti/poses/04.txt
+    - data/default/scenes/synth-kitti/sequences/00
+    - data/default/scenes/synth-kitti/sequences/01
+    - data/default/scenes/synth-kitti/sequences/02
+    - data/default/scenes/synth-kitti/sequences/03
+    - data/default/scenes/synth-kitti/sequences/04
+    - deepfepe
+    - workflow/rules/end_to_end.smk
+    params:
+    - e2e
+    - fe.extract
+    - fe.width
+    - pe.domain
+    - pe.model
+    - pe.f_loss
+    - pe.pose_loss
+    - variants.Sp-Df-p-end
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.train
+    - domains.synth-kitti.splits.val
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/e2e/Sp-Df-p-end/superpoint.pt
+    - data/default/e2e/Sp-Df-p-end/deepf.pt
+    - data/default/e2e/Sp-Df-p-end/metrics.json
   evaluate_Si-Df-f_synth-apollo:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-f/synth-apollo/pairs.csv data/default/eval/Si-Df-f/synth-apollo/metrics.json
     deps:
@@ -374,6 +626,78 @@ stages:
     outs:
     - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
     - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
+  evaluate_Sp-Df-f-end_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
+    deps:
+    - data/default/e2e/Sp-Df-f-end/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-f-end/deepf.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-f-end
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
+  evaluate_Sp-Df-f-end_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
+    deps:
+    - data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-f-end/deepf.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-f-end
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
+  evaluate_Sp-Df-fp-end_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
+    deps:
+    - data/default/e2e/Sp-Df-fp-end/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-fp-end/deepf.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-fp-end
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
+  evaluate_Sp-Df-fp-end_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
+    deps:
+    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/deepf.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-fp-end
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
   evaluate_Sp-Df-p_synth-apollo:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p/synth-apollo/pairs.csv data/default/eval/Sp-Df-p/synth-apollo/metrics.json
     deps:
@@ -410,6 +734,42 @@ stages:
     outs:
     - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
     - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
+  evaluate_Sp-Df-p-end_synth-apollo:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
+    deps:
+    - data/default/e2e/Sp-Df-p-end/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-p-end/deepf.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-p-end
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
+  evaluate_Sp-Df-p-end_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
+    deps:
+    - data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-p-end/deepf.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-p-end
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
   evaluate_Sp-Ran_synth-apollo:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Ran/synth-apollo/pairs.csv data/default/eval/Sp-Ran/synth-apollo/metrics.json
     deps:
@@ -452,7 +812,10 @@ stages:
     - data/default/eval/Si-Df-p/synth-apollo/pairs.csv
     - data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv
     - data/default/eval/Si-Ran/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv
     - data/default/eval/Sp-Df-f/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv
     - data/default/eval/Sp-Df-p/synth-apollo/pairs.csv
     - data/default/eval/Sp-Ran/synth-apollo/pairs.csv
     - data/default/mlflow/init.json
@@ -479,7 +842,10 @@ stages:
     - data/default/eval/Si-Df-p/synth-kitti/pairs.csv
     - data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv
     - data/default/eval/Si-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv
     - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv
     - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
     - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
     - data/default/mlflow/init.json
@@ -540,6 +906,23 @@ stages:
     - domains.synth-kitti.source
     outs:
     - data/default/fe/labels/synth-kitti/val.h5
+  keypoint_distribution_Sp-Df-fp-end:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules keypoint_distribution -- reports/figures/keypoint_distribution_Sp-Df-fp-end.png
+    deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
+    - deepfepe
+    - workflow/rules/report.smk
+    params:
+    - report.source_domain
+    - variants.Sp-Df-fp-end
+    - domains.synth-kitti.splits.test
+    - domains.synth-kitti.source
+    outs:
+    - reports/figures/keypoint_distribution_Sp-Df-fp-end.png
   keypoint_figure:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules keypoint_figure -- reports/figures/keypoints.png
     deps:
@@ -586,6 +969,57 @@ stages:
     - workflow/rules/data.smk
     outs:
     - data/default/mlflow/init.json
+  paper_figures:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules paper_figures -- reports/figures/comparison.png reports/figures/vo_trajectories.png reports/figures/training_curves.png
+    deps:
+    - data/default/cache/sift/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-f-end/deepf.pt
+    - data/default/e2e/Sp-Df-f-end/metrics.json
+    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/deepf.pt
+    - data/default/e2e/Sp-Df-fp-end/metrics.json
+    - data/default/e2e/Sp-Df-p-end/deepf.pt
+    - data/default/e2e/Sp-Df-p-end/metrics.json
+    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-fp/vo/vo.json
+    - data/default/eval/Si-MAGSAC/vo/vo.json
+    - data/default/eval/Si-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Si-Ran/vo/vo.json
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/vo/vo.json
+    - data/default/eval/Sp-Ran/vo/vo.json
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-f/best.pt
+    - data/default/pe/Si-Df-f/metrics.json
+    - data/default/pe/Si-Df-fp/best.pt
+    - data/default/pe/Si-Df-fp/metrics.json
+    - data/default/pe/Si-Df-p/best.pt
+    - data/default/pe/Si-Df-p/metrics.json
+    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/pe/Sp-Df-f/metrics.json
+    - data/default/pe/Sp-Df-p/best.pt
+    - data/default/pe/Sp-Df-p/metrics.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - data/default/scenes/synth-kitti/sequences/09
+    - data/default/scenes/synth-kitti/sequences/10
+    - deepfepe
+    - workflow/rules/report.smk
+    params:
+    - profile
+    - variants
+    - report.source_domain
+    - report.tables.vo
+    - evaluation.vo
+    - pe.model
+    - domains.synth-kitti.splits.test
+    - domains.synth-kitti.source
+    - domains.synth-kitti.splits.test
+    - domains.synth-kitti.source
+    outs:
+    - reports/figures/comparison.png
+    - reports/figures/vo_trajectories.png
+    - reports/figures/training_curves.png
   pe_train_Si-Df-f:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-f/best.pt data/default/pe/Si-Df-f/metrics.json
     deps:
@@ -828,6 +1262,65 @@ stages:
     - fe.shapes
     outs:
     - data/default/fe/shapes/val.h5
+  summary:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules summary -- reports/summary.md reports/bootstrap.tex
+    deps:
+    - data/default/eval/Si-Df-f/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-f/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-f/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-f/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-fp/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-p/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-p/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-p/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-p/synth-kitti/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-apollo/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-kitti/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv
+    - data/default/eval/Si-Ran/synth-apollo/metrics.json
+    - data/default/eval/Si-Ran/synth-apollo/pairs.csv
+    - data/default/eval/Si-Ran/synth-kitti/metrics.json
+    - data/default/eval/Si-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-f/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-p/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Ran/synth-apollo/metrics.json
+    - data/default/eval/Sp-Ran/synth-apollo/pairs.csv
+    - data/default/eval/Sp-Ran/synth-kitti/metrics.json
+    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/report.smk
+    params:
+    - profile
+    - seeds
+    - variants
+    - report
+    - evaluation
+    outs:
+    - reports/summary.md
+    - reports/bootstrap.tex
   superpoint:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules superpoint -- data/default/fe/superpoint/best.pt data/default/fe/superpoint/metrics.json
     deps:
@@ -848,6 +1341,9 @@ stages:
   tables:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules tables -- reports/tables.tex reports/metrics.json
     deps:
+    - data/default/e2e/Sp-Df-f-end/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-fp-end/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-p-end/correspondences/synth-kitti.json
     - data/default/eval/Si-Df-f/synth-apollo/metrics.json
     - data/default/eval/Si-Df-f/synth-kitti/metrics.json
     - data/default/eval/Si-Df-fp/synth-apollo/metrics.json
@@ -861,8 +1357,15 @@ stages:
     - data/default/eval/Si-Ran/synth-apollo/metrics.json
     - data/default/eval/Si-Ran/synth-kitti/metrics.json
     - data/default/eval/Si-Ran/vo/vo.json
+    - data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
     - data/default/eval/Sp-Df-f/synth-apollo/metrics.json
     - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-fp-end/vo/vo.json
+    - data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
     - data/default/eval/Sp-Df-p/synth-apollo/metrics.json
     - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
     - data/default/eval/Sp-Ran/synth-apollo/metrics.json
@@ -872,11 +1375,17 @@ stages:
     - data/default/eval/correspondences/superpoint/synth-kitti.json
     - data/default/mlflow/init.json
     - deepfepe
+    - reports/bootstrap.tex
     - reports/figures/cdf_synth-apollo.png
     - reports/figures/cdf_synth-kitti.png
+    - reports/figures/comparison.png
+    - reports/figures/keypoint_distribution_Sp-Df-fp-end.png
     - reports/figures/keypoints.png
     - reports/figures/pair_synth-apollo.png
     - reports/figures/pair_synth-kitti.png
+    - reports/figures/training_curves.png
+    - reports/figures/vo_trajectories.png
+    - reports/summary.md
     - workflow/rules/report.smk
     params:
     - profile
@@ -935,6 +1444,21 @@ stages:
     - domains.synth-kitti.source
     outs:
     - data/default/eval/Si-Ran/vo/vo.json
+  vo_Sp-Df-fp-end:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Sp-Df-fp-end/vo/vo.json
+    deps:
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
+    - data/default/mlflow/init.json
+    - data/default/scenes/synth-kitti/poses/09.txt
+    - data/default/scenes/synth-kitti/poses/10.txt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - evaluation.vo
+    - domains.synth-kitti.splits.test
+    - domains.synth-kitti.source
+    outs:
+    - data/default/eval/Sp-Df-fp-end/vo/vo.json
   vo_Sp-Ran:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Sp-Ran/vo/vo.json
     deps:

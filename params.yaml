@@ -20,7 +20,7 @@ domains:
       test: ["09", "10"]
     render:
       seed: 11
-      frames: {train: 200, val: 80, test: 640}
+      frames: {train: 200, val: 160, test: 640}   # val 80 had no turn and no slow driving (test: 20 % turns)
       image_size: [128, 416]           # height, width (both divisible by 8)
       intrinsics: [241.0, 241.0, 207.5, 63.5]   # fx, fy, cx, cy in pixels (KITTI 1241x376 scaled)
       supersample: 2                    # anti-aliasing: rays per pixel along each axis
@@ -220,6 +220,22 @@ pe:
     selection: closest_to_gt      # the reference code; `cheirality` is the paper's wording
     schedule: []                  # e.g. [{from_step: 3000, c_r: 0.01, c_t: 0.3}] (the reference tightens at 3k and 6k)
 
+# End-to-end fine-tuning (the *-end variants): images -> SuperPoint -> Softargmax keypoints ->
+# mutual-NN matches (fe.extract settings, as the cache) -> DeepF -> the variant's loss (pe.f_loss or
+# pe.pose_loss). SuperPoint starts from the `superpoint` stage, DeepF from the variant's `init`.
+e2e:
+  train_fe: true                  # false freezes SuperPoint
+  train_pe: true                  # false freezes DeepF (the paper's Fig. 5 experiment: only FE learns)
+  softargmax: true                # the only gradient path into SuperPoint (matching is not differentiable)
+  train:
+    iterations: 150
+    batch_size: 2                 # image pairs per step
+    lr: 1.0e-4                    # the reference's rate for every PE and end-to-end stage
+    seed: 0
+    val_every: 50
+    checkpoint_every: 25
+    max_grad_norm: 10.0
+
 # Classical pose estimators (the -Ran and -MAGSAC variants).
 estimators:
   ransac:                       # reference baseline: findFundamentalMat(RANSAC) -> E -> recoverPose
@@ -242,6 +258,10 @@ variants:
   Si-Df-fp:  {features: sift, pose: deepf, loss: pose, init: Si-Df-f, end_to_end: false}
   Sp-Df-f:   {features: superpoint, pose: deepf, loss: f, init: none, end_to_end: false}
   Sp-Df-p:   {features: superpoint, pose: deepf, loss: pose, init: none, end_to_end: false}
+  # End-to-end: SuperPoint and DeepF fine-tuned together from images, DeepF starting from `init`.
+  Sp-Df-f-end:  {features: superpoint, pose: deepf, loss: f, init: Sp-Df-f, end_to_end: true}
+  Sp-Df-p-end:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-p, end_to_end: true}
+  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true}
 
 evaluation:
   domains: [synth-kitti, synth-apollo]
@@ -259,6 +279,7 @@ evaluation:
 report:
   source_domain: synth-kitti       # Tables II, III, VII (the paper's KITTI)
   target_domain: synth-apollo      # Tables IV, V (the paper's ApolloScape, cross-dataset)
+  bootstrap: {resamples: 1000, seed: 0}   # paired bootstrap of Sp-Df-fp-end against each row (reports/bootstrap.tex)
   # Which variants each table lists, in order; rows appear for variants defined above.
   tables:
     learned: [Sp-Ran, Sp-Df-f, Sp-Df-p, Sp-Df-f-end, Sp-Df-p-end, Sp-Df-fp-end]

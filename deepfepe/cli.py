@@ -50,6 +50,14 @@ def _check_choice(value: str, choices: Sequence[str], what: str) -> None:
         raise UserError(f"unknown {what} {value!r}; defined in the parameters: {', '.join(choices)}")
 
 
+def _tag_variant(p: dict[str, Any], args: argparse.Namespace, default: str) -> str:
+    """The MLflow variant tag: --variant when given (an end-to-end variant's own cache), else ``default``."""
+    if getattr(args, "variant", None):
+        _check_choice(args.variant, list(p["variants"]), "variant")
+        return args.variant
+    return default
+
+
 # --- stages ---------------------------------------------------------------------------------
 def cmd_render(args: argparse.Namespace) -> None:
     from deepfepe.data.synth import render_sequence
@@ -78,7 +86,8 @@ def cmd_cache(args: argparse.Namespace) -> None:
     _check_choice(args.split, ["train", "val", "test"], "split")
     if args.features == "superpoint" and not args.model:
         raise UserError("--model is required for --features superpoint (the trained SuperPoint checkpoint)")
-    with _run(p, "cache", args.features, args.domain, features=args.features, domain=args.domain, split=args.split) as run:
+    tag = _tag_variant(p, args, args.features)
+    with _run(p, "cache", tag, args.domain, features=args.features, domain=args.domain, split=args.split) as run:
         out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet, model=args.model)
         from deepfepe.data.cache import CorrespondenceCache
 
@@ -132,7 +141,8 @@ def cmd_correspondences(args: argparse.Namespace) -> None:
     from deepfepe.io import write_json
 
     p = _params(args)
-    with _run(p, "correspondences", args.features, args.domain, features=args.features, domain=args.domain) as run:
+    tag = _tag_variant(p, args, args.features)
+    with _run(p, "correspondences", tag, args.domain, features=args.features, domain=args.domain) as run:
         m = correspondence_quality(args.cache, p["evaluation"]["epipolar_thresholds_px"])
         write_json(args.out, m)
         run.log_metrics(m)
@@ -152,6 +162,71 @@ def cmd_tables(args: argparse.Namespace) -> None:
         run.log_artifact(args.out)
         run.log_artifact(args.metrics)
     print(f"wrote {args.out} and {args.metrics}")
+    if args.pdf:
+        from deepfepe.report.latex import build_pdf
+
+        print(build_pdf(args.out, args.pdf))  # optional: needs a LaTeX engine; never fails the stage
+
+
+def cmd_summary(args: argparse.Namespace) -> None:
+    from deepfepe.io import write_text
+    from deepfepe.report.claims import bootstrap_all, bootstrap_table, claim_pairs, claim_verdicts, summary_markdown
+    from deepfepe.report.tables import collect
+
+    p = _params(args)
+    with _run(p, "summary", "all", "all") as run:
+        pose, _, _ = collect(p)
+        pairs = claim_pairs(p)
+        boot = bootstrap_all(p, pairs)
+        write_text(args.out, summary_markdown(p, pose, boot, pairs))
+        write_text(args.bootstrap, bootstrap_table(p, boot, {d: len(next(iter(v.values()))) for d, v in pairs.items()}))
+        verdicts = claim_verdicts(p, pose, pairs)
+        run.log_metrics({f"claim_{i}_holds": float(c["verdict"] == "holds") for i, c in enumerate(verdicts)})
+        run.log_artifact(args.out)
+        run.log_artifact(args.bootstrap)
+    for c in verdicts:
+        print(f"{c['verdict']:>13}: {c['claim']}")
+    print(f"wrote {args.out} and {args.bootstrap}")
+
+
+def cmd_paper_figures(args: argparse.Namespace) -> None:
+    from deepfepe.report.paper_figures import comparison_figure, training_curves_figure, vo_trajectories_figure
+
+    p = _params(args)
+    with _run(p, "paper_figures", "all", p["report"]["source_domain"]) as run:
+        picks = comparison_figure(p, args.comparison)
+        vo_trajectories_figure(p, args.vo)
+        drawn = training_curves_figure(p, args.curves)
+        for f in (args.comparison, args.vo, args.curves):
+            run.log_artifact(f, "figures")
+    print(f"wrote {args.comparison} (pairs {picks}), {args.vo}, {args.curves} (variants {', '.join(drawn)})")
+
+
+def cmd_keypoint_distribution(args: argparse.Namespace) -> None:
+    from deepfepe.report.paper_figures import keypoint_distribution_figure
+
+    p = _params(args)
+    _check_choice(args.variant, [v for v, d in p["variants"].items() if d["end_to_end"]], "end-to-end variant")
+    with _run(p, "keypoint_distribution", args.variant, p["report"]["source_domain"], variant=args.variant) as run:
+        counts = keypoint_distribution_figure(p, args.variant, args.out)
+        run.log_metrics({"matches_per_pair": counts})
+        run.log_artifact(args.out, "figures")
+    print(f"wrote {args.out}: matches per pair {counts}")
+
+
+def cmd_benchmarks_report(args: argparse.Namespace) -> None:
+    from deepfepe.io import write_text
+    from deepfepe.report.benchmarks import benchmarks_markdown
+
+    from deepfepe.paths import data_dir
+
+    p = _params(args)
+    bench = Path(data_dir(p)) / "benchmarks"
+    try:
+        write_text(args.out, benchmarks_markdown(p, bench))
+    except FileNotFoundError as exc:
+        raise UserError(str(exc)) from None
+    print(f"wrote {args.out}")
 
 
 def cmd_figures(args: argparse.Namespace) -> None:
@@ -248,6 +323,8 @@ def cmd_pe_train(args: argparse.Namespace) -> None:
     v = p["variants"][args.variant]
     if v["pose"] != "deepf":
         raise UserError(f"variant {args.variant} uses pose {v['pose']!r}: only deepf variants are trained")
+    if v["end_to_end"]:
+        raise UserError(f"variant {args.variant} is end-to-end: it is trained from images by `deepfepe e2e-train`")
     if v["init"] != "none" and not args.init:
         raise UserError(f"variant {args.variant} starts from the checkpoint of {v['init']}: pass it with --init")
     for f in [args.train, args.val] + ([args.init] if args.init else []):
@@ -265,6 +342,42 @@ def cmd_pe_train(args: argparse.Namespace) -> None:
         run.log_artifact(Path(args.out_dir) / "last.pt", "checkpoints")
         run.log_artifact(Path(args.out_dir) / "metrics.json")
     print(f"DeepF {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
+
+
+def cmd_e2e_train(args: argparse.Namespace) -> None:
+    from deepfepe.io import write_json
+    from deepfepe.train.end_to_end import read_image_pairs, train_end_to_end, trainer_config
+
+    p = _params(args)
+    _check_choice(args.variant, list(p["variants"]), "variant")
+    if not p["variants"][args.variant]["end_to_end"]:
+        raise UserError(f"variant {args.variant} is not end-to-end (variants.{args.variant}.end_to_end is false)")
+    from deepfepe.train.end_to_end import check_gradient_path
+
+    try:
+        check_gradient_path(p["e2e"])
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    for f in (args.superpoint, args.init):
+        if not Path(f).is_file():
+            raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
+    dom = p["pe"]["domain"]
+    with _run(p, "e2e_train", args.variant, dom, variant=args.variant) as run:
+        try:
+            train, val = read_image_pairs(p, dom, "train"), read_image_pairs(p, dom, "val")
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        log = run.step_logger()
+        summary = train_end_to_end(trainer_config(p, args.variant), train, val, p["evaluation"], args.superpoint, args.init,
+                                   args.out_dir, log, progress=not args.quiet)
+        log.flush()
+        out = Path(args.out_dir)
+        write_json(out / "metrics.json", json.loads(json.dumps(summary, default=float)))
+        run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"], "train_pairs": len(train), "val_pairs": len(val)})
+        for f in ("superpoint.pt", "deepf.pt", "last.pt"):
+            run.log_artifact(out / f, "checkpoints")
+        run.log_artifact(out / "metrics.json")
+    print(f"end-to-end {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
 
 
 def cmd_magicpoint(args: argparse.Namespace) -> None:
@@ -316,41 +429,22 @@ def _parse_intrinsics(text: str) -> "Any":
 
 
 def cmd_estimate(args: argparse.Namespace) -> None:
-    import numpy as np
-
     from deepfepe.data.kitti import KittiLayoutError, read_image
-    from deepfepe.features.correspondences import make_extractor
-    from deepfepe.geometry import rotation_angle
-    from deepfepe.pose.classical import get_estimator
+    from deepfepe.estimate import EstimateError, estimate_pair, plot_estimate
 
     p = _params(args)
     _check_choice(args.variant, list(p["variants"]), "variant")
     K = _parse_intrinsics(args.intrinsics)
     try:
         img1, img2 = read_image(Path(args.image1)), read_image(Path(args.image2))
-    except KittiLayoutError as exc:
+        result = estimate_pair(p, args.variant, img1, img2, K, superpoint=args.superpoint, deepf=args.checkpoint)
+    except (KittiLayoutError, EstimateError) as exc:
         raise UserError(str(exc)) from None
-    v = p["variants"][args.variant]
-    ex = make_extractor(p, v["features"])
-    k1, k2 = ex.detect(img1), ex.detect(img2)
-    m = ex.match(k1, k2)
-    est = get_estimator(v["pose"])(m.pts1, m.pts2, K, K, p["estimators"][v["pose"]])
-    import torch
-
-    out = {
-        "variant": args.variant,
-        "ok": est.ok,
-        "R": est.R.tolist() if est.ok else None,
-        "t": est.t.tolist() if est.ok else None,
-        "rotation_angle_deg": float(rotation_angle(torch.as_tensor(est.R))) if est.ok else None,
-        "keypoints": [len(k1.xy), len(k2.xy)],
-        "matches": int(len(m.ratio)),
-        "inliers": int(est.inliers),
-        "convention": "X2 = R X1 + t: R, t map camera-1 coordinates to camera-2 coordinates; t has unit norm",
-    }
-    print(json.dumps(out, indent=2))
-    if not est.ok:
-        print(f"estimation failed: {len(m.ratio)} matches (need at least 8 consistent ones)", file=sys.stderr)
+    if args.plot:
+        plot_estimate(result, args.plot)
+    print(json.dumps({k: v for k, v in result.items() if not k.startswith("_")}, indent=2))
+    if not result["ok"]:
+        print(f"estimation failed: {result['matches']} matches (need at least 8 consistent ones)", file=sys.stderr)
         sys.exit(3)
 
 
@@ -396,6 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--split", required=True)
     sp.add_argument("--out", required=True)
     sp.add_argument("--model", default=None, help="SuperPoint checkpoint (features superpoint)")
+    sp.add_argument("--variant", help="the end-to-end variant whose fine-tuned SuperPoint --model is (MLflow tag)")
 
     sp = stage("shapes", cmd_shapes, "generate one split of the synthetic-shapes dataset",
                "Reads: params fe.shapes.\nWrites: --out (HDF5: images, keypoints, primitive labels).")
@@ -446,6 +541,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--init")
     sp.add_argument("--out-dir", required=True)
 
+    sp = stage("e2e-train", cmd_e2e_train, "fine-tune SuperPoint and DeepF end to end from image pairs",
+               "Reads: --superpoint (the superpoint stage), --init (the DeepF of variants.<variant>.init), the train\n"
+               "and val frames of pe.domain, params e2e, fe.extract, pe.model, pe.f_loss, pe.pose_loss.\n"
+               "Writes: --out-dir/superpoint.pt and deepf.pt (best validation score), best.pt / last.pt (both\n"
+               "networks; last.pt resumes), metrics.json. Logged to MLflow.")
+    sp.add_argument("--variant", required=True)
+    sp.add_argument("--superpoint", required=True)
+    sp.add_argument("--init", required=True)
+    sp.add_argument("--out-dir", required=True)
+
     sp = stage("vo", cmd_vo, "visual odometry of one variant on the test sequences (KITTI metric)",
                "Reads: --pairs (the evaluate stage's CSV on evaluation.vo.domain) and the ground-truth poses.\n"
                "Writes: --out (JSON per sequence: t_err %, r_err deg/100m) and <seq>.txt KITTI trajectories beside it.")
@@ -457,6 +562,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Reads: --cache. Writes: --out (JSON: fractions under evaluation.epipolar_thresholds_px, match counts).")
     sp.add_argument("--features", required=True, help="tag of the MLflow run")
     sp.add_argument("--domain", required=True, help="tag of the MLflow run")
+    sp.add_argument("--variant", help="the end-to-end variant the cache belongs to (MLflow tag)")
     sp.add_argument("--cache", required=True)
     sp.add_argument("--out", required=True)
 
@@ -465,6 +571,30 @@ def build_parser() -> argparse.ArgumentParser:
                "Writes: --out (LaTeX, default reports/tables.tex) and --metrics (reports/metrics.json).")
     sp.add_argument("--out", default="reports/tables.tex")
     sp.add_argument("--metrics", default="reports/metrics.json")
+    sp.add_argument("--pdf", default="reports/tables.pdf", help="also compile this PDF when a LaTeX engine is installed ('' to skip)")
+
+    sp = stage("summary", cmd_summary, "what the numbers say against the paper's claims, and the paired bootstrap",
+               "Reads: every variant's metrics and per-pair files on report.source_domain and report.target_domain.\n"
+               "Writes: --out (reports/summary.md: a verdict per claim with its numbers) and --bootstrap (LaTeX:\n"
+               "Sp-Df-fp-end minus each other variant, 95 % paired-bootstrap intervals of the headline metrics).")
+    sp.add_argument("--out", default="reports/summary.md")
+    sp.add_argument("--bootstrap", default="reports/bootstrap.tex")
+
+    sp = stage("paper-figures", cmd_paper_figures, "the paper's Fig. 3 comparison, VO trajectories and training curves",
+               "Reads: per-pair files, caches and DeepF checkpoints of Si-Ran / Si-Df-fp / Sp-Df-fp-end, the VO\n"
+               "trajectories, the MLflow training runs. Writes: the three PNGs.")
+    sp.add_argument("--comparison", required=True)
+    sp.add_argument("--vo", required=True)
+    sp.add_argument("--curves", required=True)
+
+    sp = stage("keypoint-distribution", cmd_keypoint_distribution, "the paper's Fig. 5: keypoints before / after end-to-end training",
+               "Reads: the frozen-SuperPoint and --variant's test caches of report.source_domain. Writes: --out (PNG).")
+    sp.add_argument("--variant", required=True)
+    sp.add_argument("--out", required=True)
+
+    sp = stage("benchmarks-report", cmd_benchmarks_report, "per-rule time and memory from Snakemake's benchmark files",
+               "Reads: data/<profile>/benchmarks/**.tsv. Writes: --out (markdown; Snakemake writes it after every run).")
+    sp.add_argument("--out", default="reports/benchmarks.md")
 
     sp = stage("figures", cmd_figures, "error CDFs and an example pair with epipolar lines, for one domain",
                "Reads: every variant's per-pair CSV on --domain and the domain's test images and poses.\n"
@@ -500,14 +630,20 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--check", action="store_true")
 
     sp = stage("estimate", cmd_estimate, "relative pose of any image pair",
-               "Reads: two images (any size, colour or grey, any format OpenCV decodes).\n"
-               "Prints: JSON with R (3x3), t (unit 3-vector), rotation angle (deg), keypoint/match/inlier counts.\n"
+               "Reads: two images (any size, colour or grey, any format OpenCV decodes) and, for learned variants,\n"
+               "the pipeline's checkpoints (or --checkpoint / --superpoint); learned variants resize both images to\n"
+               "their training resolution and scale the intrinsics with them.\n"
+               "Prints: JSON with R (3x3), t (unit 3-vector), rotation angle and vector (deg), keypoint/match/inlier\n"
+               "counts, the resolution used and a summary of DeepF's weights.\n"
                "Convention: X2 = R X1 + t, i.e. R, t map points from camera-1 to camera-2 coordinates.\n"
                "Exit status 3 when no pose could be estimated.")
     sp.add_argument("image1")
     sp.add_argument("image2")
     sp.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels of both images")
-    sp.add_argument("--variant", default="Si-MAGSAC")
+    sp.add_argument("--variant", default="Sp-Df-fp-end", help="any variant of params.yaml (default: %(default)s)")
+    sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
+    sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")
+    sp.add_argument("--plot", help="write a PNG of the matches and epipolar lines here")
 
     sp = sub.add_parser("kitti-metric", help="KITTI odometry metric between two KITTI pose files",
                         description="Reads: GT_POSES and EST_POSES (KITTI poses/XX.txt format, same number of rows).\n"

@@ -21,6 +21,13 @@ PATTERNS = {
     "figure_cdf": "reports/figures/cdf_{domain}.png",
     "figure_pair": "reports/figures/pair_{domain}.png",
     "figure_keypoints": "reports/figures/keypoints.png",
+    "figure_comparison": "reports/figures/comparison.png",
+    "figure_vo": "reports/figures/vo_trajectories.png",
+    "figure_curves": "reports/figures/training_curves.png",
+    "figure_keypoint_distribution": "reports/figures/keypoint_distribution_{variant}.png",
+    "summary": "reports/summary.md",
+    "bootstrap": "reports/bootstrap.tex",
+    "benchmarks_report": "reports/benchmarks.md",
     "mlflow_init": "{data}/mlflow/init.json",
     "shapes": "{data}/fe/shapes/{split}.h5",
     "magicpoint": "{data}/fe/magicpoint/best.pt",
@@ -30,6 +37,11 @@ PATTERNS = {
     "superpoint_metrics": "{data}/fe/superpoint/metrics.json",
     "pe_model": "{data}/pe/{variant}/best.pt",
     "pe_metrics": "{data}/pe/{variant}/metrics.json",
+    "e2e_superpoint": "{data}/e2e/{variant}/superpoint.pt",
+    "e2e_deepf": "{data}/e2e/{variant}/deepf.pt",
+    "e2e_metrics": "{data}/e2e/{variant}/metrics.json",
+    "e2e_cache": "{data}/e2e/{variant}/cache/{domain}/{split}.h5",
+    "e2e_correspondences": "{data}/e2e/{variant}/correspondences/{domain}.json",
 }
 
 # Per-rule log files; the dvc.yaml generator reads a job's wildcards back from its log path.
@@ -43,11 +55,17 @@ LOGS = {
     "figures": "{data}/logs/figures/{domain}.log",
     "keypoint_figure": "{data}/logs/keypoint_figure.log",
     "tables": "{data}/logs/tables.log",
+    "summary": "{data}/logs/summary.log",
+    "paper_figures": "{data}/logs/paper_figures.log",
+    "keypoint_distribution": "{data}/logs/keypoint_distribution/{variant}.log",
     "shapes": "{data}/logs/shapes/{split}.log",
     "magicpoint": "{data}/logs/magicpoint.log",
     "ha_labels": "{data}/logs/ha_labels/{domain}/{split}.log",
     "superpoint": "{data}/logs/superpoint.log",
     "pe_train": "{data}/logs/pe_train/{variant}.log",
+    "e2e_train": "{data}/logs/e2e_train/{variant}.log",
+    "e2e_cache": "{data}/logs/e2e_cache/{variant}/{domain}/{split}.log",
+    "e2e_correspondences": "{data}/logs/e2e_correspondences/{variant}/{domain}.log",
 }
 
 
@@ -64,6 +82,31 @@ def path(params: Mapping[str, Any], kind: str, **fields: str) -> Path:
 def features_of(params: Mapping[str, Any], variant: str) -> str:
     """The correspondence cache a variant reads (its features)."""
     return str(params["variants"][variant]["features"])
+
+
+def is_end_to_end(params: Mapping[str, Any], variant: str) -> bool:
+    """Whether a variant fine-tunes SuperPoint end to end (its own cache and DeepF checkpoint)."""
+    return bool(params["variants"][variant]["end_to_end"])
+
+
+def variant_cache(params: Mapping[str, Any], variant: str, domain: str, split: str = "test") -> Path:
+    """The correspondence cache a variant is evaluated on: its features' cache, or for an
+    end-to-end variant the one re-extracted with its fine-tuned SuperPoint."""
+    if is_end_to_end(params, variant):
+        return path(params, "e2e_cache", variant=variant, domain=domain, split=split)
+    return path(params, "cache", features=features_of(params, variant), domain=domain, split=split)
+
+
+def correspondence_source(params: Mapping[str, Any], variant: str) -> str:
+    """Whose correspondences a variant uses: its features ('sift', 'superpoint'), or itself when end to end."""
+    return variant if is_end_to_end(params, variant) else features_of(params, variant)
+
+
+def correspondence_file(params: Mapping[str, Any], variant: str, domain: str) -> Path:
+    """Table VII's correspondence-quality file of a variant on one domain."""
+    if is_end_to_end(params, variant):
+        return path(params, "e2e_correspondences", variant=variant, domain=domain)
+    return path(params, "correspondences", features=features_of(params, variant), domain=domain)
 
 
 def uses_superpoint(params: Mapping[str, Any]) -> bool:

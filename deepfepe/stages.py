@@ -83,6 +83,20 @@ def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
             "evaluation.failure_error_deg"]
 
 
+def _e2e_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    d = f"domains.{p['pe']['domain']}"
+    keys = ["e2e", "fe.extract", "fe.width", "pe.domain", "pe.model", "pe.f_loss", "pe.pose_loss", f"variants.{w['variant']}",
+            f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", "evaluation.rotation_threshold_deg",
+            "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
+    if p["domains"][p["pe"]["domain"]]["source"] == "disk":
+        keys.append(f"{d}.root")
+    return keys
+
+
+def _e2e_cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return _cache(p, {**w, "features": "superpoint"})
+
+
 def _none(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return []
 
@@ -91,13 +105,36 @@ def _tables(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return ["profile", "seeds", "variants", "report", "evaluation", "domains"]
 
 
+def _summary(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return ["profile", "seeds", "variants", "report", "evaluation"]
+
+
+def _paper_figures(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    src, vo = p["report"]["source_domain"], p["evaluation"]["vo"]["domain"]
+    keys = ["profile", "variants", "report.source_domain", "report.tables.vo", "evaluation.vo", "pe.model",
+            f"domains.{src}.splits.test", f"domains.{src}.source", f"domains.{vo}.splits.test", f"domains.{vo}.source"]
+    return keys + [f"domains.{d}.root" for d in {src, vo} if p["domains"][d]["source"] == "disk"]
+
+
+def _keypoint_distribution(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    src = p["report"]["source_domain"]
+    keys = ["report.source_domain", f"variants.{w['variant']}", f"domains.{src}.splits.test", f"domains.{src}.source"]
+    return keys + ([f"domains.{src}.root"] if p["domains"][src]["source"] == "disk" else [])
+
+
 STAGES: dict[str, Callable[[Mapping[str, Any], Wildcards], list[str]]] = {
+    "summary": _summary,
+    "paper_figures": _paper_figures,
+    "keypoint_distribution": _keypoint_distribution,
     "mlflow_init": _none,
     "shapes": _shapes,
     "magicpoint": _magicpoint,
     "ha_labels": _ha_labels,
     "superpoint": _superpoint,
     "pe_train": _pe_train,
+    "e2e_train": _e2e_train,
+    "e2e_cache": _e2e_cache,
+    "e2e_correspondences": _correspondences,
     "figures": _figures,
     "keypoint_figure": _keypoint_figure,
     "render": _render,

@@ -209,3 +209,18 @@ def latest_runs(stage: str | None = None) -> list[dict[str, Any]]:
             seen[key] = {"stage": key[0], "variant": key[1], "domain": key[2], "seq": key[3], "split": key[4], "profile": key[5],
                          "run_id": r.info.run_id, "start_time": r.info.start_time, "metrics": dict(r.data.metrics)}
     return sorted(seen.values(), key=lambda d: (d["profile"], d["stage"], d["variant"], d["domain"], d["seq"], d["split"]))
+
+
+def metric_history(stage: str, variant: str, key: str, profile: str) -> list[tuple[int, float]]:
+    """(step, value) of one metric of the newest finished run of (stage, variant, profile); [] when none."""
+    client = _client()
+    exp = _retry(lambda: client.get_experiment_by_name(EXPERIMENT))
+    if exp is None:
+        return []
+    query = (f"attributes.status = 'FINISHED' and tags.stage = '{stage}' and tags.variant = '{variant}' "
+             f"and tags.profile = '{profile}'")
+    runs = _retry(lambda: client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=1))
+    if not runs:
+        return []
+    hist = _retry(lambda: client.get_metric_history(runs[0].info.run_id, key))
+    return sorted((int(m.step), float(m.value)) for m in hist)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -46,10 +47,22 @@ def ci_params(_ci_params) -> dict:
 
 @pytest.fixture(scope="session")
 def ci_run(tmp_path_factory) -> Path:
-    """The whole ci-profile pipeline (`snakemake -c2 reports/tables.tex`), once per session, in a copy."""
+    """The whole ci-profile pipeline (`snakemake -c2 reports/tables.tex`), once per session, in a copy.
+
+    DEEPFEPE_TEST_CI_RUN=<dir> reuses (and brings up to date) an earlier run's copy instead: for
+    iterating on the pipeline tests, never set in CI.
+    """
     from tests.pipeline import copy_project, snakemake
 
-    work = copy_project(tmp_path_factory.mktemp("pipeline"))
+    reuse = os.environ.get("DEEPFEPE_TEST_CI_RUN")
+    if reuse:
+        work = Path(reuse)
+        for name in ("Snakefile", "params.yaml", "dvc.yaml"):
+            shutil.copy2(REPO / name, work / name)
+        shutil.rmtree(work / "workflow")
+        shutil.copytree(REPO / "workflow", work / "workflow")
+    else:
+        work = copy_project(tmp_path_factory.mktemp("pipeline"))
     r = snakemake(work, "reports/tables.tex", "--configfile", "workflow/params/ci.yaml")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
     return work

@@ -23,7 +23,8 @@ PARAMS = str(REPO / "params.yaml")
 CI = str(REPO / "workflow" / "params" / "ci.yaml")
 SCRIPT = Path(sys.executable).with_name("deepfepe")
 STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "figures", "mlflow-init", "runs",
-          "shapes", "magicpoint", "ha-labels", "superpoint", "keypoint-figure", "pe-train",
+          "shapes", "magicpoint", "ha-labels", "superpoint", "keypoint-figure", "pe-train", "e2e-train", "summary",
+          "paper-figures", "keypoint-distribution", "benchmarks-report",
           "dvc-yaml", "estimate", "kitti-metric"}
 
 
@@ -179,7 +180,7 @@ def test_estimate_textureless_images_fail_with_status_3(tmp_path, capsys):
     a, b = tmp_path / "a.png", tmp_path / "b.png"
     cv2.imwrite(str(a), np.full((64, 96), 128, np.uint8))
     cv2.imwrite(str(b), np.full((64, 96), 128, np.uint8))
-    code, out, err = _estimate([str(a), str(b)], "100,100,47.5,31.5", capsys)
+    code, out, err = _estimate([str(a), str(b)], "100,100,47.5,31.5", capsys, "--variant", "Si-MAGSAC")
     assert code == 3
     o = json.loads(out)
     assert o["ok"] is False and o["R"] is None and o["matches"] == 0
@@ -218,6 +219,88 @@ def test_estimate_recovers_known_pose(images, case, variant, capsys):
     assert np.degrees(np.arccos(np.clip(t @ t_true, -1, 1))) < 10.0
     assert o["matches"] >= o["inliers"] >= 50
     assert all(k >= o["matches"] for k in o["keypoints"])
+
+
+# --- estimate: learned variants -------------------------------------------------------------
+@pytest.fixture(scope="module")
+def random_checkpoints(tmp_path_factory) -> tuple[str, str]:
+    """Untrained SuperPoint and DeepF at the default profile's widths, as the pipeline writes them."""
+    from deepfepe.features.superpoint import SuperPoint
+    from deepfepe.train.checkpoint import TrainState, save_checkpoint
+    from deepfepe.train.deepf import make_model
+
+    d = tmp_path_factory.mktemp("ckpt")
+    p = load_params([PARAMS])
+    import torch
+
+    torch.manual_seed(0)
+    save_checkpoint(d / "sp.pt", SuperPoint(width=p["fe"]["width"]), None, TrainState(), "x")
+    save_checkpoint(d / "df.pt", make_model(p["pe"]), None, TrainState(), "x")
+    return str(d / "sp.pt"), str(d / "df.pt")
+
+
+@pytest.mark.parametrize("src", [(200, 300), (400, 600), (100, 1000)])
+def test_resized_image_content_lands_where_the_scaled_intrinsics_project(src):
+    """A blob drawn at the projection of a ray, after resize_image to 128x416, has its centroid
+    at the ray's projection under scale_intrinsics (up- and down-scaling, anti-aliased)."""
+    from deepfepe.estimate import resize_image, scale_intrinsics
+
+    h, w = src
+    K = np.array([[0.6 * w, 0, (w - 1) / 2], [0, 0.6 * w, (h - 1) / 2], [0, 0, 1]])
+    X = np.array([0.11, -0.01, 1.0])
+    x = K @ X
+    x = x[:2] / x[2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    r = 0.05 * min(h, w)
+    img = np.exp(-((xx - x[0]) ** 2 + (yy - x[1]) ** 2) / (2 * r ** 2)).astype(np.float32)
+    small = resize_image(img, (128, 416)).astype(np.float64)
+    yy, xx = np.mgrid[0:128, 0:416].astype(np.float64)
+    centroid = np.array([(small * xx).sum(), (small * yy).sum()]) / small.sum()
+    K2 = scale_intrinsics(K, src, (128, 416))
+    x2 = K2 @ X
+    np.testing.assert_allclose(centroid, x2[:2] / x2[2], atol=0.02)
+    np.testing.assert_allclose(np.diag(K2)[:2], [K[0, 0] * 416 / w, K[1, 1] * 128 / h])
+
+
+@pytest.mark.parametrize("case", ["small", "grey"])
+def test_estimate_learned_variant_at_model_resolution(images, random_checkpoints, case, tmp_path, capsys):
+    """Any size, colour or grey: resized to pe.domain's 128x416, intrinsics scaled, DeepF weights summarised, plot drawn."""
+    from deepfepe.estimate import scale_intrinsics
+
+    im = images[case]
+    sp, df = random_checkpoints
+    plot = tmp_path / "pair.png"
+    code, out, err = _estimate(im["files"], im["K"], capsys, "--variant", "Sp-Df-fp-end", "--superpoint", sp,
+                               "--checkpoint", df, "--plot", str(plot))
+    assert code in (0, 3), err
+    o = json.loads(out)
+    h, w = im["shape"][:2]
+    assert o["resolution"] == {"input": [h, w], "used": [128, 416]}
+    fx, fy, cx, cy = map(float, im["K"].split(","))
+    K2 = scale_intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), (h, w), (128, 416))
+    np.testing.assert_allclose(o["intrinsics_used"], [K2[0, 0], K2[1, 1], K2[0, 2], K2[1, 2]])
+    assert o["checkpoints"] == {"superpoint": sp, "deepf": df}
+    assert 8 <= o["correspondences"] <= o["matches"] <= min(o["keypoints"])
+    wts = o["deepf_weights"]
+    assert 1.0 / o["correspondences"] <= wts["max"] <= 1.0 and 1.0 <= wts["effective_points"] <= o["correspondences"]
+    assert 0.1 <= wts["top10_mass"] <= 1.0
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    if code == 0:
+        R = np.array(o["R"])
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+        assert np.linalg.norm(o["rotation_vector_deg"]) == pytest.approx(o["rotation_angle_deg"], abs=1e-6)
+
+
+def test_estimate_without_the_pipeline_checkpoints_says_what_to_do(images, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no data/default here
+    code, out, err = _estimate(images["kitti"]["files"], images["kitti"]["K"], capsys)  # default variant Sp-Df-fp-end
+    assert code == 2 and out == ""
+    assert "data/default/e2e/Sp-Df-fp-end/superpoint.pt" in err and "--superpoint" in err
+
+
+def test_estimate_images_of_different_sizes(images, capsys):
+    code, _, err = _estimate([images["kitti"]["files"][0], images["small"]["files"][1]], images["kitti"]["K"], capsys, "--variant", "Si-MAGSAC")
+    assert code == 2 and "differ in size" in err and "416x128" in err and "300x200" in err
 
 
 # --- kitti-metric -------------------------------------------------------------------------
@@ -354,6 +437,7 @@ def test_ha_labels_names_an_unreadable_checkpoint(tmp_store, capsys):
     (["--variant", "Si-Df-fp", "--train", "t.h5", "--val", "v.h5"], "starts from the checkpoint of Si-Df-f"),
     (["--variant", "Si-Df-f", "--train", "missing/train.h5", "--val", "v.h5"], "missing/train.h5"),
     (["--variant", "Nope", "--train", "t.h5", "--val", "v.h5"], "unknown variant 'Nope'"),
+    (["--variant", "Sp-Df-fp-end", "--train", "t.h5", "--val", "v.h5"], "e2e-train"),
 ])
 def test_pe_train_bad_input_names_the_problem(args, needle, repo, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -367,3 +451,26 @@ def test_evaluate_of_a_deepf_variant_needs_its_model(repo, tmp_path, capsys, mon
     code, _, err = run(["evaluate", "--configfile", str(repo / "params.yaml"), "--variant", "Si-Df-f", "--domain", "synth-kitti",
                         "--cache", "c.h5", "--pairs", "p.csv", "--metrics", "m.json"], capsys)
     assert code == 2 and "--model" in err, err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--variant", "Sp-Df-f", "--superpoint", "sp.pt", "--init", "df.pt"], "is not end-to-end"),
+    (["--variant", "Sp-Df-fp-end", "--superpoint", "missing/sp.pt", "--init", "df.pt"], "missing/sp.pt"),
+    (["--variant", "Sp-Df-fp-end", "--superpoint", "sp.pt", "--init", "missing/df.pt"], "missing/df.pt"),
+    (["--variant", "Sp-Df-nope-end", "--superpoint", "sp.pt", "--init", "df.pt"], "unknown variant 'Sp-Df-nope-end'"),
+])
+def test_e2e_train_bad_input_names_the_problem(args, needle, repo, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sp.pt").write_bytes(b"x")
+    (tmp_path / "df.pt").write_bytes(b"x")
+    code, _, err = run(["e2e-train", "--configfile", str(repo / "params.yaml"), *args, "--out-dir", "out"], capsys)
+    assert code == 2 and needle in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_e2e_train_without_a_gradient_path_stops(repo, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "frozen.yaml").write_text("e2e:\n  train_pe: false\n  softargmax: false\n")
+    code, _, err = run(["e2e-train", "--configfile", str(repo / "params.yaml"), "frozen.yaml", "--variant", "Sp-Df-fp-end",
+                        "--superpoint", "sp.pt", "--init", "df.pt", "--out-dir", "out"], capsys)
+    assert code == 2 and "nothing to train" in err and "Softargmax" in err, err

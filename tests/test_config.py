@@ -131,6 +131,12 @@ BAD_EDITS: list[tuple[str, Callable[[dict], None], str, tuple[str, ...]]] = [
     ("too-few-frames", _set("domains.synth-apollo.render.frames.test", 1), "domains.synth-apollo.render.frames.test", ("at least 2",)),
     ("bad-variant-name", lambda p: p["variants"].update({"Xx-Ran": dict(p["variants"]["Si-Ran"])}), "variants", ("Xx-Ran",)),
     ("ransac-with-end-to-end", _set("variants.Si-MAGSAC.end_to_end", True), "variants.Si-MAGSAC", ("trains nothing",)),
+    ("end-to-end-on-sift", _set("variants.Si-Df-fp.end_to_end", True), "variants.Si-Df-fp.features", ("fine-tunes SuperPoint",)),
+    ("end-to-end-without-init", _set("variants.Sp-Df-p-end.init", "none"), "variants.Sp-Df-p-end.init", ("starts from a trained Sp-Df",)),
+    ("end-to-end-from-end-to-end", _set("variants.Sp-Df-fp-end.init", "Sp-Df-f-end"), "variants.Sp-Df-fp-end.init",
+     ("'Sp-Df-f-end' is end-to-end",)),
+    ("e2e-lr-string", _set("e2e.train.lr", "1e-4"), "e2e.train.lr", ("str",)),
+    ("e2e-unknown-key", _set("e2e.train.epochs", 3), "e2e.train.epochs", ("unknown key",)),
 ]
 
 
@@ -263,3 +269,8 @@ def test_sequences_unknown_domain_is_a_config_error(default_params):
     assert sequences(default_params, "synth-kitti", "val") == ["04"]
     with pytest.raises(ConfigError, match="synth-moon"):
         sequences(default_params, "synth-moon", "test")
+
+
+def test_a_single_path_is_one_file_not_its_characters():
+    as_str = load_params(str(PARAMS))
+    assert as_str == load_params(PARAMS) == load_params([PARAMS])

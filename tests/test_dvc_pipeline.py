@@ -22,6 +22,8 @@ OVERLAY = "workflow/params/test-tiny-fe.yaml"
 TINY_FE = """fe:
   magicpoint: {iterations: 20, val_every: 10, checkpoint_every: 10}
   superpoint: {iterations: 8, val_every: 4, checkpoint_every: 4}
+e2e:
+  train: {iterations: 2, val_every: 2, checkpoint_every: 2}
 """
 CI = ["--configfile", "workflow/params/ci.yaml", OVERLAY]
 
@@ -117,9 +119,10 @@ def test_renderer_parameter_reruns_everything_downstream(repo):
     ran = ran_stages(out)
     expect = {"render_synth-apollo_00", "render_synth-apollo_01", "cache_sift_synth-apollo_test", "cache_superpoint_synth-apollo_test",
               "evaluate_Si-Ran_synth-apollo", "evaluate_Si-MAGSAC_synth-apollo", "evaluate_Sp-Ran_synth-apollo",
-              "figures_synth-apollo", "tables"}
+              "e2e_cache_Sp-Df-fp-end_synth-apollo_test", "evaluate_Sp-Df-fp-end_synth-apollo", "figures_synth-apollo", "tables"}
     assert expect <= ran, expect - ran
-    assert not any("synth-kitti" in s or s.startswith(("magicpoint", "superpoint", "ha_labels", "shapes", "vo_")) for s in ran), ran
+    assert not any("synth-kitti" in s or s.startswith(("magicpoint", "superpoint", "ha_labels", "shapes", "vo_", "pe_train", "e2e_train"))
+                   for s in ran), ran
     after = lock_hashes(repo)
     assert after["render_synth-apollo_00"] != before["render_synth-apollo_00"]
     assert after["render_synth-kitti_09"] == before["render_synth-kitti_09"]
@@ -129,14 +132,17 @@ def test_renderer_parameter_reruns_everything_downstream(repo):
 
 
 def test_snakemake_then_dvc_redoes_nothing(repo):
-    edit(repo / "params.yaml", "  failure_error_deg: 180.0", "  failure_error_deg: 170.0")
+    # An evaluation-only parameter (training reads the headline thresholds, not this list).
+    edit(repo / "params.yaml", "  thresholds_deg: [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0]",
+         "  thresholds_deg: [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0]")
     out = sh(repo, sys.executable, "-m", "snakemake", "-c2", *CI)
+    assert "rule evaluate:" in out and "rule pe_train:" not in out and "rule e2e_train:" not in out
     assert "recorded" in out and "in dvc.lock" in out
     assert "up to date" in sh(repo, "dvc", "status")
     assert ran_stages(sh(repo, "dvc", "repro")) == set()
     assert "Nothing to be done" in sh(repo, sys.executable, "-m", "snakemake", "-n", "-c1", *CI)
     sh(repo, "git", "add", "-A")
-    sh(repo, "git", "commit", "-qm", "failure error")
+    sh(repo, "git", "commit", "-qm", "evaluation thresholds")
 
 
 def test_experiment_sweep_of_an_evaluation_parameter(repo):

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -16,8 +17,9 @@ pytestmark = pytest.mark.slow
 
 from tests.pipeline import copy_project as _copy_project, env as _pipeline_env, snakemake as _snakemake
 
-VARIANTS = ("Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")
-DEEPF = ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")
+E2E = ("Sp-Df-f-end", "Sp-Df-p-end", "Sp-Df-fp-end")
+VARIANTS = ("Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p") + E2E
+DEEPF = ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")  # trained from a cache (pe_train)
 
 
 def _numbers(row: str) -> list[float]:
@@ -34,10 +36,13 @@ def test_tables_have_the_rows_of_every_defined_variant(ci_run):
         assert len(re.findall(rf"^{v} & ", tex, re.M)) == 2, v  # Tables II and IV, or III and V
     assert len(re.findall(r"^Si-Df-fp & ", tex, re.M)) == 3  # Tables III, V and VI
     assert re.search(r"^Si-Ran & ", tex, re.M) and re.search(r"^Sp-Ran & ", tex, re.M)  # Table VII
+    assert tex.count("Ours(Sp-Df-fp-end) &") == 5  # Tables II-VI (Table VII names variants plainly)
+    for v in ("Sp-Df-f-end", "Sp-Df-p-end", "Sp-Df-fp-end"):
+        assert len(re.findall(rf"^{v} & ", tex, re.M)) == (3 if v != "Sp-Df-fp-end" else 1), v  # Tables II, IV and VII
     assert "no variant of this table is defined" not in tex
     assert "profile \\texttt{ci}" in tex and "rendered synth-kitti" in tex and "rendered synth-apollo" in tex
     for line in tex.splitlines():
-        if line.startswith(("Base(", "Si-", "Sp-")):
+        if line.startswith(("Base(", "Ours(", "Si-", "Sp-")):
             vals = _numbers(line)
             assert vals and all(math.isfinite(v) for v in vals), line
 
@@ -51,7 +56,8 @@ def test_metrics_are_finite_and_si_magsac_is_accurate(ci_run):
             assert 0.0 <= h["rot_inlier_0.1"] <= 1.0
         for seq, vo in m[v].get("vo", {}).items():
             assert math.isfinite(vo["t_err_percent"]) and vo["t_err_percent"] > 0
-    assert {v for v in VARIANTS if "vo" in m[v]} == {"Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-fp"}  # report.tables.vo
+    assert {v for v in VARIANTS if "vo" in m[v]} == {"Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-fp", "Sp-Df-fp-end"}  # report.tables.vo
+    assert set(m["correspondences"]) == {"sift", "superpoint", *E2E}
     # Data, ground truth and evaluation agree: a wrong pose, intrinsics or frame convention
     # would give errors of degrees to tens of degrees.
     k = m["Si-MAGSAC"]["synth-kitti"]
@@ -93,6 +99,9 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
     evaluate = [j[1:3] for j in jobs if j[0] == "evaluate"]
     assert sorted(evaluate) == sorted((v, d) for v in VARIANTS for d in ("synth-kitti", "synth-apollo"))
     assert sorted(j[1] for j in jobs if j[0] == "pe_train") == sorted(DEEPF)
+    assert sorted(j[1] for j in jobs if j[0] == "e2e_train") == sorted(E2E)
+    # Each end-to-end variant re-extracts the test caches of both domains with its own SuperPoint.
+    assert sorted(j[1:3] for j in jobs if j[0] == "cache" and j[1] in E2E) == sorted((v, d) for v in E2E for d in ("synth-kitti", "synth-apollo"))
     # Rendered: synth-kitti train 00, 01, val 04, test 09, 10 (FE and DeepF train on them) and synth-apollo test 00, 01.
     assert sum(j[0] == "render" for j in jobs) == 7 and sum(j[0] == "tables" for j in jobs) == 1
     for r in runs:
@@ -158,13 +167,15 @@ def test_snakemake_html_report_holds_tables_and_figures(ci_run):
     r = _snakemake(ci_run, "--report", "reports/report.html", "--configfile", "workflow/params/ci.yaml")
     assert r.returncode == 0, r.stderr[-3000:]
     html = (ci_run / "reports/report.html").read_text(errors="replace")
-    for name in ("tables.tex", "metrics.json", "cdf_synth-kitti.png", "pair_synth-apollo.png", "keypoints.png"):
+    for name in ("tables.tex", "metrics.json", "cdf_synth-kitti.png", "pair_synth-apollo.png", "keypoints.png", "summary.md",
+                 "comparison.png", "vo_trajectories.png", "training_curves.png", "keypoint_distribution_Sp-Df-fp-end.png"):
         assert name in html
 
 
 def test_figures_are_pngs(ci_run):
     files = [f"reports/figures/{kind}_{d}.png" for d in ("synth-kitti", "synth-apollo") for kind in ("cdf", "pair")]
-    for f in files + ["reports/figures/keypoints.png"]:
+    paper = ["comparison", "vo_trajectories", "training_curves", "keypoint_distribution_Sp-Df-fp-end"]
+    for f in files + ["reports/figures/keypoints.png"] + [f"reports/figures/{k}.png" for k in paper]:
         data = (ci_run / f).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, f
 
@@ -186,3 +197,49 @@ def test_deepf_training_runs_log_steps_validations_and_checkpoints(ci_run):
         assert arts == {"checkpoints/best.pt", "checkpoints/last.pt"}
         m = json.loads((ci_run / f"data/ci/pe/{v}/metrics.json").read_text())
         assert m["steps"] == 20 and m["best_step"] in (10, 20)
+
+
+def test_end_to_end_runs_log_steps_validations_and_both_networks(ci_run):
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(f"sqlite:///{ci_run / 'mlflow.db'}")
+    exp = c.get_experiment_by_name("deepfepe")
+    for v in E2E:
+        (run,) = c.search_runs([exp.experiment_id], f"tags.stage = 'e2e_train' and tags.variant = '{v}'")
+        losses = c.get_metric_history(run.info.run_id, "loss")
+        assert [m.step for m in losses] == list(range(1, 7)) and all(math.isfinite(m.value) for m in losses)
+        assert [m.step for m in c.get_metric_history(run.info.run_id, "val_score")] == [3, 6]
+        assert run.data.metrics["skipped_steps"] == 0
+        arts = {a.path for a in c.list_artifacts(run.info.run_id, "checkpoints")}
+        assert arts == {"checkpoints/superpoint.pt", "checkpoints/deepf.pt", "checkpoints/last.pt"}
+        m = json.loads((ci_run / f"data/ci/e2e/{v}/metrics.json").read_text())
+        assert m["steps"] == 6 and m["best_step"] in (3, 6)
+        # The variant's own caches differ from the frozen SuperPoint's: its features were fine-tuned.
+        import h5py
+
+        with h5py.File(ci_run / f"data/ci/e2e/{v}/cache/synth-kitti/test.h5") as a, h5py.File(ci_run / "data/ci/cache/superpoint/synth-kitti/test.h5") as b:
+            assert a["pts1"].shape == b["pts1"].shape and not np.array_equal(a["pts1"][:], b["pts1"][:])
+
+
+def test_summary_states_each_claim_with_the_tables_numbers(ci_run):
+    from deepfepe.report.claims import CLAIMS
+
+    md = (ci_run / "reports/summary.md").read_text()
+    m = json.loads((ci_run / "reports/metrics.json").read_text())
+    verdicts = re.findall(r"^## (.+) — \*\*(.+)\*\*$", md, re.M)
+    assert [v[0] for v in verdicts[: len(CLAIMS)]] == [c[0] for c in CLAIMS]
+    assert all(v[1] in ("holds", "holds, not resolved", "partly", "does not hold") for v in verdicts[: len(CLAIMS)])
+    rows = re.findall(r"^\| (\S+) vs (\S+) \| (\S+) \| (\w+) \| ([\d.]+) \| ([\d.]+) \| (yes|no) \|", md, re.M)
+    assert len(rows) == sum(len(c[1]) for c in CLAIMS)
+    for a, b, dom, metric, va, vb, better in rows:
+        assert float(va) == pytest.approx(m[a][dom][metric], abs=5e-4) and float(vb) == pytest.approx(m[b][dom][metric], abs=5e-4)
+        assert (better == "yes") == (m[a][dom][metric] < m[b][dom][metric])
+    boot = (ci_run / "reports/bootstrap.tex").read_text()
+    assert boot.count(r"\begin{table}") == 2 and "Sp-Df-fp-end minus" in boot
+
+
+def test_benchmarks_report_lists_every_rule(ci_run):
+    md = (ci_run / "reports/benchmarks.md").read_text()
+    for rule in ("render", "magicpoint", "superpoint", "pe_train", "e2e_train", "e2e_cache", "evaluate", "tables"):
+        assert f"| {rule} |" in md, rule
+    assert "Largest peak memory" in md and "Wall time, first job start to last job end" in md

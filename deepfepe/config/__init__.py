@@ -159,11 +159,16 @@ def _check_semantics(p: Mapping[str, Any]) -> list[str]:
         if v["pose"] == "deepf":
             if v["loss"] == "none":
                 problems.append(f"variants.{name}.loss: a deepf variant is trained: loss must be 'f' or 'pose'")
-            if v["end_to_end"]:
-                problems.append(f"variants.{name}.end_to_end: end-to-end training is not available yet; set it to false")
             src = variants.get(v["init"]) if v["init"] != "none" else None
             if src is not None and (src["pose"] != "deepf" or src["features"] != v["features"]):
                 problems.append(f"variants.{name}.init: {v['init']!r} must be a deepf variant on the same features ({v['features']})")
+            if v["end_to_end"]:
+                if v["features"] != "superpoint":
+                    problems.append(f"variants.{name}.features: end-to-end training fine-tunes SuperPoint: features must be 'superpoint'")
+                if v["init"] == "none":
+                    problems.append(f"variants.{name}.init: an end-to-end variant starts from a trained Sp-Df variant; name it")
+                elif src is not None and src["end_to_end"]:
+                    problems.append(f"variants.{name}.init: {v['init']!r} is end-to-end itself; start from a variant trained on the frozen-SuperPoint cache")
             if v["init"] == name:
                 problems.append(f"variants.{name}.init: a variant cannot start from its own checkpoint")
     pe = p["pe"]
@@ -206,8 +211,11 @@ def validate(params: Mapping[str, Any], source: str = "parameters") -> dict[str,
 
 
 def load_params(configfiles: Iterable[str | Path] = ("params.yaml",)) -> dict[str, Any]:
-    """Read, merge (in order) and validate parameter files; the first is usually params.yaml."""
-    files = list(configfiles)
+    """Read, merge (in order) and validate parameter files; the first is usually params.yaml.
+
+    A single path (str or Path) is one file, not an iterable of characters.
+    """
+    files = [configfiles] if isinstance(configfiles, (str, Path)) else list(configfiles)
     if not files:
         raise ConfigError("no parameter file given")
     merged: dict[str, Any] = {}

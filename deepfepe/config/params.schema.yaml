@@ -6,7 +6,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: deepfepe parameters
 type: object
 additionalProperties: false
-required: [profile, seeds, threads, domains, features, fe, pe, estimators, variants, evaluation, report]
+required: [profile, seeds, threads, domains, features, fe, pe, e2e, estimators, variants, evaluation, report]
 $defs:
   posint: {type: integer, minimum: 1}
   nonneg: {type: number, minimum: 0}
@@ -360,6 +360,27 @@ properties:
                 from_step: {type: integer, minimum: 0}
                 c_r: {type: number, exclusiveMinimum: 0}
                 c_t: {type: number, exclusiveMinimum: 0}
+  e2e:
+    description: end-to-end fine-tuning of SuperPoint + DeepF (the *-end variants)
+    type: object
+    additionalProperties: false
+    required: [train_fe, train_pe, softargmax, train]
+    properties:
+      train_fe: {type: boolean}
+      train_pe: {type: boolean}
+      softargmax: {type: boolean}
+      train:
+        type: object
+        additionalProperties: false
+        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, max_grad_norm]
+        properties:
+          iterations: {type: integer, minimum: 1}
+          batch_size: {type: integer, minimum: 1}
+          lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          seed: {type: integer, minimum: 0}
+          val_every: {type: integer, minimum: 1}
+          checkpoint_every: {type: integer, minimum: 1}
+          max_grad_norm: {type: number, exclusiveMinimum: 0}
   features:
     type: object
     additionalProperties: false
@@ -411,10 +432,17 @@ properties:
   report:
     type: object
     additionalProperties: false
-    required: [source_domain, target_domain, tables]
+    required: [source_domain, target_domain, tables, bootstrap]
     properties:
       source_domain: {type: string}
       target_domain: {type: string}
+      bootstrap:
+        type: object
+        additionalProperties: false
+        required: [resamples, seed]
+        properties:
+          resamples: {type: integer, minimum: 100, maximum: 100000}
+          seed: {type: integer, minimum: 0}
       tables:
         type: object
         additionalProperties: false

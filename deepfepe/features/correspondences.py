@@ -4,7 +4,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping
 
-import numpy as np
 from tqdm import tqdm
 
 from deepfepe.data.cache import CacheWriter, PairRecord

@@ -8,8 +8,7 @@ variants each table lists is ``report.tables``; rows appear for the variants tha
 from __future__ import annotations
 
 import math
-from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 from deepfepe import paths
 from deepfepe.io import read_json
@@ -71,9 +70,19 @@ def _n_pairs(metrics: Mapping[str, Any], domain: str) -> int | None:
 
 def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     parts = []
-    classical = [v for v in variants if params["variants"][v]["pose"] in ("ransac", "magsac")]
+    var = params["variants"]
+    classical = [v for v in variants if var[v]["pose"] in ("ransac", "magsac")]
     if classical:
         parts.append(", ".join(classical) + " train nothing (classical estimators)")
+    frozen = [v for v in variants if var[v]["pose"] == "deepf" and not var[v]["end_to_end"]]
+    if frozen:
+        t = params["pe"]["train"]
+        parts.append(f"DeepF ({', '.join(frozen)}) trained {t['iterations']} steps of batch {t['batch_size']} on the "
+                     f"{params['pe']['domain']} train split, checkpoint chosen on its val split")
+    e2e = [v for v in variants if var[v]["end_to_end"]]
+    if e2e:
+        t = params["e2e"]["train"]
+        parts.append(f"{', '.join(e2e)} fine-tuned end to end {t['iterations']} steps of {t['batch_size']} image pairs from their init variant")
     return "; ".join(parts) + "." if parts else ""
 
 
@@ -107,7 +116,7 @@ def pose_table(params: Mapping[str, Any], metrics: Mapping[str, Mapping[str, Any
     better = ["max", "min", "min", "max", "min", "min"]
     out = [r"\begin{table}[ht]", r"    \scriptsize", r"    \centering",
            POSE_HEADER.format(models=_tex(f"{params['report']['source_domain']} models"), dataset=_tex(domain), rt=rt, tt=tt).rstrip("\n")]
-    out.append(_body(rows, better, 7, f"no variant of this table is defined in params.yaml yet").rstrip("\n"))
+    out.append(_body(rows, better, 7, "no variant of this table is defined in params.yaml yet").rstrip("\n"))
     out += [r"        \bottomrule", r"    \end{tabular}",
             rf"\caption{{\label{{{label}}} {_caption(params, title, domain, names, _n_pairs({v: metrics[v] for v in names}, domain))}}}",
             r"\end{table}"]
@@ -147,10 +156,11 @@ def correspondence_table(params: Mapping[str, Any], corr: Mapping[str, Mapping[s
     """Table VII: epipolar-distance inlier ratios and match counts on the source domain."""
     dom = params["report"]["source_domain"]
     ths = [f"{t:g}" for t in params["evaluation"]["epipolar_thresholds_px"]]
-    names = [v for v in params["report"]["tables"]["correspondences"] if v in params["variants"] and paths.features_of(params, v) in corr]
+    src = lambda v: paths.correspondence_source(params, v)
+    names = [v for v in params["report"]["tables"]["correspondences"] if v in params["variants"] and src(v) in corr]
     rows: list[Row] = []
     for v in names:
-        c = corr[paths.features_of(params, v)]
+        c = corr[src(v)]
         rows.append((v, [c["inlier_ratio"][t] for t in ths] + [c["matches_mean"], c["matches_median"]]))
     n = 3 + len(ths)
     extra = ("Fraction of matches whose symmetric epipolar distance (sum of both directions, pixels) to the ground-truth "
@@ -167,7 +177,8 @@ def correspondence_table(params: Mapping[str, Any], corr: Mapping[str, Mapping[s
 
 
 def collect(params: Mapping[str, Any]) -> tuple[dict, dict, dict]:
-    """Read every evaluated variant's metrics: pose {variant: {domain: m}}, vo {variant: {seq: m}}, corr {features: m}."""
+    """Read every evaluated variant's metrics: pose {variant: {domain: m}}, vo {variant: {seq: m}}, corr {source: m}
+    (source: the features, or the variant itself when end to end; :func:`deepfepe.paths.correspondence_source`)."""
     pose: dict[str, dict[str, Any]] = {}
     vo: dict[str, dict[str, Any]] = {}
     corr: dict[str, Any] = {}
@@ -179,8 +190,7 @@ def collect(params: Mapping[str, Any]) -> tuple[dict, dict, dict]:
         if v in params["report"]["tables"]["vo"]:
             vo[v] = read_json(paths.path(params, "vo", variant=v))
         if v in params["report"]["tables"]["correspondences"]:
-            f = paths.features_of(params, v)
-            corr[f] = read_json(paths.path(params, "correspondences", features=f, domain=params["report"]["source_domain"]))
+            corr[paths.correspondence_source(params, v)] = read_json(paths.correspondence_file(params, v, params["report"]["source_domain"]))
     return pose, vo, corr
 
 

@@ -122,7 +122,15 @@ def validate(model: DeepF, pairs: PairSet, cfg: Mapping[str, Any], ev: Mapping[s
     """Inlier ratios at the headline thresholds, mean / median errors and their score on ``pairs``."""
     F = predict_fundamentals(model, pairs, dev)
     R, t, ok = poses_from_fundamentals(F, pairs.pts1.numpy(), pairs.pts2.numpy(), pairs.valid.numpy(), pairs.K1.numpy(), pairs.K2.numpy())
-    r, tr = pose_errors(R, t, pairs.R.numpy(), pairs.t.numpy())
+    return pose_scores(R, t, ok, pairs.R.numpy(), pairs.t.numpy(), ev)
+
+
+def pose_scores(R: np.ndarray, t: np.ndarray, ok: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray,
+                ev: Mapping[str, Any]) -> dict[str, float]:
+    """Validation metrics of estimated poses R (P, 3, 3), t (P, 3), ok (P,) against R_gt, t_gt: the
+    headline inlier ratios, their mean (``score``), mean / median errors; failed pairs get
+    ``ev['failure_error_deg']``, as in the evaluation stage."""
+    r, tr = pose_errors(R, t, R_gt, t_gt)
     fail = float(ev["failure_error_deg"])
     r, tr = np.where(ok, r, fail), np.where(ok, tr, fail)
     rot_in = float(np.mean(r < float(ev["rotation_threshold_deg"])))

@@ -324,8 +324,10 @@ def _write_metrics(params, pose, vo, corr) -> None:
             write_json(paths.path(params, "metrics", variant=v, domain=d), m)
     for v, m in vo.items():
         write_json(paths.path(params, "vo", variant=v), m)
-    for f, m in corr.items():
-        write_json(paths.path(params, "correspondences", features=f, domain=params["report"]["source_domain"]), m)
+    for src, m in corr.items():  # a features name, or an end-to-end variant with its own correspondences
+        dom = params["report"]["source_domain"]
+        out = paths.correspondence_file(params, src, dom) if src in params["variants"] else paths.path(params, "correspondences", features=src, domain=dom)
+        write_json(out, m)
 
 
 def _complete(params, pose, vo, corr) -> None:
@@ -338,7 +340,7 @@ def _complete(params, pose, vo, corr) -> None:
         if v in params["report"]["tables"]["vo"]:
             vo.setdefault(v, vo_metrics(4.0 + k, 1.0, 5.0, 2.0))
         if v in params["report"]["tables"]["correspondences"]:
-            corr.setdefault(params["variants"][v]["features"], corr_metrics(0.05, 0.1, 0.2, 0.3, 200.0 + k, 180.0))
+            corr.setdefault(paths.correspondence_source(params, v), corr_metrics(0.05, 0.1, 0.2, 0.3, 200.0 + k, 180.0))
 
 
 def test_collect_reads_the_listed_variants(default_params, pose, tmp_path, monkeypatch):

@@ -36,3 +36,9 @@ pe:
     batch_size: 4
     val_every: 10
     checkpoint_every: 10
+e2e:
+  train:
+    iterations: 6
+    batch_size: 2
+    val_every: 3
+    checkpoint_every: 3

@@ -93,8 +93,22 @@ def split_sequence_dirs(wildcards):
 
 
 def variant_cache(wildcards):
-    """The test-split cache a variant is evaluated on."""
-    return P("cache", features=paths.features_of(config, wildcards.variant), domain=wildcards.domain, split="test")
+    """The test-split cache a variant is evaluated on (an end-to-end variant's own, re-extracted)."""
+    return str(paths.variant_cache(config, wildcards.variant, wildcards.domain))
+
+
+def variant_model(wildcards):
+    """The DeepF checkpoint a deepf variant is evaluated with (none for the classical ones)."""
+    v = config["variants"][wildcards.variant]
+    if v["pose"] != "deepf":
+        return []
+    return [P("e2e_deepf" if v["end_to_end"] else "pe_model", variant=wildcards.variant)]
+
+
+def write_benchmarks_report():
+    """After a successful run (not one DVC started per stage): reports/benchmarks.md from the benchmark files."""
+    if not os.environ.get("DEEPFEPE_FROM_DVC") and os.path.isdir(BENCH):
+        shell(f"deepfepe benchmarks-report --configfile {CFG} --out {paths.PATTERNS['benchmarks_report']}")
 
 
 def record_in_dvc():

@@ -4,7 +4,7 @@
 rule evaluate:
     input:
         cache=variant_cache,
-        model=lambda w: [P("pe_model", variant=w.variant)] if config["variants"][w.variant]["pose"] == "deepf" else [],
+        model=variant_model,
         tracking=P("mlflow_init"),
     output:
         pairs=P("pairs"),

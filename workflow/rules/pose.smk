@@ -1,7 +1,7 @@
 # Pose estimation: DeepF trained from the correspondence cache (variants whose pose is `deepf`).
 
 PE_DOMAIN = config["pe"]["domain"]
-DEEPF_VARIANTS = [v for v, d in config["variants"].items() if d["pose"] == "deepf"]
+DEEPF_VARIANTS = [v for v, d in config["variants"].items() if d["pose"] == "deepf" and not d["end_to_end"]]
 
 
 def pe_inputs(wildcards):

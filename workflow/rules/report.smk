@@ -13,11 +13,103 @@ def table_inputs(wildcards):
         if v in t["vo"]:
             files.append(P("vo", variant=v))
         if v in t["correspondences"]:
-            files.append(P("correspondences", features=paths.features_of(config, v), domain=config["report"]["source_domain"]))
+            files.append(str(paths.correspondence_file(config, v, config["report"]["source_domain"])))
     # The main target also builds the figures (Snakemake report, DVC plots).
     files += [P(k, domain=d) for k in ("figure_cdf", "figure_pair") for d in EVAL_DOMAINS]
     files += keypoint_figure()
+    # ... and the claims summary and the paper's figures, so `snakemake reports/tables.tex` builds everything.
+    files += [P("summary"), P("bootstrap"), *paper_figures(), *keypoint_distribution()]
     return sorted(set(files)) + [P("mlflow_init")]
+
+
+COMPARED = [v for v in ("Si-Ran", "Si-Df-fp", "Sp-Df-fp-end") if v in config["variants"]]
+E2E_SHOWN = ["Sp-Df-fp-end"] if "Sp-Df-fp-end" in E2E_VARIANTS else E2E_VARIANTS[:1]
+
+
+def paper_figures():
+    """Fig. 3 comparison, VO trajectories and training curves (when a variant they show is defined)."""
+    deepf = [v for v, d in config["variants"].items() if d["pose"] == "deepf"]
+    return [P("figure_comparison"), P("figure_vo"), P("figure_curves")] if COMPARED and deepf else []
+
+
+def keypoint_distribution():
+    """Fig. 5 for one end-to-end variant (Sp-Df-fp-end when defined)."""
+    return [P("figure_keypoint_distribution", variant=E2E_SHOWN[0])] if E2E_SHOWN else []
+
+
+def trained_models(wildcards=None):
+    """Every trained DeepF checkpoint and its training metrics (the training-curve figure reads their runs)."""
+    files = []
+    for v, d in config["variants"].items():
+        if d["pose"] == "deepf":
+            files += [P("e2e_deepf", variant=v), P("e2e_metrics", variant=v)] if d["end_to_end"] else [P("pe_model", variant=v), P("pe_metrics", variant=v)]
+    return files
+
+
+rule summary:
+    input:
+        pairs=[P("pairs", variant=v, domain=d) for v in VARIANTS for d in {config["report"]["source_domain"], config["report"]["target_domain"]}],
+        metrics=[P("metrics", variant=v, domain=d) for v in VARIANTS for d in EVAL_DOMAINS],
+        tracking=P("mlflow_init"),
+    output:
+        summary=report(P("summary"), category="Tables", caption="../report/summary.rst"),
+        bootstrap=P("bootstrap"),
+    params:
+        reads=reads("summary"),
+    log:
+        LOG("summary"),
+    benchmark:
+        BENCHMARK("summary")
+    threads: 1
+    shell:
+        "deepfepe summary --configfile {CFG} --out {output.summary} --bootstrap {output.bootstrap} > {log} 2>&1"
+
+
+rule paper_figures:
+    input:
+        pairs=[P("pairs", variant=v, domain=config["report"]["source_domain"]) for v in COMPARED],
+        caches=[str(paths.variant_cache(config, v, config["report"]["source_domain"])) for v in COMPARED],
+        models=trained_models(),
+        vo=[P("vo", variant=v) for v in config["report"]["tables"]["vo"] if v in config["variants"]],
+        poses=lambda w: pose_files(config["report"]["source_domain"], "test") + pose_files(config["evaluation"]["vo"]["domain"], "test"),
+        images=lambda w: sequence_dirs(config["report"]["source_domain"], "test"),
+        tracking=P("mlflow_init"),
+    output:
+        comparison=report(P("figure_comparison"), category="Figures", subcategory="paper", caption="../report/comparison.rst"),
+        vo=report(P("figure_vo"), category="Figures", subcategory="paper", caption="../report/vo_trajectories.rst"),
+        curves=report(P("figure_curves"), category="Figures", subcategory="paper", caption="../report/training_curves.rst"),
+    params:
+        reads=reads("paper_figures"),
+    log:
+        LOG("paper_figures"),
+    benchmark:
+        BENCHMARK("paper_figures")
+    threads: 1
+    shell:
+        "deepfepe paper-figures --configfile {CFG} --threads {threads} --comparison {output.comparison} --vo {output.vo} "
+        "--curves {output.curves} > {log} 2>&1"
+
+
+rule keypoint_distribution:
+    input:
+        frozen=P("cache", features="superpoint", domain=config["report"]["source_domain"], split="test"),
+        tuned=lambda w: P("e2e_cache", variant=w.variant, domain=config["report"]["source_domain"], split="test"),
+        images=lambda w: sequence_dirs(config["report"]["source_domain"], "test"),
+        tracking=P("mlflow_init"),
+    output:
+        report(P("figure_keypoint_distribution"), category="Figures", subcategory="paper",
+               caption="../report/keypoint_distribution.rst"),
+    params:
+        reads=reads("keypoint_distribution"),
+    wildcard_constraints:
+        variant="|".join(map(re.escape, E2E_VARIANTS)) or "^$",
+    log:
+        LOG("keypoint_distribution"),
+    benchmark:
+        BENCHMARK("keypoint_distribution")
+    threads: 1
+    shell:
+        "deepfepe keypoint-distribution --configfile {CFG} --threads {threads} --variant {wildcards.variant} --out {output} > {log} 2>&1"
 
 
 rule figures:

@@ -1,0 +1,204 @@
+"""Relative pose of any image pair with any variant (`deepfepe estimate`).
+
+Classical SIFT variants run at the images' own resolution. Variants with learned parts
+(SuperPoint features or DeepF) run at the resolution they were trained at, that of ``pe.domain``
+(``model_resolution``): both images are resized to it and the intrinsics scaled with them
+(:func:`scale_intrinsics`); the pose does not depend on the resizing, and the printed keypoint
+coordinates are those of the resized images.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import cv2
+import numpy as np
+
+from deepfepe import paths
+from deepfepe.features.sift import Matches, fixed_size
+
+
+class EstimateError(ValueError):
+    """Bad input to the estimate command (a missing checkpoint, images of different sizes, ...)."""
+
+
+def scale_intrinsics(K: np.ndarray, src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> np.ndarray:
+    """K of an image resized from ``src_hw`` to ``dst_hw`` (h, w), pixel centres at integers:
+    x' = (x + 0.5) s_x - 0.5, so fx' = s_x fx and cx' = (cx + 0.5) s_x - 0.5 (likewise y)."""
+    sy, sx = dst_hw[0] / src_hw[0], dst_hw[1] / src_hw[1]
+    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    return S @ np.asarray(K, np.float64)
+
+
+def model_resolution(params: Mapping[str, Any]) -> tuple[int, int]:
+    """(h, w) the learned networks were trained at: pe.domain's render size, or its first train frame's."""
+    dom = params["domains"][params["pe"]["domain"]]
+    if dom["source"] == "render":
+        h, w = dom["render"]["image_size"]
+        return int(h), int(w)
+    from deepfepe.data.kitti import load_sequence
+
+    seq = load_sequence(paths.domain_root(params, params["pe"]["domain"]), dom["splits"]["train"][0])
+    return tuple(int(v) for v in seq.image_size)  # type: ignore[return-value]
+
+
+def default_checkpoints(params: Mapping[str, Any], variant: str) -> dict[str, Path]:
+    """The pipeline's checkpoints of a variant: 'superpoint' (Sp-*) and 'deepf' (*-Df-*)."""
+    v = params["variants"][variant]
+    out: dict[str, Path] = {}
+    if v["features"] == "superpoint":
+        out["superpoint"] = paths.path(params, "e2e_superpoint", variant=variant) if v["end_to_end"] else paths.path(params, "superpoint")
+    if v["pose"] == "deepf":
+        out["deepf"] = paths.path(params, "e2e_deepf", variant=variant) if v["end_to_end"] else paths.path(params, "pe_model", variant=variant)
+    return out
+
+
+def resize_image(img: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Resize to (h, w) with the pixel-centre mapping of :func:`scale_intrinsics`: a Gaussian
+    anti-aliasing blur along each axis shrunk by more than 1.5x, then bilinear interpolation
+    (cv2.INTER_AREA shifts content by about 0.06 px at non-integer factors)."""
+    if img.shape[:2] == tuple(hw):
+        return img
+    sy, sx = img.shape[0] / hw[0], img.shape[1] / hw[1]
+    sig = [0.5 * np.sqrt(s * s - 1.0) if s > 1.5 else 0.0 for s in (sx, sy)]
+    if max(sig) > 0:
+        img = cv2.GaussianBlur(img, (0, 0), sigmaX=max(sig[0], 1e-3), sigmaY=max(sig[1], 1e-3))
+    return cv2.resize(img, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def weight_summary(w: np.ndarray) -> dict[str, float]:
+    """DeepF's final weights (M,) summed to 1: the largest, the effective number of points
+    1 / sum(w^2), how many exceed the uniform weight 1 / M, and the mass of the top 10 %."""
+    m = len(w)
+    top = np.sort(w)[::-1][: max(1, int(np.ceil(0.1 * m)))]
+    return {"max": float(w.max()), "effective_points": float(1.0 / np.sum(w ** 2)), "above_uniform": int(np.sum(w > 1.0 / m)),
+            "top10_mass": float(top.sum())}
+
+
+def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img2: np.ndarray, K: np.ndarray,
+                  superpoint: str | Path | None = None, deepf: str | Path | None = None) -> dict[str, Any]:
+    """Relative pose of (img1, img2) with ``variant`` (X2 = R X1 + t, unit t).
+
+    Args:
+        img1, img2: (H, W) grey or (H, W, 3) RGB uint8 images of one size.
+        K: (3, 3) intrinsics of both images at their own size.
+        superpoint, deepf: checkpoints overriding the pipeline's (:func:`default_checkpoints`).
+    Returns:
+        JSON-ready dict: ok, R, t, rotation angles, counts, the resolution used, DeepF weights summary;
+        plus the private '_plot' entry (matches and F) for :func:`plot_estimate`.
+    Raises:
+        EstimateError: images of different sizes or a missing checkpoint.
+    """
+    import torch
+
+    from deepfepe.features.correspondences import make_extractor
+    from deepfepe.geometry import rotation_angle
+    from deepfepe.pose.classical import FAILED, get_estimator
+    from deepfepe.pose.deepf_pose import pose_from_fundamental
+
+    if img1.shape[:2] != img2.shape[:2]:
+        raise EstimateError(f"the two images differ in size: {img1.shape[1]}x{img1.shape[0]} and {img2.shape[1]}x{img2.shape[0]}")
+    v = params["variants"][variant]
+    learned = v["features"] == "superpoint" or v["pose"] == "deepf"
+    ckpt = default_checkpoints(params, variant)
+    if superpoint is not None and "superpoint" in ckpt:
+        ckpt["superpoint"] = Path(superpoint)
+    if deepf is not None and "deepf" in ckpt:
+        ckpt["deepf"] = Path(deepf)
+    for role, f in ckpt.items():
+        if not Path(f).is_file():
+            flag = "--checkpoint" if role == "deepf" else "--superpoint"
+            raise EstimateError(f"{role} checkpoint {f} of variant {variant} not found: run the pipeline "
+                                f"(snakemake -c2 reports/tables.tex) or pass {flag} PATH")
+    src_hw = tuple(int(s) for s in img1.shape[:2])
+    hw = model_resolution(params) if learned else src_hw
+    K_used = scale_intrinsics(K, src_hw, hw)
+    a, b = resize_image(img1, hw), resize_image(img2, hw)
+    ex = make_extractor(params, v["features"], ckpt.get("superpoint"))
+    k1, k2 = ex.detect(a), ex.detect(b)
+    m: Matches = ex.match(k1, k2)
+    weights = None
+    F = None
+    if v["pose"] == "deepf":
+        from deepfepe.train.deepf import load_deepf
+
+        n_max = int(params["features"]["sift"]["max_matches"] if v["features"] == "sift" else params["fe"]["extract"]["max_matches"])
+        p1, p2, _, valid = fixed_size(m, n_max)
+        k = int(valid.sum())
+        est = FAILED
+        if k >= 8:
+            model, dev = load_deepf(params, ckpt["deepf"])
+            t = lambda x: torch.from_numpy(np.ascontiguousarray(x[None, :k])).to(dev)
+            with torch.no_grad():
+                out = model(t(p1), t(p2), t(valid), torch.tensor([hw], dtype=torch.float32, device=dev))
+            F = out["F"][0, -1].double().cpu().numpy()
+            weights = out["weights"][0, -1].double().cpu().numpy()
+            est = pose_from_fundamental(F, p1[:k].astype(np.float64), p2[:k].astype(np.float64), K_used, K_used)
+        pts1, pts2 = p1[:k], p2[:k]
+    else:
+        est = get_estimator(v["pose"])(m.pts1, m.pts2, K_used, K_used, params["estimators"][v["pose"]])
+        pts1, pts2 = m.pts1, m.pts2
+    # Rotation vector (axis times angle, degrees): the angle about each camera axis for small rotations.
+    rvec = [float(np.degrees(x)) for x in cv2.Rodrigues(est.R)[0].ravel()] if est.ok else None
+    result: dict[str, Any] = {
+        "variant": variant,
+        "ok": bool(est.ok),
+        "R": est.R.tolist() if est.ok else None,
+        "t": est.t.tolist() if est.ok else None,
+        "rotation_angle_deg": float(rotation_angle(torch.as_tensor(est.R))) if est.ok else None,
+        "rotation_vector_deg": rvec,
+        "keypoints": [len(k1.xy), len(k2.xy)],
+        "matches": int(len(m.ratio)),
+        "correspondences": int(len(pts1)),
+        "inliers": int(est.inliers),
+        "resolution": {"input": list(src_hw), "used": list(hw)},
+        "intrinsics_used": [float(K_used[0, 0]), float(K_used[1, 1]), float(K_used[0, 2]), float(K_used[1, 2])],
+        "deepf_weights": weight_summary(weights) if weights is not None else None,
+        "checkpoints": {k: str(p) for k, p in ckpt.items()},
+        "convention": "X2 = R X1 + t: R, t map camera-1 coordinates to camera-2 coordinates; t has unit norm",
+    }
+    if est.ok and F is None:
+        from deepfepe.report.figures import fundamental
+
+        F = fundamental(est.R, est.t, K_used, K_used)
+    result["_plot"] = {"img1": a, "img2": b, "pts1": pts1, "pts2": pts2, "weights": weights, "F": F}
+    return result
+
+
+def plot_estimate(result: Mapping[str, Any], out: str | Path, n_lines: int = 12) -> None:
+    """Matches (coloured by DeepF weight when there is one) side by side, and in image 2 the
+    epipolar lines of the estimated F for the best-weighted (or first) matches."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from deepfepe.io import atomic_path
+    from deepfepe.report.figures import _line_segment
+
+    d = result["_plot"]
+    a, b = d["img1"], d["img2"]
+    h, w = a.shape[:2]
+    grey = lambda im: im if im.ndim == 2 else cv2.cvtColor(im, cv2.COLOR_RGB2GRAY)
+    canvas = np.concatenate([grey(a), grey(b)], 1)
+    fig, ax = plt.subplots(figsize=(12, 12 * h / (2 * w) + 1.0))
+    ax.imshow(canvas, cmap="gray", vmin=0, vmax=255)
+    p1, p2, wts = d["pts1"], d["pts2"], d["weights"]
+    colour = wts / wts.max() if wts is not None and len(wts) else np.full(len(p1), 0.6)
+    for (x1, y1), (x2, y2), c in zip(p1, p2, colour):
+        ax.plot([x1, x2 + w], [y1, y2], color=plt.cm.viridis(c), lw=0.6, alpha=0.4 + 0.6 * c)
+    if d["F"] is not None and len(p1):
+        order = np.argsort(-colour)[:n_lines]
+        for i in order:
+            seg = _line_segment(d["F"] @ np.array([p1[i, 0], p1[i, 1], 1.0]), w, h)
+            if seg is not None:
+                ax.plot(seg[0] + w, seg[1], color="orange", lw=0.8)
+            ax.plot(p2[i, 0] + w, p2[i, 1], "o", color="orange", ms=3)
+    title = f"{result['variant']}: {result['correspondences']} correspondences"
+    if result["ok"]:
+        title += f", rotation {result['rotation_angle_deg']:.2f} deg"
+    ax.set_title(title)
+    ax.set_axis_off()
+    with atomic_path(out, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight", metadata={"Software": None})
+    plt.close(fig)

@@ -1,0 +1,310 @@
+"""End-to-end DeepFEPE: images -> SuperPoint -> Softargmax keypoints -> mutual-NN matches -> DeepF -> loss.
+
+Gradients reach SuperPoint only through the Softargmax sub-pixel keypoint coordinates (the
+heatmap-weighted centroid of the 5x5 window around each NMS keypoint): NMS, the descriptor
+sampling and the mutual-nearest-neighbour matching choose *which* points are paired and are not
+differentiable, exactly as in the paper (REFERENCE.md item 9). DeepF gets gradients through its
+weights as in :mod:`deepfepe.train.deepf`; the losses are the same.
+
+Keypoints, descriptors and matches use the ``fe.extract`` settings of the correspondence cache
+(NMS radius, threshold, border, top-k, descriptor distance bound, best ``max_matches`` matches by
+descriptor distance), so DeepF sees the same kind of correspondences it was pre-trained on.
+
+SuperPoint's BatchNorm layers stay in eval mode (running statistics frozen) while training: a
+step sees 2 x batch_size images of one or two sequences, too few for batch statistics, and a
+step that gives SuperPoint no gradient (Softargmax off, or ``train_fe: false``) then leaves it
+exactly unchanged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from tqdm import tqdm
+
+from deepfepe.data.kitti import load_sequence
+from deepfepe.data.kitti_poses import relative_poses
+from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
+from deepfepe.features.matching import mutual_nn_match
+from deepfepe.features.sift import to_gray
+from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
+from deepfepe.geometry import GeometryError
+from deepfepe.paths import domain_root
+from deepfepe.pose.deepf import MIN_POINTS, DeepF
+from deepfepe.pose.deepf_pose import poses_from_fundamentals
+from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, load_checkpoint,
+                                       save_checkpoint, start_or_resume, step_generators, summary)
+from deepfepe.train.deepf import batch_loss, make_model, pose_scores
+
+MetricsLogger = Callable[[Mapping[str, float], int], None]
+
+
+# ----------------------------------------------------------------------------- data
+
+
+@dataclass
+class ImagePairs:
+    """Consecutive frame pairs of some sequences, images held once in memory.
+
+    images: (M, H, W) uint8 grey frames; first, second: (P,) long indices into ``images``;
+    K (P, 3, 3), R (P, 3, 3), t (P, 3) float64 (X2 = R X1 + t, unit t); image_size (P, 2)
+    float32 (h, w); seq, frame1: the pair's sequence id and first frame (for reports).
+    """
+
+    images: Tensor
+    first: Tensor
+    second: Tensor
+    K: Tensor
+    R: Tensor
+    t: Tensor
+    image_size: Tensor
+    seq: list[str]
+    frame1: list[int]
+
+    def __len__(self) -> int:
+        return int(self.first.shape[0])
+
+    def take(self, idx: Tensor | np.ndarray, dev: torch.device) -> dict[str, Tensor]:
+        """Pairs ``idx`` (B,): img1, img2 (B, 1, H, W) float32 in [0, 1], K1 = K2, R, t, image_size."""
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        img = lambda which: (self.images[which[idx]].to(dev, torch.float32) / 255.0)[:, None]
+        return {"img1": img(self.first), "img2": img(self.second), "K1": self.K[idx].to(dev), "K2": self.K[idx].to(dev),
+                "R": self.R[idx].to(dev), "t": self.t[idx].to(dev), "image_size": self.image_size[idx].to(dev)}
+
+
+def read_image_pairs(params: Mapping[str, Any], domain: str, split: str, progress: bool = False) -> ImagePairs:
+    """Every consecutive pair (i, i + 1) of the split's sequences, as the correspondence cache pairs them.
+
+    Raises:
+        ValueError: no pairs, or frames whose size is not divisible by 8 or differs between sequences.
+    """
+    seqs = [load_sequence(domain_root(params, domain), s) for s in params["domains"][domain]["splits"][split]]
+    frames: list[np.ndarray] = []
+    first, K, R, t, seq_ids, frame1 = [], [], [], [], [], []
+    sizes = {s.image_size for s in seqs}
+    if len(sizes) > 1:
+        raise ValueError(f"{domain}/{split}: sequences have different image sizes {sorted(sizes)}; end-to-end batches need one size")
+    for s in tqdm(seqs, desc=f"images {domain}/{split}", disable=not progress):
+        h, w = s.image_size
+        if h % CELL or w % CELL:
+            raise ValueError(f"{domain}/{split} sequence {s.seq}: image size {h}x{w} is not divisible by {CELL}")
+        base = len(frames)
+        frames.extend(to_gray(s.image(i)) for i in range(len(s)))
+        Rs, ts = relative_poses(s.poses)
+        for i in range(len(s) - 1):
+            first.append(base + i)
+            K.append(s.K)
+            R.append(Rs[i])
+            t.append(ts[i])
+            seq_ids.append(s.seq)
+            frame1.append(i)
+    if not first:
+        raise ValueError(f"{domain}/{split}: no frame pairs to train on")
+    h, w = next(iter(sizes))
+    f64 = lambda a: torch.from_numpy(np.ascontiguousarray(np.stack(a), np.float64))
+    first_t = torch.tensor(first, dtype=torch.long)
+    return ImagePairs(torch.from_numpy(np.stack(frames)), first_t, first_t + 1, f64(K), f64(R), f64(t),
+                      torch.tensor([[h, w]], dtype=torch.float32).expand(len(first), 2).contiguous(), seq_ids, frame1)
+
+
+# ----------------------------------------------------------------------------- model
+
+
+class EndToEnd(nn.Module):
+    """SuperPoint + DeepF with the keypoint, matching and Softargmax steps between them.
+
+    Args:
+        superpoint: the feature network (``logits`` (B, 65, Hc, Wc), ``desc_coarse`` (B, D, Hc, Wc)).
+        deepf: the pose network.
+        extract: ``fe.extract`` settings: nms_radius, threshold, border, top_k, max_distance, max_matches.
+        softargmax: refine keypoints with the differentiable 5x5 Softargmax (False: integer NMS
+            keypoints, no gradient reaches SuperPoint).
+    """
+
+    def __init__(self, superpoint: SuperPoint, deepf: DeepF, extract: Mapping[str, Any], softargmax: bool = True) -> None:
+        super().__init__()
+        self.superpoint = superpoint
+        self.deepf = deepf
+        self.nms_radius = int(extract["nms_radius"])
+        self.threshold = float(extract["threshold"])
+        self.border = int(extract["border"])
+        self.top_k = int(extract["top_k"])
+        self.max_distance = float(extract["max_distance"])
+        self.max_matches = int(extract["max_matches"])
+        self.softargmax = bool(softargmax)
+
+    def train(self, mode: bool = True) -> "EndToEnd":
+        """Train mode for everything except SuperPoint's BatchNorm statistics (see the module docstring)."""
+        super().train(mode)
+        for m in self.superpoint.modules():
+            if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                m.eval()
+        return self
+
+    def keypoints(self, images: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+        """images (B, 1, H, W) in [0, 1] -> per image keypoints (K_b, 2) (x, y) pixels (differentiable
+        w.r.t. SuperPoint when ``softargmax``) and unit descriptors (K_b, D) (no gradient)."""
+        out = self.superpoint(images)
+        heat = heatmap_from_logits(out["logits"])  # (B, 1, H, W)
+        kps, _ = extract_keypoints(heat, self.nms_radius, self.threshold, self.border, self.top_k)
+        if self.softargmax:
+            kps = softargmax_refine(heat, kps, patch=5)
+        with torch.no_grad():
+            desc = sample_descriptors(out["desc_coarse"], [k.detach() for k in kps], stride=CELL)
+        return kps, desc
+
+    def correspondences(self, img1: Tensor, img2: Tensor) -> dict[str, Tensor]:
+        """Matches of each pair, padded to the batch's largest count N.
+
+        Args:
+            img1, img2: (B, 1, H, W) in [0, 1].
+        Returns:
+            pts1, pts2 (B, N, 2) pixels (0 where padded), valid (B, N) bool, n_matches (B,) long.
+        """
+        B = img1.shape[0]
+        kps, desc = self.keypoints(torch.cat([img1, img2]))
+        p1s, p2s = [], []
+        for b in range(B):
+            i1, i2, dist = mutual_nn_match(desc[b], desc[B + b], self.max_distance)
+            order = torch.argsort(dist, stable=True)[: self.max_matches]  # closest first, as the cache keeps them
+            p1s.append(kps[b][i1[order]])
+            p2s.append(kps[B + b][i2[order]])
+        n = torch.tensor([len(p) for p in p1s], dtype=torch.long)
+        N = max(1, int(n.max()))
+        pad = lambda p: torch.cat([p, p.new_zeros((N - len(p), 2))])
+        valid = torch.arange(N)[None, :] < n[:, None]
+        return {"pts1": torch.stack([pad(p) for p in p1s]), "pts2": torch.stack([pad(p) for p in p2s]),
+                "valid": valid.to(img1.device), "n_matches": n}
+
+
+def build_model(cfg: Mapping[str, Any], superpoint_init: str | Path, deepf_init: str | Path) -> EndToEnd:
+    """EndToEnd from the ``superpoint`` stage's and the init variant's checkpoints."""
+    sp = SuperPoint(width=float(cfg["width"]))
+    load_checkpoint(superpoint_init, sp)
+    df = make_model(cfg)
+    load_checkpoint(deepf_init, df)
+    model = EndToEnd(sp, df, cfg["extract"], bool(cfg["softargmax"]))
+    for p in model.superpoint.parameters():
+        p.requires_grad_(bool(cfg["train_fe"]))
+    for p in model.deepf.parameters():
+        p.requires_grad_(bool(cfg["train_pe"]))
+    return model
+
+
+def with_correspondences(model: EndToEnd, b: Mapping[str, Tensor]) -> tuple[dict[str, Tensor], Tensor]:
+    """The batch ``b`` (ImagePairs.take) with its matches, restricted to pairs with >= 8 matches;
+    also returns the kept mask (B,)."""
+    c = model.correspondences(b["img1"], b["img2"])
+    keep = c["valid"].sum(1) >= MIN_POINTS
+    out = {k: v[keep] for k, v in c.items() if k != "n_matches"}
+    out.update({k: b[k][keep] for k in ("K1", "K2", "R", "t", "image_size")})
+    return out, keep
+
+
+def e2e_loss(model: EndToEnd, b: Mapping[str, Tensor], cfg: Mapping[str, Any], step: int) -> tuple[Tensor, dict[str, float]]:
+    """The variant's loss (F-loss or pose-loss) of one image batch; NaN when no pair has 8 matches."""
+    c, keep = with_correspondences(model, b)
+    if not bool(keep.any()):
+        return torch.tensor(float("nan")), {"pairs_used": 0.0}
+    loss, parts = batch_loss(model.deepf, c, cfg, step)
+    return loss, {**parts, "pairs_used": float(keep.sum()), "matches_mean": float(c["valid"].sum(1).float().mean())}
+
+
+@torch.no_grad()
+def validate_e2e(model: EndToEnd, pairs: ImagePairs, ev: Mapping[str, Any], dev: torch.device, batch_size: int = 8) -> dict[str, float]:
+    """Full-pipeline validation (SuperPoint -> matches -> DeepF -> E -> recoverPose), scored like
+    :func:`deepfepe.train.deepf.validate`; pairs with fewer than 8 matches fail."""
+    was = model.training
+    model.eval()
+    P = len(pairs)
+    R = np.tile(np.eye(3), (P, 1, 1))
+    t = np.tile([0.0, 0.0, 1.0], (P, 1))  # placeholders of failed pairs (scored as failures)
+    ok = np.zeros(P, bool)
+    for s in range(0, P, batch_size):
+        idx = torch.arange(s, min(P, s + batch_size))
+        c, keep = with_correspondences(model, pairs.take(idx, dev))
+        if not bool(keep.any()):
+            continue
+        F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"])["F"][:, -1].double().cpu().numpy()
+        Rb, tb, okb = poses_from_fundamentals(F, c["pts1"].cpu().numpy(), c["pts2"].cpu().numpy(), c["valid"].cpu().numpy(),
+                                              c["K1"].cpu().numpy(), c["K2"].cpu().numpy())
+        where = idx[keep.cpu()].numpy()
+        R[where], t[where], ok[where] = Rb, tb, okb
+    model.train(was)
+    return pose_scores(R, t, ok, pairs.R.numpy(), pairs.t.numpy(), ev)
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def trainer_config(params: Mapping[str, Any], variant: str) -> dict[str, Any]:
+    """``e2e.train`` plus the switches, the DeepF model and loss settings, the extraction settings
+    and the variant's loss ('f' or 'pose')."""
+    e2e, pe = params["e2e"], params["pe"]
+    return {**e2e["train"], "train_fe": e2e["train_fe"], "train_pe": e2e["train_pe"], "softargmax": e2e["softargmax"],
+            "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "extract": params["fe"]["extract"],
+            "width": params["fe"]["width"], "loss": params["variants"][variant]["loss"]}
+
+
+def check_gradient_path(cfg: Mapping[str, Any]) -> None:
+    """Raise ValueError when no parameter can get a gradient (nothing would be trained)."""
+    if not cfg["train_pe"] and not (cfg["train_fe"] and cfg["softargmax"]):
+        why = "SuperPoint is frozen" if not cfg["train_fe"] else "Softargmax is off, the only gradient path into SuperPoint"
+        raise ValueError(f"e2e: nothing to train: e2e.train_pe is false and {why}")
+
+
+def train_end_to_end(cfg: Mapping[str, Any], train: ImagePairs, val: ImagePairs, ev: Mapping[str, Any],
+                     superpoint_init: str | Path, deepf_init: str | Path, out_dir: str | Path,
+                     log: MetricsLogger | None = None, progress: bool = True) -> dict[str, Any]:
+    """Fine-tune SuperPoint and DeepF together (or resume); writes under ``out_dir``:
+    ``best.pt`` / ``last.pt`` (both networks), and from the best step ``superpoint.pt`` and
+    ``deepf.pt`` in the formats of the ``superpoint`` and ``pe_train`` stages.
+
+    Args:
+        cfg: :func:`trainer_config`.
+        train, val: image pairs (:func:`read_image_pairs`).
+        ev: ``evaluation`` (headline thresholds, failure error), for validation.
+        superpoint_init, deepf_init: the starting checkpoints.
+    Returns:
+        summary: best validation metrics, best step, skipped (non-finite) steps, steps.
+    """
+    check_gradient_path(cfg)
+    dev = device()
+    out_dir = Path(out_dir)
+    h = config_hash({**dict(cfg), "init": [str(superpoint_init), str(deepf_init)], "evaluation": dict(ev)})
+    model, opt, state = start_or_resume(lambda: build_model(cfg, superpoint_init, deepf_init).to(dev), cfg, out_dir / "last.pt", h)
+    model.train()
+    bs = min(int(cfg["batch_size"]), len(train))
+    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=f"end-to-end ({cfg['loss']}-loss)", disable=not progress, mininterval=5.0)
+    while state.step < int(cfg["iterations"]):
+        rng, _ = step_generators(int(cfg["seed"]), state.step)
+        idx = rng.choice(len(train), size=bs, replace=False)
+        try:
+            loss, parts = e2e_loss(model, train.take(idx, dev), cfg, state.step)
+            ok, gnorm = finite_step(loss, model, opt, cfg.get("max_grad_norm"))
+        except GeometryError:  # a degenerate weighted design: skipped like a non-finite step
+            loss, parts, ok, gnorm = torch.tensor(float("nan")), {}, False, float("nan")
+        state.skipped_steps += int(not ok)
+        state.step += 1
+        bar.update(1)
+        if log:
+            log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]), "skipped_steps": float(state.skipped_steps),
+                 **parts}, state.step)
+        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate_e2e(model, val, ev, dev), "score", log)
+    bar.close()
+    export_parts(cfg, out_dir, h)
+    return summary(state)
+
+
+def export_parts(cfg: Mapping[str, Any], out_dir: str | Path, cfg_hash: str) -> None:
+    """Split ``best.pt`` into ``superpoint.pt`` and ``deepf.pt`` (one network each, read by the
+    cache and evaluate stages like the pre-trained checkpoints)."""
+    out_dir = Path(out_dir)
+    model = EndToEnd(SuperPoint(width=float(cfg["width"])), make_model(cfg), cfg["extract"])
+    state = load_checkpoint(out_dir / "best.pt", model)
+    save_checkpoint(out_dir / "superpoint.pt", model.superpoint, None, state, cfg_hash)
+    save_checkpoint(out_dir / "deepf.pt", model.deepf, None, state, cfg_hash)

@@ -1,0 +1,201 @@
+"""The paired bootstrap (against scipy.stats.bootstrap), the claim verdicts, the summary and bootstrap
+documents, the benchmarks report and the optional PDF build."""
+from __future__ import annotations
+
+import copy
+import os
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from deepfepe.report import latex
+from deepfepe.report.benchmarks import benchmarks_markdown, job_table, markdown_table, span_s, stage_table
+from deepfepe.report.claims import CLAIMS, OURS, bootstrap_table, claim_verdicts, paired_bootstrap, summary_markdown
+from deepfepe.report.paper_figures import pick_pairs
+from tests.report.test_tables import pose_metrics
+
+EV = {"rotation_threshold_deg": 0.1, "translation_threshold_deg": 2.0}
+
+
+def _pairs(rot: np.ndarray, trans: np.ndarray, order: np.ndarray | None = None) -> pd.DataFrame:
+    n = len(rot)
+    df = pd.DataFrame({"seq": ["09"] * n, "frame1": np.arange(n), "frame2": np.arange(n) + 1, "rot_err_deg": rot, "trans_err_deg": trans})
+    return df.iloc[order].reset_index(drop=True) if order is not None else df
+
+
+@pytest.fixture
+def errors():
+    rng = np.random.default_rng(3)
+    rot = rng.gamma(2.0, 0.08, 600)
+    trans = rng.gamma(2.0, 1.5, 600)
+    return rot, trans
+
+
+def test_identical_variants_differ_by_exactly_zero(errors):
+    a = _pairs(*errors)
+    b = _pairs(*errors, order=np.random.default_rng(0).permutation(600))  # same pairs, other row order
+    for c in paired_bootstrap(a, b, EV, 500).values():
+        assert c == {"diff": 0.0, "low": 0.0, "high": 0.0}
+
+
+def test_a_constant_shift_moves_every_resampled_median_by_it(errors):
+    rot, trans = errors
+    c = paired_bootstrap(_pairs(rot + 0.25, trans + 1.0), _pairs(rot, trans), EV, 500)
+    assert c["rot_median"]["diff"] == pytest.approx(0.25) and c["rot_median"]["low"] == pytest.approx(0.25)
+    assert c["rot_median"]["high"] == pytest.approx(0.25)
+    assert c["trans_median"]["diff"] == pytest.approx(1.0)
+    assert c["trans_inlier"]["diff"] == pytest.approx(np.mean(trans + 1.0 < 2.0) - np.mean(trans < 2.0))
+    assert c["trans_inlier"]["high"] < 0  # fewer pairs under 2 deg, resolved
+
+
+def test_interval_agrees_with_scipy_paired_percentile_bootstrap(errors):
+    rng = np.random.default_rng(5)
+    rot, trans = errors
+    rot_b = rot * rng.uniform(0.8, 1.3, len(rot))
+    ours = paired_bootstrap(_pairs(rot, trans), _pairs(rot_b, trans), EV, 4000, seed=1)["rot_median"]
+    ref = stats.bootstrap((rot, rot_b), lambda x, y, axis=-1: np.median(x, axis=axis) - np.median(y, axis=axis), paired=True,
+                          vectorized=True, n_resamples=4000, method="percentile", rng=np.random.default_rng(2)).confidence_interval
+    width = ref.high - ref.low
+    assert ours["low"] == pytest.approx(ref.low, abs=0.1 * width) and ours["high"] == pytest.approx(ref.high, abs=0.1 * width)
+    assert ours["low"] < ours["diff"] < ours["high"]
+
+
+def test_different_pairs_are_refused(errors):
+    a = _pairs(*errors)
+    with pytest.raises(ValueError, match="different pairs"):
+        paired_bootstrap(a, a.iloc[:-5], EV, 100)
+
+
+# --- claims -----------------------------------------------------------------------------------
+def _pose(default_params, better: set[str]) -> dict:
+    """Headline metrics where the variants in ``better`` have small errors and the others large."""
+    out = {}
+    for k, v in enumerate(default_params["variants"]):
+        good = v in better
+        m = pose_metrics(0.5, 0.2, 0.1 if good else 1.0 + 0.01 * k, 0.5, 2.0, 1.0 if good else 10.0 + 0.01 * k)
+        out[v] = {d: m for d in default_params["evaluation"]["domains"]}
+    return out
+
+
+def test_verdicts_follow_the_comparisons(default_params):
+    p = default_params
+    # Every claim's first variants good, its second variants bad: only where a variant is both does it fail.
+    firsts = {c.a for _, comps in CLAIMS for c in comps}
+    v = {c["claim"]: c for c in claim_verdicts(p, _pose(p, {"Si-Ran"}))}
+    assert v["SIFT + RANSAC stays strongest cross-dataset."]["verdict"] == "holds"
+    assert v["DeepF beats RANSAC on the same features."]["verdict"] == "does not hold"
+    mixed = _pose(p, {"Sp-Df-fp-end"})  # the other end-to-end variants are bad (and listed after their frozen ones)
+    e2e = {c["claim"]: c for c in claim_verdicts(p, mixed)}["End-to-end training beats frozen features by a wide margin."]
+    assert e2e["verdict"] == "partly" and [r["a_better"] for r in e2e["comparisons"]] == [True, True, False, False]
+    tie = {c["claim"]: c for c in claim_verdicts(p, _pose(p, {"Sp-Df-fp-end", "Sp-Df-f"}))}  # equal errors are no win
+    assert [r["a_better"] for r in tie["End-to-end training beats frozen features by a wide margin."]["comparisons"]][:2] == [False, False]
+    assert firsts  # every claim names its variants
+    p2 = copy.deepcopy(p)
+    del p2["variants"]["Sp-Df-p-end"]
+    pose = _pose(p2, set())
+    assert {c["claim"]: c for c in claim_verdicts(p2, pose)}["End-to-end training beats frozen features by a wide margin."]["verdict"] == "not tested"
+
+
+def test_verdict_needs_resolved_differences(default_params, errors):
+    p = default_params
+    rot, trans = errors
+    base = _pairs(rot, trans)
+    tiny = _pairs(rot, trans * 0.999)  # a tiny gain, but on every pair: resolved
+    noisy = _pairs(rot, np.random.default_rng(9).permutation(trans) * 0.999)  # the same gain, shuffled over pairs: noise
+    pairs = {d: {v: base for v in p["variants"]} for d in ("synth-kitti", "synth-apollo")}
+    for d in pairs:
+        pairs[d]["Si-Df-p"] = noisy
+        pairs[d]["Si-Df-fp"] = tiny
+        pairs[d]["Sp-Df-p"] = tiny
+    pose = _pose(p, set())
+    pose["Si-Df-f"] = {d: pose_metrics(0.5, 0.2, 1.0, 0.5, 2.0, 10.0) for d in pose["Si-Df-f"]}
+    for v in ("Si-Df-p", "Si-Df-fp", "Sp-Df-p"):
+        pose[v] = {d: pose_metrics(0.5, 0.2, 1.0, 0.5, 2.0, 9.0) for d in pose[v]}
+    c = {c["claim"]: c for c in claim_verdicts(p, pose, pairs)}["The pose-loss helps translation."]
+    assert [r["a_better"] for r in c["comparisons"]] == [True, True, True]
+    assert [r["resolved"] for r in c["comparisons"]] == [True, False, True]
+    assert c["verdict"] == "holds, not resolved"
+
+
+def test_summary_and_bootstrap_documents(default_params, errors):
+    p = default_params
+    rot, trans = errors
+    boot = {"synth-kitti": {"Si-Ran": paired_bootstrap(_pairs(rot, trans), _pairs(rot * 2, trans * 2), EV, 200)}}
+    md = summary_markdown(p, _pose(p, {"Si-Ran"}), boot)
+    assert md.startswith("# What the numbers say") and len(re.findall(r"^## ", md, re.M)) == len(CLAIMS) + 1
+    assert "**holds**" in md and "| Si-Ran |" in md and "Do not edit" in md
+    tex = bootstrap_table(p, boot, {"synth-kitti": 600})
+    assert tex.count(r"\begin{table}") == 1 and "600 test pairs" in tex and "1000 paired resamples" in tex
+    c = boot["synth-kitti"]["Si-Ran"]["rot_median"]
+    assert f"{c['diff']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}]" in tex and r"Sp-Df-fp-end minus" in tex
+    assert OURS == "Sp-Df-fp-end"
+
+
+# --- benchmarks ---------------------------------------------------------------------------
+def _tsv(path, s, rss, cpu, end):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("s\th:m:s\tmax_rss\tmax_vms\tmax_uss\tmax_pss\tio_in\tio_out\tmean_load\tcpu_time\n"
+                    f"99\t0:01:39\t1\t1\t1\t1\t0\t0\t0\t1\n{s}\t0:00:00\t{rss}\t1\t1\t1\t0\t0\t50\t{cpu}\n")
+    os.utime(path, (end, end))
+
+
+def test_benchmarks_report_uses_each_jobs_last_run(tmp_path):
+    _tsv(tmp_path / "render" / "synth-kitti" / "00.tsv", 10.0, 300.0, 9.0, 1000.0)
+    _tsv(tmp_path / "render" / "synth-kitti" / "01.tsv", 12.0, 310.0, 11.0, 1005.0)
+    _tsv(tmp_path / "pe_train" / "Si-Df-f.tsv", 100.0, 900.0, 95.0, 1200.0)
+    jobs = job_table(tmp_path)
+    assert sorted(jobs["job"]) == ["pe_train/Si-Df-f", "render/synth-kitti/00", "render/synth-kitti/01"]
+    st = stage_table(jobs)
+    assert list(st.index) == ["pe_train", "render"]
+    assert st.loc["render", "wall_total_s"] == 22.0 and st.loc["render", "peak_rss_mb"] == 310.0 and st.loc["render", "jobs"] == 2
+    assert span_s(jobs) == pytest.approx(1200.0 - 990.0)  # first start: 1000 - 10
+    md = benchmarks_markdown({"profile": "default"}, tmp_path)
+    assert "Jobs: 3; job time 122 s" in md and "210 s (3.5 min" in md and "900 MB (pe_train/Si-Df-f" in md
+    assert "| pe_train | 1 | 100.0 | 100.0 | 95.0 | 900.0 |" in md
+
+
+def test_markdown_table():
+    df = pd.DataFrame({"a": [1.25, 2.0], "b": ["x", "y"]}, index=pd.Index(["r1", "r2"], name="k"))
+    assert markdown_table(df) == "| k | a | b |\n|---|---|---|\n| r1 | 1.2 | x |\n| r2 | 2.0 | y |"
+
+
+def test_benchmarks_report_without_files_names_the_folder(tmp_path):
+    with pytest.raises(FileNotFoundError, match=str(tmp_path)):
+        benchmarks_markdown({"profile": "default"}, tmp_path)
+
+
+# --- pdf --------------------------------------------------------------------------------------
+def test_pdf_is_skipped_with_a_message_without_latex(tmp_path, monkeypatch):
+    monkeypatch.setattr(latex.shutil, "which", lambda name: None)
+    (tmp_path / "t.tex").write_text("\\documentclass{article}\\begin{document}x\\end{document}\n")
+    msg = latex.build_pdf(tmp_path / "t.tex", tmp_path / "t.pdf")
+    assert "no LaTeX engine" in msg and not (tmp_path / "t.pdf").exists()
+
+
+@pytest.mark.skipif(latex.latex_engine() is None, reason="no LaTeX engine installed")
+def test_pdf_is_built_with_latex(tmp_path):
+    (tmp_path / "t.tex").write_text("\\documentclass{article}\\begin{document}x\\end{document}\n")
+    assert "wrote" in latex.build_pdf(tmp_path / "t.tex", tmp_path / "t.pdf")
+    assert (tmp_path / "t.pdf").read_bytes()[:4] == b"%PDF"
+
+
+# --- figure pair choice -----------------------------------------------------------------------
+def test_pick_pairs_rotation_and_translation_dominated():
+    class Seq:
+        def __init__(self, yaw_deg, step):
+            poses = [np.eye(4)]
+            for a, s in zip(yaw_deg, step):
+                T = np.eye(4)
+                c, si = np.cos(np.radians(a)), np.sin(np.radians(a))
+                T[:3, :3] = [[c, 0, si], [0, 1, 0], [-si, 0, c]]
+                T[2, 3] = s
+                poses.append(poses[-1] @ T)
+            self.poses = np.stack(poses)
+
+    seqs = {"09": Seq([0.5, 3.0, 0.2, 0.0], [1.0, 0.5, 1.2, 0.3]), "10": Seq([1.0, 0.1], [0.9, 1.1])}
+    picks = pick_pairs(seqs)
+    assert picks["rotation-dominated"] == ("09", 1)
+    assert picks["translation-dominated"] == ("10", 1)  # the smallest rotation among the faster half

@@ -1,0 +1,237 @@
+"""End-to-end training: the gradient reaches SuperPoint only through Softargmax, resume equals an
+uninterrupted run, NaN batches are skipped, and the exported networks extract what training saw."""
+from __future__ import annotations
+
+import copy
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from deepfepe.features.matching import SuperPointExtractor
+from deepfepe.features.superpoint import SuperPoint
+from deepfepe.pose.deepf import DeepF
+from deepfepe.train.checkpoint import TrainState, load_checkpoint, save_checkpoint
+from deepfepe.train.deepf import make_model
+from deepfepe.train.end_to_end import (EndToEnd, ImagePairs, build_model, check_gradient_path, e2e_loss,
+                                       train_end_to_end, trainer_config)
+
+H, W = 64, 96
+K = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _texture(rng: np.random.Generator) -> np.ndarray:
+    """A blob texture with corners and edges (H + 32, W + 32) uint8."""
+    img = np.zeros((H + 32, W + 32), np.uint8)
+    for _ in range(40):
+        x, y = rng.integers(0, W + 32), rng.integers(0, H + 32)
+        if rng.random() < 0.5:
+            cv2.rectangle(img, (int(x), int(y)), (int(x + rng.integers(4, 16)), int(y + rng.integers(4, 16))), int(rng.integers(60, 255)), -1)
+        else:
+            cv2.circle(img, (int(x), int(y)), int(rng.integers(3, 9)), int(rng.integers(60, 255)), -1)
+    return img
+
+
+def _rot(axis: int, deg: float) -> np.ndarray:
+    return cv2.Rodrigues(np.eye(3)[axis] * np.radians(deg))[0]
+
+
+def image_pairs(n: int, seed: int) -> ImagePairs:
+    """n pairs of a textured plane at depth 5 seen before and after a known motion (plane homography)."""
+    rng = np.random.default_rng(seed)
+    frames, R, t = [], [], []
+    nrm, d = np.array([0.0, 0, 1]), 5.0
+    for _ in range(n):
+        tex = _texture(rng)[16:16 + H, 16:16 + W]
+        Ri = _rot(1, rng.uniform(-2, 2)) @ _rot(0, rng.uniform(-1, 1))
+        ti = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.1, 0.1), rng.uniform(0.2, 0.6)])
+        Hm = K @ (Ri + np.outer(ti, nrm) / d) @ np.linalg.inv(K)  # x2 ~ Hm x1 for points on the plane
+        frames += [tex, cv2.warpPerspective(tex, Hm, (W, H), flags=cv2.INTER_LINEAR)]
+        R.append(Ri)
+        t.append(ti / np.linalg.norm(ti))
+    first = torch.arange(0, 2 * n, 2)
+    f64 = lambda a: torch.from_numpy(np.stack(a).astype(np.float64))
+    return ImagePairs(torch.from_numpy(np.stack(frames)), first, first + 1, f64([K] * n), f64(R), f64(t),
+                      torch.tensor([[H, W]], dtype=torch.float32).expand(n, 2).contiguous(), ["00"] * n, list(range(n)))
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    return image_pairs(6, 0), image_pairs(3, 1)
+
+
+@pytest.fixture
+def inits(tmp_path):
+    """Random SuperPoint and DeepF checkpoints (width 0.25), as the superpoint / pe_train stages write them."""
+    torch.manual_seed(0)
+    sp, df = SuperPoint(width=0.25), DeepF(width=0.25, iterations=2)
+    save_checkpoint(tmp_path / "sp.pt", sp, None, TrainState(), "x")
+    save_checkpoint(tmp_path / "df.pt", df, None, TrainState(), "x")
+    return tmp_path / "sp.pt", tmp_path / "df.pt"
+
+
+def _cfg(ci_params: dict, variant: str = "Sp-Df-fp-end", **over) -> dict:
+    p = copy.deepcopy(ci_params)
+    p["variants"].update({
+        "Sp-Df-f": {"features": "superpoint", "pose": "deepf", "loss": "f", "init": "none", "end_to_end": False},
+        "Sp-Df-f-end": {"features": "superpoint", "pose": "deepf", "loss": "f", "init": "Sp-Df-f", "end_to_end": True},
+        "Sp-Df-fp-end": {"features": "superpoint", "pose": "deepf", "loss": "pose", "init": "Sp-Df-f", "end_to_end": True},
+    })
+    p["fe"]["width"] = 0.25
+    p["pe"]["model"].update(width=0.25, passes=2)
+    p["fe"]["extract"].update(top_k=150, max_matches=100, threshold=0.0)
+    cfg = trainer_config(p, variant)
+    cfg.update(iterations=6, batch_size=2, lr=1.0e-3, val_every=3, checkpoint_every=2, seed=0)
+    cfg.update(over)
+    return cfg
+
+
+def _one_step(model: EndToEnd, pairs: ImagePairs, cfg: dict) -> None:
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    loss, parts = e2e_loss(model, pairs.take(torch.arange(2), torch.device("cpu")), cfg, 0)
+    assert torch.isfinite(loss) and parts["pairs_used"] == 2
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+
+
+def _detector(model: EndToEnd) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in model.superpoint.detector.parameters()]
+
+
+def test_step_with_only_superpoint_trainable_changes_the_detector_and_moves_keypoints(pairs, inits, ci_params):
+    cfg = _cfg(ci_params, train_fe=True, train_pe=False, softargmax=True)
+    model = build_model(cfg, *inits).train()
+    df_before = [p.detach().clone() for p in model.deepf.parameters()]
+    det_before = _detector(model)
+    img = pairs[0].take(torch.arange(1), torch.device("cpu"))["img1"]
+    with torch.no_grad():
+        kp_before = model.keypoints(img)[0][0]
+    _one_step(model, pairs[0], cfg)
+    changed = [not torch.equal(a, b) for a, b in zip(det_before, _detector(model))]
+    assert all(changed), "every detector tensor gets a gradient through the Softargmax offsets"
+    assert all(torch.equal(a, b) for a, b in zip(df_before, model.deepf.parameters())), "DeepF is frozen"
+    with torch.no_grad():
+        kp_after = model.keypoints(img)[0][0]
+    n = min(len(kp_before), len(kp_after))
+    assert n > 50
+    moved = (kp_after[:n] - kp_before[:n]).abs().max()
+    assert moved > 1e-4, "the sub-pixel keypoints follow the changed heatmap"
+
+
+def test_without_softargmax_the_same_step_leaves_superpoint_unchanged(pairs, inits, ci_params):
+    cfg = _cfg(ci_params, train_fe=True, train_pe=True, softargmax=False)
+    model = build_model(cfg, *inits).train()
+    sp_before = [t.detach().clone() for t in model.superpoint.state_dict().values()]  # BatchNorm statistics included
+    df_before = [p.detach().clone() for p in model.deepf.parameters()]
+    _one_step(model, pairs[0], cfg)
+    assert all(torch.equal(a, b) for a, b in zip(sp_before, model.superpoint.state_dict().values()))
+    assert any(not torch.equal(a, b) for a, b in zip(df_before, model.deepf.parameters())), "DeepF still learns"
+
+
+def test_keypoint_gradient_matches_finite_differences(pairs, inits, ci_params):
+    """d(Softargmax keypoints)/d(detector bias), autograd against central differences (float64),
+    with the NMS keypoints held fixed (they are piecewise constant)."""
+    from deepfepe.features.keypoints import extract_keypoints, softargmax_refine
+    from deepfepe.features.superpoint import heatmap_from_logits
+
+    cfg = _cfg(ci_params)
+    sp = build_model(cfg, *inits).superpoint.double().eval()
+    img = pairs[0].take(torch.arange(1), torch.device("cpu"))["img1"].double()
+    heat = lambda: heatmap_from_logits(sp(img)["logits"])
+    with torch.no_grad():
+        kps, _ = extract_keypoints(heat(), 4, 0.0, 4, 100)
+    refined = lambda: softargmax_refine(heat(), kps, patch=5)[0]
+    probe = torch.linspace(-1, 1, 2 * len(kps[0]), dtype=torch.float64).reshape(-1, 2)
+    bias = sp.detector[-1].bias
+    (g,) = torch.autograd.grad((refined() * probe).sum(), bias)
+    eps, idx = 1e-4, list(range(0, 65, 4))
+    fd = []
+    with torch.no_grad():
+        for c in idx:
+            bias[c] += eps
+            up = (refined() * probe).sum()
+            bias[c] -= 2 * eps
+            down = (refined() * probe).sum()
+            bias[c] += eps
+            fd.append((up - down) / (2 * eps))
+    fd = torch.stack(fd)
+    assert g[idx].abs().max() > 1e-3
+    torch.testing.assert_close(g[idx], fd, rtol=1e-4, atol=1e-5 * float(g.abs().max()))
+
+
+def test_resume_equals_uninterrupted(pairs, inits, ci_params, tmp_path):
+    cfg = _cfg(ci_params)
+    train, val = pairs
+    ev = ci_params["evaluation"]
+    full = train_end_to_end(cfg, train, val, ev, *inits, tmp_path / "full", progress=False)
+
+    class Interrupted(Exception):
+        pass
+
+    def kill_at_5(metrics, step):
+        if step == 5:  # last.pt holds step 4
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        train_end_to_end(cfg, train, val, ev, *inits, tmp_path / "resumed", kill_at_5, progress=False)
+    assert torch.load(tmp_path / "resumed" / "last.pt", weights_only=True)["state"]["step"] == 4
+    resumed = train_end_to_end(cfg, train, val, ev, *inits, tmp_path / "resumed", progress=False)
+    assert resumed["steps"] == full["steps"] == 6 and full["skipped_steps"] == 0
+    assert resumed["best"] == full["best"]
+    for name in ("superpoint.pt", "deepf.pt"):
+        a = torch.load(tmp_path / "full" / name, weights_only=True)["model"]
+        b = torch.load(tmp_path / "resumed" / name, weights_only=True)["model"]
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_exported_networks_extract_what_training_saw(pairs, inits, ci_params, tmp_path):
+    """superpoint.pt in the cache stage's extractor gives the keypoints the end-to-end model used,
+    and deepf.pt loads as a pe_train checkpoint with the trained weights."""
+    cfg = _cfg(ci_params, iterations=3)
+    train, val = pairs
+    train_end_to_end(cfg, train, val, ci_params["evaluation"], *inits, tmp_path, progress=False)
+    model = EndToEnd(SuperPoint(width=0.25), make_model(cfg), cfg["extract"])
+    load_checkpoint(tmp_path / "best.pt", model)
+    sp = SuperPoint(width=0.25)
+    load_checkpoint(tmp_path / "superpoint.pt", sp)
+    df = make_model(cfg)
+    load_checkpoint(tmp_path / "deepf.pt", df)
+    assert all(torch.equal(a, b) for a, b in zip(df.state_dict().values(), model.deepf.state_dict().values()))
+    ex = SuperPointExtractor(sp, {**cfg["extract"], "softargmax": True})
+    frame = train.images[0].numpy()
+    with torch.no_grad():
+        kp = model.eval().keypoints(torch.from_numpy(frame).float()[None, None] / 255.0)[0][0]
+    np.testing.assert_allclose(ex.detect(frame).xy, kp.numpy(), atol=1e-5)
+
+
+def test_batches_without_eight_matches_are_skipped_not_stepped(inits, ci_params, tmp_path):
+    blank = image_pairs(4, 2)
+    blank.images.zero_()  # no texture: no keypoint passes the threshold
+    cfg = _cfg(ci_params, iterations=2, val_every=2)
+    cfg["extract"] = {**cfg["extract"], "threshold": 0.5}
+    s = train_end_to_end(cfg, blank, blank, ci_params["evaluation"], *inits, tmp_path, progress=False)
+    assert s["skipped_steps"] == 2 and s["best"]["failed"] == 4
+    before = SuperPoint(width=0.25)
+    load_checkpoint(inits[0], before)
+    after = SuperPoint(width=0.25)
+    load_checkpoint(tmp_path / "superpoint.pt", after)
+    assert all(torch.equal(a, b) for a, b in zip(before.state_dict().values(), after.state_dict().values()))
+
+
+@pytest.mark.parametrize("over,words", [
+    ({"train_pe": False, "train_fe": False}, "SuperPoint is frozen"),
+    ({"train_pe": False, "softargmax": False}, "Softargmax is off"),
+])
+def test_no_gradient_path_is_an_error(ci_params, over, words):
+    with pytest.raises(ValueError, match=words):
+        check_gradient_path(_cfg(ci_params, **over))
