@@ -162,10 +162,10 @@ stages:
     - evaluation.epipolar_thresholds_px
     outs:
     - data/default/eval/correspondences/superpoint/synth-kitti.json
-  e2e_cache_Sp-Df-f-end_synth-apollo_test:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/cache/synth-apollo/test.h5
+  e2e_cache_Sp-Df-f-end_0_synth-apollo_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
     deps:
-    - data/default/e2e/Sp-Df-f-end/superpoint.pt
+    - data/default/e2e/Sp-Df-f-end/seed0/superpoint.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -179,11 +179,11 @@ stages:
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
     outs:
-    - data/default/e2e/Sp-Df-f-end/cache/synth-apollo/test.h5
-  e2e_cache_Sp-Df-f-end_synth-kitti_test:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
+  e2e_cache_Sp-Df-f-end_0_synth-kitti_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
     deps:
-    - data/default/e2e/Sp-Df-f-end/superpoint.pt
+    - data/default/e2e/Sp-Df-f-end/seed0/superpoint.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -197,11 +197,11 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
     outs:
-    - data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
-  e2e_cache_Sp-Df-fp-end_synth-apollo_test:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
+  e2e_cache_Sp-Df-fp-end_0_synth-apollo_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
     deps:
-    - data/default/e2e/Sp-Df-fp-end/superpoint.pt
+    - data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -215,11 +215,11 @@ stages:
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
     outs:
-    - data/default/e2e/Sp-Df-fp-end/cache/synth-apollo/test.h5
-  e2e_cache_Sp-Df-fp-end_synth-kitti_test:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
+  e2e_cache_Sp-Df-fp-end_0_synth-kitti_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     deps:
-    - data/default/e2e/Sp-Df-fp-end/superpoint.pt
+    - data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -233,11 +233,11 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
     outs:
-    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
-  e2e_cache_Sp-Df-p-end_synth-apollo_test:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
+  e2e_cache_Sp-Df-p-end_0_synth-apollo_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
     deps:
-    - data/default/e2e/Sp-Df-p-end/superpoint.pt
+    - data/default/e2e/Sp-Df-p-end/seed0/superpoint.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -251,11 +251,11 @@ stages:
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
     outs:
-    - data/default/e2e/Sp-Df-p-end/cache/synth-apollo/test.h5
-  e2e_cache_Sp-Df-p-end_synth-kitti_test:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
+  e2e_cache_Sp-Df-p-end_0_synth-kitti_test:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
     deps:
-    - data/default/e2e/Sp-Df-p-end/superpoint.pt
+    - data/default/e2e/Sp-Df-p-end/seed0/superpoint.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -269,46 +269,46 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
     outs:
-    - data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
-  e2e_correspondences_Sp-Df-f-end_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-f-end/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
+  e2e_correspondences_Sp-Df-f-end_0_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-f-end/seed0/correspondences/synth-kitti.json
     deps:
-    - data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/end_to_end.smk
     params:
     - evaluation.epipolar_thresholds_px
     outs:
-    - data/default/e2e/Sp-Df-f-end/correspondences/synth-kitti.json
-  e2e_correspondences_Sp-Df-fp-end_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-fp-end/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-f-end/seed0/correspondences/synth-kitti.json
+  e2e_correspondences_Sp-Df-fp-end_0_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-fp-end/seed0/correspondences/synth-kitti.json
     deps:
-    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/end_to_end.smk
     params:
     - evaluation.epipolar_thresholds_px
     outs:
-    - data/default/e2e/Sp-Df-fp-end/correspondences/synth-kitti.json
-  e2e_correspondences_Sp-Df-p-end_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-p-end/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-fp-end/seed0/correspondences/synth-kitti.json
+  e2e_correspondences_Sp-Df-p-end_0_synth-kitti:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_correspondences -- data/default/e2e/Sp-Df-p-end/seed0/correspondences/synth-kitti.json
     deps:
-    - data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/end_to_end.smk
     params:
     - evaluation.epipolar_thresholds_px
     outs:
-    - data/default/e2e/Sp-Df-p-end/correspondences/synth-kitti.json
-  e2e_train_Sp-Df-f-end:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-f-end/superpoint.pt data/default/e2e/Sp-Df-f-end/deepf.pt data/default/e2e/Sp-Df-f-end/metrics.json
+    - data/default/e2e/Sp-Df-p-end/seed0/correspondences/synth-kitti.json
+  e2e_train_Sp-Df-f-end_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-f-end/seed0/superpoint.pt data/default/e2e/Sp-Df-f-end/seed0/deepf.pt data/default/e2e/Sp-Df-f-end/seed0/metrics.json
     deps:
     - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - data/default/scenes/synth-kitti/poses/00.txt
     - data/default/scenes/synth-kitti/poses/01.txt
     - data/default/scenes/synth-kitti/poses/02.txt
@@ -337,15 +337,15 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/e2e/Sp-Df-f-end/superpoint.pt
-    - data/default/e2e/Sp-Df-f-end/deepf.pt
-    - data/default/e2e/Sp-Df-f-end/metrics.json
-  e2e_train_Sp-Df-fp-end:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-fp-end/superpoint.pt data/default/e2e/Sp-Df-fp-end/deepf.pt data/default/e2e/Sp-Df-fp-end/metrics.json
+    - data/default/e2e/Sp-Df-f-end/seed0/superpoint.pt
+    - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
+    - data/default/e2e/Sp-Df-f-end/seed0/metrics.json
+  e2e_train_Sp-Df-fp-end_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt data/default/e2e/Sp-Df-fp-end/seed0/metrics.json
     deps:
     - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - data/default/scenes/synth-kitti/poses/00.txt
     - data/default/scenes/synth-kitti/poses/01.txt
     - data/default/scenes/synth-kitti/poses/02.txt
@@ -374,15 +374,15 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/e2e/Sp-Df-fp-end/superpoint.pt
-    - data/default/e2e/Sp-Df-fp-end/deepf.pt
-    - data/default/e2e/Sp-Df-fp-end/metrics.json
-  e2e_train_Sp-Df-p-end:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-p-end/superpoint.pt data/default/e2e/Sp-Df-p-end/deepf.pt data/default/e2e/Sp-Df-p-end/metrics.json
+    - data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt
+    - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
+    - data/default/e2e/Sp-Df-fp-end/seed0/metrics.json
+  e2e_train_Sp-Df-p-end_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-p-end/seed0/superpoint.pt data/default/e2e/Sp-Df-p-end/seed0/deepf.pt data/default/e2e/Sp-Df-p-end/seed0/metrics.json
     deps:
     - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-p/best.pt
+    - data/default/pe/Sp-Df-p/seed0/best.pt
     - data/default/scenes/synth-kitti/poses/00.txt
     - data/default/scenes/synth-kitti/poses/01.txt
     - data/default/scenes/synth-kitti/poses/02.txt
@@ -411,15 +411,15 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/e2e/Sp-Df-p-end/superpoint.pt
-    - data/default/e2e/Sp-Df-p-end/deepf.pt
-    - data/default/e2e/Sp-Df-p-end/metrics.json
-  evaluate_Si-Df-f_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-f/synth-apollo/pairs.csv data/default/eval/Si-Df-f/synth-apollo/metrics.json
+    - data/default/e2e/Sp-Df-p-end/seed0/superpoint.pt
+    - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
+    - data/default/e2e/Sp-Df-p-end/seed0/metrics.json
+  evaluate_Si-Df-f_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv data/default/eval/Si-Df-f/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-f/best.pt
+    - data/default/pe/Si-Df-f/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -430,14 +430,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Df-f/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-f/synth-apollo/metrics.json
-  evaluate_Si-Df-f_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-f/synth-kitti/pairs.csv data/default/eval/Si-Df-f/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/metrics.json
+  evaluate_Si-Df-f_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-f/synth-kitti/seed0/pairs.csv data/default/eval/Si-Df-f/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-f/best.pt
+    - data/default/pe/Si-Df-f/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -448,14 +448,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Df-f/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-f/synth-kitti/metrics.json
-  evaluate_Si-Df-fp_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-apollo/pairs.csv data/default/eval/Si-Df-fp/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/metrics.json
+  evaluate_Si-Df-fp_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv data/default/eval/Si-Df-fp/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-fp/best.pt
+    - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -466,14 +466,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Df-fp/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-fp/synth-apollo/metrics.json
-  evaluate_Si-Df-fp_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-kitti/pairs.csv data/default/eval/Si-Df-fp/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-apollo/seed0/metrics.json
+  evaluate_Si-Df-fp_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv data/default/eval/Si-Df-fp/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-fp/best.pt
+    - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -484,14 +484,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-fp/synth-kitti/metrics.json
-  evaluate_Si-Df-p_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-p/synth-apollo/pairs.csv data/default/eval/Si-Df-p/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/metrics.json
+  evaluate_Si-Df-p_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-p/synth-apollo/seed0/pairs.csv data/default/eval/Si-Df-p/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-p/best.pt
+    - data/default/pe/Si-Df-p/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -502,14 +502,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Df-p/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-p/synth-apollo/metrics.json
-  evaluate_Si-Df-p_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-p/synth-kitti/pairs.csv data/default/eval/Si-Df-p/synth-kitti/metrics.json
+    - data/default/eval/Si-Df-p/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-p/synth-apollo/seed0/metrics.json
+  evaluate_Si-Df-p_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-p/synth-kitti/seed0/pairs.csv data/default/eval/Si-Df-p/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-p/best.pt
+    - data/default/pe/Si-Df-p/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -520,10 +520,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Df-p/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-p/synth-kitti/metrics.json
-  evaluate_Si-MAGSAC_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv data/default/eval/Si-MAGSAC/synth-apollo/metrics.json
+    - data/default/eval/Si-Df-p/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-p/synth-kitti/seed0/metrics.json
+  evaluate_Si-MAGSAC_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-MAGSAC/synth-apollo/seed0/pairs.csv data/default/eval/Si-MAGSAC/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
@@ -537,10 +537,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv
-    - data/default/eval/Si-MAGSAC/synth-apollo/metrics.json
-  evaluate_Si-MAGSAC_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv data/default/eval/Si-MAGSAC/synth-kitti/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-apollo/seed0/metrics.json
+  evaluate_Si-MAGSAC_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-MAGSAC/synth-kitti/seed0/pairs.csv data/default/eval/Si-MAGSAC/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
@@ -554,10 +554,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv
-    - data/default/eval/Si-MAGSAC/synth-kitti/metrics.json
-  evaluate_Si-Ran_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Ran/synth-apollo/pairs.csv data/default/eval/Si-Ran/synth-apollo/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-kitti/seed0/metrics.json
+  evaluate_Si-Ran_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Ran/synth-apollo/seed0/pairs.csv data/default/eval/Si-Ran/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
@@ -571,10 +571,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Ran/synth-apollo/pairs.csv
-    - data/default/eval/Si-Ran/synth-apollo/metrics.json
-  evaluate_Si-Ran_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Ran/synth-kitti/pairs.csv data/default/eval/Si-Ran/synth-kitti/metrics.json
+    - data/default/eval/Si-Ran/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Ran/synth-apollo/seed0/metrics.json
+  evaluate_Si-Ran_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv data/default/eval/Si-Ran/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
@@ -588,14 +588,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Si-Ran/synth-kitti/pairs.csv
-    - data/default/eval/Si-Ran/synth-kitti/metrics.json
-  evaluate_Sp-Df-f_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f/synth-apollo/pairs.csv data/default/eval/Sp-Df-f/synth-apollo/metrics.json
+    - data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Ran/synth-kitti/seed0/metrics.json
+  evaluate_Sp-Df-f_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -606,14 +606,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-f/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-f/synth-apollo/metrics.json
-  evaluate_Sp-Df-f_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f/synth-kitti/pairs.csv data/default/eval/Sp-Df-f/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
+  evaluate_Sp-Df-f_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/best.pt
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -624,13 +624,13 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
-  evaluate_Sp-Df-f-end_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
+  evaluate_Sp-Df-f-end_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-f-end/synth-apollo/seed0/metrics.json
     deps:
-    - data/default/e2e/Sp-Df-f-end/cache/synth-apollo/test.h5
-    - data/default/e2e/Sp-Df-f-end/deepf.pt
+    - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/evaluate.smk
@@ -642,13 +642,13 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
-  evaluate_Sp-Df-f-end_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/metrics.json
+  evaluate_Sp-Df-f-end_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-f-end/synth-kitti/seed0/metrics.json
     deps:
-    - data/default/e2e/Sp-Df-f-end/cache/synth-kitti/test.h5
-    - data/default/e2e/Sp-Df-f-end/deepf.pt
+    - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/evaluate.smk
@@ -660,13 +660,13 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
-  evaluate_Sp-Df-fp-end_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/metrics.json
+  evaluate_Sp-Df-fp-end_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
     deps:
-    - data/default/e2e/Sp-Df-fp-end/cache/synth-apollo/test.h5
-    - data/default/e2e/Sp-Df-fp-end/deepf.pt
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/evaluate.smk
@@ -678,13 +678,13 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
-  evaluate_Sp-Df-fp-end_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
+  evaluate_Sp-Df-fp-end_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
     deps:
-    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
-    - data/default/e2e/Sp-Df-fp-end/deepf.pt
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/evaluate.smk
@@ -696,14 +696,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
-  evaluate_Sp-Df-p_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p/synth-apollo/pairs.csv data/default/eval/Sp-Df-p/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
+  evaluate_Sp-Df-p_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-p/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-p/best.pt
+    - data/default/pe/Sp-Df-p/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -714,14 +714,14 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-p/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-p/synth-apollo/metrics.json
-  evaluate_Sp-Df-p_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p/synth-kitti/pairs.csv data/default/eval/Sp-Df-p/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/metrics.json
+  evaluate_Sp-Df-p_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-p/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-p/best.pt
+    - data/default/pe/Sp-Df-p/seed0/best.pt
     - deepfepe
     - workflow/rules/evaluate.smk
     params:
@@ -732,13 +732,13 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
-  evaluate_Sp-Df-p-end_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/metrics.json
+  evaluate_Sp-Df-p-end_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
     deps:
-    - data/default/e2e/Sp-Df-p-end/cache/synth-apollo/test.h5
-    - data/default/e2e/Sp-Df-p-end/deepf.pt
+    - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
+    - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/evaluate.smk
@@ -750,13 +750,13 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
-  evaluate_Sp-Df-p-end_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
+  evaluate_Sp-Df-p-end_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
     deps:
-    - data/default/e2e/Sp-Df-p-end/cache/synth-kitti/test.h5
-    - data/default/e2e/Sp-Df-p-end/deepf.pt
+    - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/evaluate.smk
@@ -768,10 +768,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
-  evaluate_Sp-Ran_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Ran/synth-apollo/pairs.csv data/default/eval/Sp-Ran/synth-apollo/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
+  evaluate_Sp-Ran_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Ran/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Ran/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/mlflow/init.json
@@ -785,10 +785,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Ran/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Ran/synth-apollo/metrics.json
-  evaluate_Sp-Ran_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Ran/synth-kitti/pairs.csv data/default/eval/Sp-Ran/synth-kitti/metrics.json
+    - data/default/eval/Sp-Ran/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Ran/synth-apollo/seed0/metrics.json
+  evaluate_Sp-Ran_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Ran/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
@@ -802,22 +802,22 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Ran/synth-kitti/metrics.json
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/metrics.json
   figures_synth-apollo:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-apollo.png reports/figures/pair_synth-apollo.png
     deps:
-    - data/default/eval/Si-Df-f/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-fp/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-p/synth-apollo/pairs.csv
-    - data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv
-    - data/default/eval/Si-Ran/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-f/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-p/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Ran/synth-apollo/pairs.csv
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-p/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Ran/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Ran/synth-apollo/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -837,17 +837,17 @@ stages:
   figures_synth-kitti:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-kitti.png reports/figures/pair_synth-kitti.png
     deps:
-    - data/default/eval/Si-Df-f/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-p/synth-kitti/pairs.csv
-    - data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv
-    - data/default/eval/Si-Ran/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-p/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -910,7 +910,7 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules keypoint_distribution -- reports/figures/keypoint_distribution_Sp-Df-fp-end.png
     deps:
     - data/default/cache/superpoint/synth-kitti/test.h5
-    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
@@ -973,32 +973,32 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules paper_figures -- reports/figures/comparison.png reports/figures/vo_trajectories.png reports/figures/training_curves.png
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
-    - data/default/e2e/Sp-Df-f-end/deepf.pt
-    - data/default/e2e/Sp-Df-f-end/metrics.json
-    - data/default/e2e/Sp-Df-fp-end/cache/synth-kitti/test.h5
-    - data/default/e2e/Sp-Df-fp-end/deepf.pt
-    - data/default/e2e/Sp-Df-fp-end/metrics.json
-    - data/default/e2e/Sp-Df-p-end/deepf.pt
-    - data/default/e2e/Sp-Df-p-end/metrics.json
-    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-fp/vo/vo.json
-    - data/default/eval/Si-MAGSAC/vo/vo.json
-    - data/default/eval/Si-Ran/synth-kitti/pairs.csv
-    - data/default/eval/Si-Ran/vo/vo.json
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-fp-end/vo/vo.json
-    - data/default/eval/Sp-Ran/vo/vo.json
+    - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
+    - data/default/e2e/Sp-Df-f-end/seed0/metrics.json
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
+    - data/default/e2e/Sp-Df-fp-end/seed0/metrics.json
+    - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
+    - data/default/e2e/Sp-Df-p-end/seed0/metrics.json
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/vo/seed0/vo.json
+    - data/default/eval/Si-MAGSAC/vo/seed0/vo.json
+    - data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Ran/vo/seed0/vo.json
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json
+    - data/default/eval/Sp-Ran/vo/seed0/vo.json
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-f/best.pt
-    - data/default/pe/Si-Df-f/metrics.json
-    - data/default/pe/Si-Df-fp/best.pt
-    - data/default/pe/Si-Df-fp/metrics.json
-    - data/default/pe/Si-Df-p/best.pt
-    - data/default/pe/Si-Df-p/metrics.json
-    - data/default/pe/Sp-Df-f/best.pt
-    - data/default/pe/Sp-Df-f/metrics.json
-    - data/default/pe/Sp-Df-p/best.pt
-    - data/default/pe/Sp-Df-p/metrics.json
+    - data/default/pe/Si-Df-f/seed0/best.pt
+    - data/default/pe/Si-Df-f/seed0/metrics.json
+    - data/default/pe/Si-Df-fp/seed0/best.pt
+    - data/default/pe/Si-Df-fp/seed0/metrics.json
+    - data/default/pe/Si-Df-p/seed0/best.pt
+    - data/default/pe/Si-Df-p/seed0/metrics.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - data/default/pe/Sp-Df-f/seed0/metrics.json
+    - data/default/pe/Sp-Df-p/seed0/best.pt
+    - data/default/pe/Sp-Df-p/seed0/metrics.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
@@ -1020,8 +1020,8 @@ stages:
     - reports/figures/comparison.png
     - reports/figures/vo_trajectories.png
     - reports/figures/training_curves.png
-  pe_train_Si-Df-f:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-f/best.pt data/default/pe/Si-Df-f/metrics.json
+  pe_train_Si-Df-f_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-f/seed0/best.pt data/default/pe/Si-Df-f/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/train.h5
     - data/default/cache/sift/synth-kitti/val.h5
@@ -1035,15 +1035,15 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/pe/Si-Df-f/best.pt
-    - data/default/pe/Si-Df-f/metrics.json
-  pe_train_Si-Df-fp:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-fp/best.pt data/default/pe/Si-Df-fp/metrics.json
+    - data/default/pe/Si-Df-f/seed0/best.pt
+    - data/default/pe/Si-Df-f/seed0/metrics.json
+  pe_train_Si-Df-fp_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-fp/seed0/best.pt data/default/pe/Si-Df-fp/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/train.h5
     - data/default/cache/sift/synth-kitti/val.h5
     - data/default/mlflow/init.json
-    - data/default/pe/Si-Df-f/best.pt
+    - data/default/pe/Si-Df-f/seed0/best.pt
     - deepfepe
     - workflow/rules/pose.smk
     params:
@@ -1053,10 +1053,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/pe/Si-Df-fp/best.pt
-    - data/default/pe/Si-Df-fp/metrics.json
-  pe_train_Si-Df-p:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-p/best.pt data/default/pe/Si-Df-p/metrics.json
+    - data/default/pe/Si-Df-fp/seed0/best.pt
+    - data/default/pe/Si-Df-fp/seed0/metrics.json
+  pe_train_Si-Df-p_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-p/seed0/best.pt data/default/pe/Si-Df-p/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/train.h5
     - data/default/cache/sift/synth-kitti/val.h5
@@ -1070,10 +1070,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/pe/Si-Df-p/best.pt
-    - data/default/pe/Si-Df-p/metrics.json
-  pe_train_Sp-Df-f:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-f/best.pt data/default/pe/Sp-Df-f/metrics.json
+    - data/default/pe/Si-Df-p/seed0/best.pt
+    - data/default/pe/Si-Df-p/seed0/metrics.json
+  pe_train_Sp-Df-f_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-f/seed0/best.pt data/default/pe/Sp-Df-f/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-kitti/train.h5
     - data/default/cache/superpoint/synth-kitti/val.h5
@@ -1087,10 +1087,10 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/pe/Sp-Df-f/best.pt
-    - data/default/pe/Sp-Df-f/metrics.json
-  pe_train_Sp-Df-p:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-p/best.pt data/default/pe/Sp-Df-p/metrics.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - data/default/pe/Sp-Df-f/seed0/metrics.json
+  pe_train_Sp-Df-p_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-p/seed0/best.pt data/default/pe/Sp-Df-p/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-kitti/train.h5
     - data/default/cache/superpoint/synth-kitti/val.h5
@@ -1104,8 +1104,8 @@ stages:
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
     outs:
-    - data/default/pe/Sp-Df-p/best.pt
-    - data/default/pe/Sp-Df-p/metrics.json
+    - data/default/pe/Sp-Df-p/seed0/best.pt
+    - data/default/pe/Sp-Df-p/seed0/metrics.json
   render_synth-apollo_00:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-apollo/sequences/00 data/default/scenes/synth-apollo/poses/00.txt
     deps:
@@ -1114,8 +1114,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-apollo.source
-    - domains.synth-apollo.render
-    - domains.synth-apollo.splits
+    - domains.synth-apollo.render.seed
+    - domains.synth-apollo.render.image_size
+    - domains.synth-apollo.render.intrinsics
+    - domains.synth-apollo.render.supersample
+    - domains.synth-apollo.render.camera_height
+    - domains.synth-apollo.render.max_depth
+    - domains.synth-apollo.render.motion
+    - domains.synth-apollo.render.scene
+    - domains.synth-apollo.render.appearance
+    - domains.synth-apollo.render.frames.test
+    - domains.synth-apollo.splits.test
     - domains.synth-apollo.trajectory_files
     outs:
     - data/default/scenes/synth-apollo/sequences/00
@@ -1128,8 +1137,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-apollo.source
-    - domains.synth-apollo.render
-    - domains.synth-apollo.splits
+    - domains.synth-apollo.render.seed
+    - domains.synth-apollo.render.image_size
+    - domains.synth-apollo.render.intrinsics
+    - domains.synth-apollo.render.supersample
+    - domains.synth-apollo.render.camera_height
+    - domains.synth-apollo.render.max_depth
+    - domains.synth-apollo.render.motion
+    - domains.synth-apollo.render.scene
+    - domains.synth-apollo.render.appearance
+    - domains.synth-apollo.render.frames.test
+    - domains.synth-apollo.splits.test
     - domains.synth-apollo.trajectory_files
     outs:
     - data/default/scenes/synth-apollo/sequences/01
@@ -1142,8 +1160,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
-    - domains.synth-kitti.render
-    - domains.synth-kitti.splits
+    - domains.synth-kitti.render.seed
+    - domains.synth-kitti.render.image_size
+    - domains.synth-kitti.render.intrinsics
+    - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.camera_height
+    - domains.synth-kitti.render.max_depth
+    - domains.synth-kitti.render.motion
+    - domains.synth-kitti.render.scene
+    - domains.synth-kitti.render.appearance
+    - domains.synth-kitti.render.frames.train
+    - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
     outs:
     - data/default/scenes/synth-kitti/sequences/00
@@ -1156,8 +1183,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
-    - domains.synth-kitti.render
-    - domains.synth-kitti.splits
+    - domains.synth-kitti.render.seed
+    - domains.synth-kitti.render.image_size
+    - domains.synth-kitti.render.intrinsics
+    - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.camera_height
+    - domains.synth-kitti.render.max_depth
+    - domains.synth-kitti.render.motion
+    - domains.synth-kitti.render.scene
+    - domains.synth-kitti.render.appearance
+    - domains.synth-kitti.render.frames.train
+    - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
     outs:
     - data/default/scenes/synth-kitti/sequences/01
@@ -1170,8 +1206,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
-    - domains.synth-kitti.render
-    - domains.synth-kitti.splits
+    - domains.synth-kitti.render.seed
+    - domains.synth-kitti.render.image_size
+    - domains.synth-kitti.render.intrinsics
+    - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.camera_height
+    - domains.synth-kitti.render.max_depth
+    - domains.synth-kitti.render.motion
+    - domains.synth-kitti.render.scene
+    - domains.synth-kitti.render.appearance
+    - domains.synth-kitti.render.frames.train
+    - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
     outs:
     - data/default/scenes/synth-kitti/sequences/02
@@ -1184,8 +1229,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
-    - domains.synth-kitti.render
-    - domains.synth-kitti.splits
+    - domains.synth-kitti.render.seed
+    - domains.synth-kitti.render.image_size
+    - domains.synth-kitti.render.intrinsics
+    - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.camera_height
+    - domains.synth-kitti.render.max_depth
+    - domains.synth-kitti.render.motion
+    - domains.synth-kitti.render.scene
+    - domains.synth-kitti.render.appearance
+    - domains.synth-kitti.render.frames.train
+    - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
     outs:
     - data/default/scenes/synth-kitti/sequences/03
@@ -1198,8 +1252,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
-    - domains.synth-kitti.render
-    - domains.synth-kitti.splits
+    - domains.synth-kitti.render.seed
+    - domains.synth-kitti.render.image_size
+    - domains.synth-kitti.render.intrinsics
+    - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.camera_height
+    - domains.synth-kitti.render.max_depth
+    - domains.synth-kitti.render.motion
+    - domains.synth-kitti.render.scene
+    - domains.synth-kitti.render.appearance
+    - domains.synth-kitti.render.frames.val
+    - domains.synth-kitti.splits.val
     - domains.synth-kitti.trajectory_files
     outs:
     - data/default/scenes/synth-kitti/sequences/04
@@ -1212,8 +1275,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
-    - domains.synth-kitti.render
-    - domains.synth-kitti.splits
+    - domains.synth-kitti.render.seed
+    - domains.synth-kitti.render.image_size
+    - domains.synth-kitti.render.intrinsics
+    - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.camera_height
+    - domains.synth-kitti.render.max_depth
+    - domains.synth-kitti.render.motion
+    - domains.synth-kitti.render.scene
+    - domains.synth-kitti.render.appearance
+    - domains.synth-kitti.render.frames.test
+    - domains.synth-kitti.splits.test
     - domains.synth-kitti.trajectory_files
     outs:
     - data/default/scenes/synth-kitti/sequences/09
@@ -1226,8 +1298,17 @@ stages:
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
-    - domains.synth-kitti.render
-    - domains.synth-kitti.splits
+    - domains.synth-kitti.render.seed
+    - domains.synth-kitti.render.image_size
+    - domains.synth-kitti.render.intrinsics
+    - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.camera_height
+    - domains.synth-kitti.render.max_depth
+    - domains.synth-kitti.render.motion
+    - domains.synth-kitti.render.scene
+    - domains.synth-kitti.render.appearance
+    - domains.synth-kitti.render.frames.test
+    - domains.synth-kitti.splits.test
     - domains.synth-kitti.trajectory_files
     outs:
     - data/default/scenes/synth-kitti/sequences/10
@@ -1265,50 +1346,50 @@ stages:
   summary:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules summary -- reports/summary.md reports/bootstrap.tex
     deps:
-    - data/default/eval/Si-Df-f/synth-apollo/metrics.json
-    - data/default/eval/Si-Df-f/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-f/synth-kitti/metrics.json
-    - data/default/eval/Si-Df-f/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-fp/synth-apollo/metrics.json
-    - data/default/eval/Si-Df-fp/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-fp/synth-kitti/metrics.json
-    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
-    - data/default/eval/Si-Df-p/synth-apollo/metrics.json
-    - data/default/eval/Si-Df-p/synth-apollo/pairs.csv
-    - data/default/eval/Si-Df-p/synth-kitti/metrics.json
-    - data/default/eval/Si-Df-p/synth-kitti/pairs.csv
-    - data/default/eval/Si-MAGSAC/synth-apollo/metrics.json
-    - data/default/eval/Si-MAGSAC/synth-apollo/pairs.csv
-    - data/default/eval/Si-MAGSAC/synth-kitti/metrics.json
-    - data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv
-    - data/default/eval/Si-Ran/synth-apollo/metrics.json
-    - data/default/eval/Si-Ran/synth-apollo/pairs.csv
-    - data/default/eval/Si-Ran/synth-kitti/metrics.json
-    - data/default/eval/Si-Ran/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-f-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-f-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-f/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-f/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-f/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-fp-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-p-end/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-p-end/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Df-p/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-p/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-p/synth-kitti/pairs.csv
-    - data/default/eval/Sp-Ran/synth-apollo/metrics.json
-    - data/default/eval/Sp-Ran/synth-apollo/pairs.csv
-    - data/default/eval/Sp-Ran/synth-kitti/metrics.json
-    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-p/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Df-p/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-p/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Df-p/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Ran/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Ran/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Ran/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Ran/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Ran/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/report.smk
@@ -1341,36 +1422,36 @@ stages:
   tables:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules tables -- reports/tables.tex reports/metrics.json
     deps:
-    - data/default/e2e/Sp-Df-f-end/correspondences/synth-kitti.json
-    - data/default/e2e/Sp-Df-fp-end/correspondences/synth-kitti.json
-    - data/default/e2e/Sp-Df-p-end/correspondences/synth-kitti.json
-    - data/default/eval/Si-Df-f/synth-apollo/metrics.json
-    - data/default/eval/Si-Df-f/synth-kitti/metrics.json
-    - data/default/eval/Si-Df-fp/synth-apollo/metrics.json
-    - data/default/eval/Si-Df-fp/synth-kitti/metrics.json
-    - data/default/eval/Si-Df-fp/vo/vo.json
-    - data/default/eval/Si-Df-p/synth-apollo/metrics.json
-    - data/default/eval/Si-Df-p/synth-kitti/metrics.json
-    - data/default/eval/Si-MAGSAC/synth-apollo/metrics.json
-    - data/default/eval/Si-MAGSAC/synth-kitti/metrics.json
-    - data/default/eval/Si-MAGSAC/vo/vo.json
-    - data/default/eval/Si-Ran/synth-apollo/metrics.json
-    - data/default/eval/Si-Ran/synth-kitti/metrics.json
-    - data/default/eval/Si-Ran/vo/vo.json
-    - data/default/eval/Sp-Df-f-end/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-f-end/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-f/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-f/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-fp-end/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-fp-end/vo/vo.json
-    - data/default/eval/Sp-Df-p-end/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-p-end/synth-kitti/metrics.json
-    - data/default/eval/Sp-Df-p/synth-apollo/metrics.json
-    - data/default/eval/Sp-Df-p/synth-kitti/metrics.json
-    - data/default/eval/Sp-Ran/synth-apollo/metrics.json
-    - data/default/eval/Sp-Ran/synth-kitti/metrics.json
-    - data/default/eval/Sp-Ran/vo/vo.json
+    - data/default/e2e/Sp-Df-f-end/seed0/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-fp-end/seed0/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-p-end/seed0/correspondences/synth-kitti.json
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Df-fp/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Df-fp/vo/seed0/vo.json
+    - data/default/eval/Si-Df-p/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Df-p/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-MAGSAC/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-MAGSAC/vo/seed0/vo.json
+    - data/default/eval/Si-Ran/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Ran/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Ran/vo/seed0/vo.json
+    - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json
+    - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Ran/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Ran/vo/seed0/vo.json
     - data/default/eval/correspondences/sift/synth-kitti.json
     - data/default/eval/correspondences/superpoint/synth-kitti.json
     - data/default/mlflow/init.json
@@ -1399,10 +1480,10 @@ stages:
     metrics:
     - reports/metrics.json:
         cache: false
-  vo_Si-Df-fp:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-Df-fp/vo/vo.json
+  vo_Si-Df-fp_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-Df-fp/vo/seed0/vo.json
     deps:
-    - data/default/eval/Si-Df-fp/synth-kitti/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -1413,11 +1494,11 @@ stages:
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.source
     outs:
-    - data/default/eval/Si-Df-fp/vo/vo.json
-  vo_Si-MAGSAC:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-MAGSAC/vo/vo.json
+    - data/default/eval/Si-Df-fp/vo/seed0/vo.json
+  vo_Si-MAGSAC_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-MAGSAC/vo/seed0/vo.json
     deps:
-    - data/default/eval/Si-MAGSAC/synth-kitti/pairs.csv
+    - data/default/eval/Si-MAGSAC/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -1428,11 +1509,11 @@ stages:
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.source
     outs:
-    - data/default/eval/Si-MAGSAC/vo/vo.json
-  vo_Si-Ran:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-Ran/vo/vo.json
+    - data/default/eval/Si-MAGSAC/vo/seed0/vo.json
+  vo_Si-Ran_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Si-Ran/vo/seed0/vo.json
     deps:
-    - data/default/eval/Si-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -1443,11 +1524,11 @@ stages:
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.source
     outs:
-    - data/default/eval/Si-Ran/vo/vo.json
-  vo_Sp-Df-fp-end:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Sp-Df-fp-end/vo/vo.json
+    - data/default/eval/Si-Ran/vo/seed0/vo.json
+  vo_Sp-Df-fp-end_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json
     deps:
-    - data/default/eval/Sp-Df-fp-end/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -1458,11 +1539,11 @@ stages:
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.source
     outs:
-    - data/default/eval/Sp-Df-fp-end/vo/vo.json
-  vo_Sp-Ran:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Sp-Ran/vo/vo.json
+    - data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json
+  vo_Sp-Ran_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules vo -- data/default/eval/Sp-Ran/vo/seed0/vo.json
     deps:
-    - data/default/eval/Sp-Ran/synth-kitti/pairs.csv
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -1473,4 +1554,4 @@ stages:
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.source
     outs:
-    - data/default/eval/Sp-Ran/vo/vo.json
+    - data/default/eval/Sp-Ran/vo/seed0/vo.json

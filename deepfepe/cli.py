@@ -50,6 +50,11 @@ def _check_choice(value: str, choices: Sequence[str], what: str) -> None:
         raise UserError(f"unknown {what} {value!r}; defined in the parameters: {', '.join(choices)}")
 
 
+def _seed_tag(args: argparse.Namespace) -> dict[str, str]:
+    """The run seed as an MLflow tag, when the job belongs to one (``--seed``)."""
+    return {"seed": str(args.seed)} if getattr(args, "seed", None) is not None else {}
+
+
 def _tag_variant(p: dict[str, Any], args: argparse.Namespace, default: str) -> str:
     """The MLflow variant tag: --variant when given (an end-to-end variant's own cache), else ``default``."""
     if getattr(args, "variant", None):
@@ -87,7 +92,7 @@ def cmd_cache(args: argparse.Namespace) -> None:
     if args.features == "superpoint" and not args.model:
         raise UserError("--model is required for --features superpoint (the trained SuperPoint checkpoint)")
     tag = _tag_variant(p, args, args.features)
-    with _run(p, "cache", tag, args.domain, features=args.features, domain=args.domain, split=args.split) as run:
+    with _run(p, "cache", tag, args.domain, features=args.features, domain=args.domain, split=args.split, **_seed_tag(args)) as run:
         out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet, model=args.model)
         from deepfepe.data.cache import CorrespondenceCache
 
@@ -104,7 +109,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
     p = _params(args)
     _check_choice(args.variant, list(p["variants"]), "variant")
-    with _run(p, "evaluate", args.variant, args.domain, variant=args.variant, domain=args.domain) as run:
+    with _run(p, "evaluate", args.variant, args.domain, variant=args.variant, domain=args.domain, **_seed_tag(args)) as run:
         if p["variants"][args.variant]["pose"] == "deepf" and not args.model:
             raise UserError(f"variant {args.variant} estimates with DeepF: --model (its trained checkpoint) is required")
         df = estimate_pairs(p, args.variant, args.cache, progress=not args.quiet, model=args.model)
@@ -127,7 +132,7 @@ def cmd_vo(args: argparse.Namespace) -> None:
     p = _params(args)
     _check_choice(args.variant, list(p["variants"]), "variant")
     out = Path(args.out)
-    with _run(p, "vo", args.variant, p["evaluation"]["vo"]["domain"], variant=args.variant) as run:
+    with _run(p, "vo", args.variant, p["evaluation"]["vo"]["domain"], variant=args.variant, **_seed_tag(args)) as run:
         result = evaluate_vo(p, args.pairs, out.parent)
         write_json(out, result)
         run.log_metrics({f"seq_{s}": {k: v for k, v in m.items()} for s, m in result.items()})
@@ -142,7 +147,7 @@ def cmd_correspondences(args: argparse.Namespace) -> None:
 
     p = _params(args)
     tag = _tag_variant(p, args, args.features)
-    with _run(p, "correspondences", tag, args.domain, features=args.features, domain=args.domain) as run:
+    with _run(p, "correspondences", tag, args.domain, features=args.features, domain=args.domain, **_seed_tag(args)) as run:
         m = correspondence_quality(args.cache, p["evaluation"]["epipolar_thresholds_px"])
         write_json(args.out, m)
         run.log_metrics(m)
@@ -179,7 +184,7 @@ def cmd_summary(args: argparse.Namespace) -> None:
         pairs = claim_pairs(p)
         boot = bootstrap_all(p, pairs)
         write_text(args.out, summary_markdown(p, pose, boot, pairs))
-        write_text(args.bootstrap, bootstrap_table(p, boot, {d: len(next(iter(v.values()))) for d, v in pairs.items()}))
+        write_text(args.bootstrap, bootstrap_table(p, boot, {d: len(next(iter(v.values()))[0]) for d, v in pairs.items()}))
         verdicts = claim_verdicts(p, pose, pairs)
         run.log_metrics({f"claim_{i}_holds": float(c["verdict"] == "holds") for i, c in enumerate(verdicts)})
         run.log_artifact(args.out)
@@ -330,10 +335,10 @@ def cmd_pe_train(args: argparse.Namespace) -> None:
     for f in [args.train, args.val] + ([args.init] if args.init else []):
         if not Path(f).is_file():
             raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
-    with _run(p, "pe_train", args.variant, p["pe"]["domain"], variant=args.variant) as run:
+    with _run(p, "pe_train", args.variant, p["pe"]["domain"], variant=args.variant, seed=str(args.seed)) as run:
         train, val = read_pairs(args.train), read_pairs(args.val)
         log = run.step_logger()
-        summary = train_deepf(trainer_config(p, args.variant), train, val, p["evaluation"], args.init, args.out_dir, log,
+        summary = train_deepf(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.init, args.out_dir, log,
                               progress=not args.quiet)
         log.flush()
         write_json(Path(args.out_dir) / "metrics.json", json.loads(json.dumps(summary, default=float)))
@@ -362,13 +367,13 @@ def cmd_e2e_train(args: argparse.Namespace) -> None:
         if not Path(f).is_file():
             raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
     dom = p["pe"]["domain"]
-    with _run(p, "e2e_train", args.variant, dom, variant=args.variant) as run:
+    with _run(p, "e2e_train", args.variant, dom, variant=args.variant, seed=str(args.seed)) as run:
         try:
             train, val = read_image_pairs(p, dom, "train"), read_image_pairs(p, dom, "val")
         except ValueError as exc:
             raise UserError(str(exc)) from None
         log = run.step_logger()
-        summary = train_end_to_end(trainer_config(p, args.variant), train, val, p["evaluation"], args.superpoint, args.init,
+        summary = train_end_to_end(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.superpoint, args.init,
                                    args.out_dir, log, progress=not args.quiet)
         log.flush()
         out = Path(args.out_dir)
@@ -491,6 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True)
     sp.add_argument("--model", default=None, help="SuperPoint checkpoint (features superpoint)")
     sp.add_argument("--variant", help="the end-to-end variant whose fine-tuned SuperPoint --model is (MLflow tag)")
+    sp.add_argument("--seed", type=int, help="the run seed of that variant (MLflow tag)")
 
     sp = stage("shapes", cmd_shapes, "generate one split of the synthetic-shapes dataset",
                "Reads: params fe.shapes.\nWrites: --out (HDF5: images, keypoints, primitive labels).")
@@ -530,12 +536,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--pairs", required=True)
     sp.add_argument("--metrics", required=True)
     sp.add_argument("--model", help="the trained DeepF checkpoint (deepf variants)")
+    sp.add_argument("--seed", type=int, help="the run seed (see `seeds` in params.yaml) the model belongs to (MLflow tag)")
 
     sp = stage("pe-train", cmd_pe_train, "train DeepF (pose estimation) from the correspondence cache with the F- or pose-loss",
                "Reads: --train / --val caches (train and val splits of pe.domain for the variant's features), --init\n"
                "(the checkpoint of the variant named by variants.<variant>.init), params pe, variants.<variant>.\n"
                "Writes: --out-dir/best.pt (best validation score), last.pt (resume), metrics.json. Logged to MLflow.")
     sp.add_argument("--variant", required=True)
+    sp.add_argument("--seed", type=int, default=0, help="run seed: training uses the stage seed + this (see `seeds`)")
     sp.add_argument("--train", required=True)
     sp.add_argument("--val", required=True)
     sp.add_argument("--init")
@@ -547,6 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Writes: --out-dir/superpoint.pt and deepf.pt (best validation score), best.pt / last.pt (both\n"
                "networks; last.pt resumes), metrics.json. Logged to MLflow.")
     sp.add_argument("--variant", required=True)
+    sp.add_argument("--seed", type=int, default=0, help="run seed: training uses the stage seed + this (see `seeds`)")
     sp.add_argument("--superpoint", required=True)
     sp.add_argument("--init", required=True)
     sp.add_argument("--out-dir", required=True)
@@ -555,6 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Reads: --pairs (the evaluate stage's CSV on evaluation.vo.domain) and the ground-truth poses.\n"
                "Writes: --out (JSON per sequence: t_err %, r_err deg/100m) and <seq>.txt KITTI trajectories beside it.")
     sp.add_argument("--variant", required=True)
+    sp.add_argument("--seed", type=int, help="the run seed of the evaluated variant (MLflow tag)")
     sp.add_argument("--pairs", required=True)
     sp.add_argument("--out", required=True)
 
@@ -563,6 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--features", required=True, help="tag of the MLflow run")
     sp.add_argument("--domain", required=True, help="tag of the MLflow run")
     sp.add_argument("--variant", help="the end-to-end variant the cache belongs to (MLflow tag)")
+    sp.add_argument("--seed", type=int, help="the run seed of that variant (MLflow tag)")
     sp.add_argument("--cache", required=True)
     sp.add_argument("--out", required=True)
 

@@ -43,13 +43,14 @@ def model_resolution(params: Mapping[str, Any]) -> tuple[int, int]:
 
 
 def default_checkpoints(params: Mapping[str, Any], variant: str) -> dict[str, Path]:
-    """The pipeline's checkpoints of a variant: 'superpoint' (Sp-*) and 'deepf' (*-Df-*)."""
+    """The pipeline's checkpoints of a variant (its first run seed): 'superpoint' (Sp-*) and 'deepf' (*-Df-*)."""
     v = params["variants"][variant]
+    seed = str(params["seeds"][0])
     out: dict[str, Path] = {}
     if v["features"] == "superpoint":
-        out["superpoint"] = paths.path(params, "e2e_superpoint", variant=variant) if v["end_to_end"] else paths.path(params, "superpoint")
+        out["superpoint"] = paths.path(params, "e2e_superpoint", variant=variant, seed=seed) if v["end_to_end"] else paths.path(params, "superpoint")
     if v["pose"] == "deepf":
-        out["deepf"] = paths.path(params, "e2e_deepf", variant=variant) if v["end_to_end"] else paths.path(params, "pe_model", variant=variant)
+        out["deepf"] = paths.deepf_model(params, variant, seed)
     return out
 
 

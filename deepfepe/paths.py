@@ -12,9 +12,9 @@ PATTERNS = {
     "scene_poses": "{data}/scenes/{domain}/poses/{seq}.txt",
     "scene_seq": "{data}/scenes/{domain}/sequences/{seq}",
     "cache": "{data}/cache/{features}/{domain}/{split}.h5",
-    "pairs": "{data}/eval/{variant}/{domain}/pairs.csv",
-    "metrics": "{data}/eval/{variant}/{domain}/metrics.json",
-    "vo": "{data}/eval/{variant}/vo/vo.json",
+    "pairs": "{data}/eval/{variant}/{domain}/seed{seed}/pairs.csv",
+    "metrics": "{data}/eval/{variant}/{domain}/seed{seed}/metrics.json",
+    "vo": "{data}/eval/{variant}/vo/seed{seed}/vo.json",
     "correspondences": "{data}/eval/correspondences/{features}/{domain}.json",
     "tables": "reports/tables.tex",
     "report_metrics": "reports/metrics.json",
@@ -35,13 +35,13 @@ PATTERNS = {
     "ha_labels": "{data}/fe/labels/{domain}/{split}.h5",
     "superpoint": "{data}/fe/superpoint/best.pt",
     "superpoint_metrics": "{data}/fe/superpoint/metrics.json",
-    "pe_model": "{data}/pe/{variant}/best.pt",
-    "pe_metrics": "{data}/pe/{variant}/metrics.json",
-    "e2e_superpoint": "{data}/e2e/{variant}/superpoint.pt",
-    "e2e_deepf": "{data}/e2e/{variant}/deepf.pt",
-    "e2e_metrics": "{data}/e2e/{variant}/metrics.json",
-    "e2e_cache": "{data}/e2e/{variant}/cache/{domain}/{split}.h5",
-    "e2e_correspondences": "{data}/e2e/{variant}/correspondences/{domain}.json",
+    "pe_model": "{data}/pe/{variant}/seed{seed}/best.pt",
+    "pe_metrics": "{data}/pe/{variant}/seed{seed}/metrics.json",
+    "e2e_superpoint": "{data}/e2e/{variant}/seed{seed}/superpoint.pt",
+    "e2e_deepf": "{data}/e2e/{variant}/seed{seed}/deepf.pt",
+    "e2e_metrics": "{data}/e2e/{variant}/seed{seed}/metrics.json",
+    "e2e_cache": "{data}/e2e/{variant}/seed{seed}/cache/{domain}/{split}.h5",
+    "e2e_correspondences": "{data}/e2e/{variant}/seed{seed}/correspondences/{domain}.json",
 }
 
 # Per-rule log files; the dvc.yaml generator reads a job's wildcards back from its log path.
@@ -50,8 +50,8 @@ LOGS = {
     "render": "{data}/logs/render/{domain}/{seq}.log",
     "cache": "{data}/logs/cache/{features}/{domain}/{split}.log",
     "correspondences": "{data}/logs/correspondences/{features}/{domain}.log",
-    "evaluate": "{data}/logs/evaluate/{variant}/{domain}.log",
-    "vo": "{data}/logs/vo/{variant}.log",
+    "evaluate": "{data}/logs/evaluate/{variant}/{domain}/seed{seed}.log",
+    "vo": "{data}/logs/vo/{variant}/seed{seed}.log",
     "figures": "{data}/logs/figures/{domain}.log",
     "keypoint_figure": "{data}/logs/keypoint_figure.log",
     "tables": "{data}/logs/tables.log",
@@ -62,10 +62,10 @@ LOGS = {
     "magicpoint": "{data}/logs/magicpoint.log",
     "ha_labels": "{data}/logs/ha_labels/{domain}/{split}.log",
     "superpoint": "{data}/logs/superpoint.log",
-    "pe_train": "{data}/logs/pe_train/{variant}.log",
-    "e2e_train": "{data}/logs/e2e_train/{variant}.log",
-    "e2e_cache": "{data}/logs/e2e_cache/{variant}/{domain}/{split}.log",
-    "e2e_correspondences": "{data}/logs/e2e_correspondences/{variant}/{domain}.log",
+    "pe_train": "{data}/logs/pe_train/{variant}/seed{seed}.log",
+    "e2e_train": "{data}/logs/e2e_train/{variant}/seed{seed}.log",
+    "e2e_cache": "{data}/logs/e2e_cache/{variant}/seed{seed}/{domain}/{split}.log",
+    "e2e_correspondences": "{data}/logs/e2e_correspondences/{variant}/seed{seed}/{domain}.log",
 }
 
 
@@ -84,16 +84,24 @@ def features_of(params: Mapping[str, Any], variant: str) -> str:
     return str(params["variants"][variant]["features"])
 
 
+def variant_seeds(params: Mapping[str, Any], variant: str) -> list[int]:
+    """The run seeds a variant is trained and evaluated with: every one of ``seeds`` for a trained
+    (deepf) variant; only the first for the others, whose results do not depend on it (the data,
+    SIFT, RANSAC and the frozen SuperPoint are the same for every seed)."""
+    seeds = [int(s) for s in params["seeds"]]
+    return seeds if params["variants"][variant]["pose"] == "deepf" else seeds[:1]
+
+
 def is_end_to_end(params: Mapping[str, Any], variant: str) -> bool:
     """Whether a variant fine-tunes SuperPoint end to end (its own cache and DeepF checkpoint)."""
     return bool(params["variants"][variant]["end_to_end"])
 
 
-def variant_cache(params: Mapping[str, Any], variant: str, domain: str, split: str = "test") -> Path:
+def variant_cache(params: Mapping[str, Any], variant: str, domain: str, seed: int | str, split: str = "test") -> Path:
     """The correspondence cache a variant is evaluated on: its features' cache, or for an
-    end-to-end variant the one re-extracted with its fine-tuned SuperPoint."""
+    end-to-end variant the one re-extracted with its fine-tuned SuperPoint (of run ``seed``)."""
     if is_end_to_end(params, variant):
-        return path(params, "e2e_cache", variant=variant, domain=domain, split=split)
+        return path(params, "e2e_cache", variant=variant, domain=domain, split=split, seed=str(seed))
     return path(params, "cache", features=features_of(params, variant), domain=domain, split=split)
 
 
@@ -102,11 +110,17 @@ def correspondence_source(params: Mapping[str, Any], variant: str) -> str:
     return variant if is_end_to_end(params, variant) else features_of(params, variant)
 
 
-def correspondence_file(params: Mapping[str, Any], variant: str, domain: str) -> Path:
-    """Table VII's correspondence-quality file of a variant on one domain."""
+def correspondence_files(params: Mapping[str, Any], variant: str, domain: str) -> list[Path]:
+    """Table VII's correspondence-quality files of a variant on one domain (one per seed when end to end)."""
     if is_end_to_end(params, variant):
-        return path(params, "e2e_correspondences", variant=variant, domain=domain)
-    return path(params, "correspondences", features=features_of(params, variant), domain=domain)
+        return [path(params, "e2e_correspondences", variant=variant, domain=domain, seed=str(s)) for s in variant_seeds(params, variant)]
+    return [path(params, "correspondences", features=features_of(params, variant), domain=domain)]
+
+
+def deepf_model(params: Mapping[str, Any], variant: str, seed: int | str) -> Path:
+    """The DeepF checkpoint a deepf variant's run ``seed`` is evaluated with."""
+    kind = "e2e_deepf" if is_end_to_end(params, variant) else "pe_model"
+    return path(params, kind, variant=variant, seed=str(seed))
 
 
 def uses_superpoint(params: Mapping[str, Any]) -> bool:

@@ -12,8 +12,15 @@ Wildcards = Mapping[str, str]
 
 
 def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    # One sequence reads the render settings but only its own split's frame count and list, so
+    # resizing the val split does not re-render the train and test sequences.
     d = f"domains.{w['domain']}"
-    return [f"{d}.source", f"{d}.render", f"{d}.splits", f"{d}.trajectory_files"]
+    dom = p["domains"][w["domain"]]
+    split = next((s for s in ("train", "val", "test") if w["seq"] in dom["splits"][s]), None)
+    if split is None or "render" not in dom:
+        return [f"{d}.source", f"{d}.splits", f"{d}.trajectory_files"] + ([f"{d}.render"] if "render" in dom else [])
+    settings = [f"{d}.render.{k}" for k in dom["render"] if k != "frames"]
+    return [f"{d}.source", *settings, f"{d}.render.frames.{split}", f"{d}.splits.{split}", f"{d}.trajectory_files"]
 
 
 def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:

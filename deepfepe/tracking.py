@@ -204,21 +204,21 @@ def latest_runs(stage: str | None = None) -> list[dict[str, Any]]:
     for r in runs:
         t = r.data.tags
         # A job is (stage, variant, domain) plus, for data stages, its sequence / split.
-        key = tuple(t.get(k, "") for k in ("stage", "variant", "domain", "seq", "split", "profile"))
+        key = tuple(t.get(k, "") for k in ("stage", "variant", "domain", "seq", "split", "profile", "seed"))
         if key not in seen:
             seen[key] = {"stage": key[0], "variant": key[1], "domain": key[2], "seq": key[3], "split": key[4], "profile": key[5],
                          "run_id": r.info.run_id, "start_time": r.info.start_time, "metrics": dict(r.data.metrics)}
     return sorted(seen.values(), key=lambda d: (d["profile"], d["stage"], d["variant"], d["domain"], d["seq"], d["split"]))
 
 
-def metric_history(stage: str, variant: str, key: str, profile: str) -> list[tuple[int, float]]:
-    """(step, value) of one metric of the newest finished run of (stage, variant, profile); [] when none."""
+def metric_history(stage: str, variant: str, key: str, profile: str, seed: str | None = None) -> list[tuple[int, float]]:
+    """(step, value) of one metric of the newest finished run of (stage, variant, profile[, seed]); [] when none."""
     client = _client()
     exp = _retry(lambda: client.get_experiment_by_name(EXPERIMENT))
     if exp is None:
         return []
     query = (f"attributes.status = 'FINISHED' and tags.stage = '{stage}' and tags.variant = '{variant}' "
-             f"and tags.profile = '{profile}'")
+             f"and tags.profile = '{profile}'" + (f" and tags.seed = '{seed}'" if seed is not None else ""))
     runs = _retry(lambda: client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=1))
     if not runs:
         return []

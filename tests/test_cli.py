@@ -295,7 +295,7 @@ def test_estimate_without_the_pipeline_checkpoints_says_what_to_do(images, tmp_p
     monkeypatch.chdir(tmp_path)  # no data/default here
     code, out, err = _estimate(images["kitti"]["files"], images["kitti"]["K"], capsys)  # default variant Sp-Df-fp-end
     assert code == 2 and out == ""
-    assert "data/default/e2e/Sp-Df-fp-end/superpoint.pt" in err and "--superpoint" in err
+    assert "data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt" in err and "--superpoint" in err
 
 
 def test_estimate_images_of_different_sizes(images, capsys):

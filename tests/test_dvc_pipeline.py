@@ -97,13 +97,13 @@ def test_evaluation_parameter_reruns_evaluation_only(repo):
     assert re.search(r"estimators\.magsac\.threshold_px\s+0\.3\s+0\.45", diff), diff
     out = sh(repo, "dvc", "repro")
     ran = ran_stages(out)
-    assert {"evaluate_Si-MAGSAC_synth-kitti", "evaluate_Si-MAGSAC_synth-apollo", "tables"} <= ran
+    assert {"evaluate_Si-MAGSAC_synth-kitti_0", "evaluate_Si-MAGSAC_synth-apollo_0", "tables"} <= ran
     assert not any(s.startswith(("render", "cache", "evaluate_Si-Ran", "evaluate_Sp-Ran", "correspondences", "mlflow", "shapes", "magicpoint", "ha_labels", "superpoint")) for s in ran), ran
     after = lock_hashes(repo)
     for name in before:
         if name.startswith(("render", "cache")):
             assert after[name] == before[name], name
-    assert after["evaluate_Si-MAGSAC_synth-kitti"] != before["evaluate_Si-MAGSAC_synth-kitti"]
+    assert after["evaluate_Si-MAGSAC_synth-kitti_0"] != before["evaluate_Si-MAGSAC_synth-kitti_0"]
     metrics = sh(repo, "dvc", "metrics", "show")
     assert "Si-MAGSAC" in metrics and "rot_median" in metrics
     sh(repo, "git", "add", "-A")
@@ -118,8 +118,8 @@ def test_renderer_parameter_reruns_everything_downstream(repo):
     out = sh(repo, "dvc", "repro")
     ran = ran_stages(out)
     expect = {"render_synth-apollo_00", "render_synth-apollo_01", "cache_sift_synth-apollo_test", "cache_superpoint_synth-apollo_test",
-              "evaluate_Si-Ran_synth-apollo", "evaluate_Si-MAGSAC_synth-apollo", "evaluate_Sp-Ran_synth-apollo",
-              "e2e_cache_Sp-Df-fp-end_synth-apollo_test", "evaluate_Sp-Df-fp-end_synth-apollo", "figures_synth-apollo", "tables"}
+              "evaluate_Si-Ran_synth-apollo_0", "evaluate_Si-MAGSAC_synth-apollo_0", "evaluate_Sp-Ran_synth-apollo_0",
+              "e2e_cache_Sp-Df-fp-end_0_synth-apollo_test", "evaluate_Sp-Df-fp-end_synth-apollo_0", "figures_synth-apollo", "tables"}
     assert expect <= ran, expect - ran
     assert not any("synth-kitti" in s or s.startswith(("magicpoint", "superpoint", "ha_labels", "shapes", "vo_", "pe_train", "e2e_train"))
                    for s in ran), ran
@@ -147,6 +147,6 @@ def test_snakemake_then_dvc_redoes_nothing(repo):
 
 def test_experiment_sweep_of_an_evaluation_parameter(repo):
     out = sh(repo, "dvc", "exp", "run", "-S", "estimators.magsac.threshold_px=0.6", "-n", "thr06")
-    assert ran_stages(out) >= {"evaluate_Si-MAGSAC_synth-kitti", "tables"}
+    assert ran_stages(out) >= {"evaluate_Si-MAGSAC_synth-kitti_0", "tables"}
     shown = sh(repo, "dvc", "exp", "show", "--no-pager", "--md")
     assert "thr06" in shown and "0.6" in shown

@@ -59,7 +59,7 @@ def test_dvc_yaml_names_the_same_jobs_inputs_and_outputs_as_snakemake():
     rules = {r for r, _ in dvc}
     assert rules == {"mlflow_init", "render", "cache", "correspondences", "evaluate", "vo", "figures", "tables",
                      "shapes", "magicpoint", "ha_labels", "superpoint", "keypoint_figure", "pe_train",
-                     "e2e_train", "e2e_cache", "e2e_correspondences"}
+                     "e2e_train", "e2e_cache", "e2e_correspondences", "summary", "paper_figures", "keypoint_distribution"}
 
 
 def test_ci_profile_dvc_yaml_tracks_overlay_params():
@@ -67,8 +67,10 @@ def test_ci_profile_dvc_yaml_tracks_overlay_params():
     assert configfiles_of(text) == ["params.yaml", "workflow/params/ci.yaml"]
     st = yaml.safe_load(text)["stages"]
     render = st["render_synth-kitti_09"]
-    assert {"workflow/params/ci.yaml": ["domains.synth-kitti.render", "domains.synth-kitti.splits"]} in render["params"]
-    assert render["params"][0]["params.yaml"][1] == "domains.synth-kitti.render"
+    # The overlay sets test frames and splits; a test sequence reads its own split's of both.
+    assert {"workflow/params/ci.yaml": ["domains.synth-kitti.render.frames.test", "domains.synth-kitti.splits.test"]} in render["params"]
+    assert "domains.synth-kitti.render.image_size" in render["params"][0]["params.yaml"]
+    assert not any("frames.train" in k or "splits.val" in k for f in render["params"] for k in next(iter(f.values())))
     assert "--configfile workflow/params/ci.yaml" in render["cmd"]
     assert "data/ci/scenes/synth-kitti/poses/09.txt" in render["outs"]
     assert st["tables"]["metrics"] == [{"reports/metrics.json": {"cache": False}}]

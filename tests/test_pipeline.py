@@ -195,7 +195,7 @@ def test_deepf_training_runs_log_steps_validations_and_checkpoints(ci_run):
         assert run.data.metrics["skipped_steps"] == 0
         arts = {a.path for a in c.list_artifacts(run.info.run_id, "checkpoints")}
         assert arts == {"checkpoints/best.pt", "checkpoints/last.pt"}
-        m = json.loads((ci_run / f"data/ci/pe/{v}/metrics.json").read_text())
+        m = json.loads((ci_run / f"data/ci/pe/{v}/seed0/metrics.json").read_text())
         assert m["steps"] == 20 and m["best_step"] in (10, 20)
 
 
@@ -212,12 +212,12 @@ def test_end_to_end_runs_log_steps_validations_and_both_networks(ci_run):
         assert run.data.metrics["skipped_steps"] == 0
         arts = {a.path for a in c.list_artifacts(run.info.run_id, "checkpoints")}
         assert arts == {"checkpoints/superpoint.pt", "checkpoints/deepf.pt", "checkpoints/last.pt"}
-        m = json.loads((ci_run / f"data/ci/e2e/{v}/metrics.json").read_text())
+        m = json.loads((ci_run / f"data/ci/e2e/{v}/seed0/metrics.json").read_text())
         assert m["steps"] == 6 and m["best_step"] in (3, 6)
         # The variant's own caches differ from the frozen SuperPoint's: its features were fine-tuned.
         import h5py
 
-        with h5py.File(ci_run / f"data/ci/e2e/{v}/cache/synth-kitti/test.h5") as a, h5py.File(ci_run / "data/ci/cache/superpoint/synth-kitti/test.h5") as b:
+        with h5py.File(ci_run / f"data/ci/e2e/{v}/seed0/cache/synth-kitti/test.h5") as a, h5py.File(ci_run / "data/ci/cache/superpoint/synth-kitti/test.h5") as b:
             assert a["pts1"].shape == b["pts1"].shape and not np.array_equal(a["pts1"][:], b["pts1"][:])
 
 

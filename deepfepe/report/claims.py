@@ -31,39 +31,56 @@ def _stat(err: np.ndarray, kind: str, ev: Mapping[str, Any]) -> np.ndarray:
     return np.mean(err < thr, axis=-1)
 
 
-def paired_bootstrap(a: pd.DataFrame, b: pd.DataFrame, ev: Mapping[str, Any], n_resamples: int = 1000,
+Runs = pd.DataFrame | Sequence[pd.DataFrame]
+KEY = ["seq", "frame1", "frame2"]
+
+
+def _aligned(runs: Runs, order: pd.DataFrame, col: str) -> np.ndarray:
+    """(S, P) errors ``col`` of each run (seed), rows in the pair order of ``order``."""
+    runs = [runs] if isinstance(runs, pd.DataFrame) else list(runs)
+    out = []
+    for r in runs:
+        m = order[KEY].merge(r[KEY + [col]], on=KEY, how="left", validate="one_to_one")
+        if len(r) != len(order) or m[col].isna().any():
+            raise ValueError(f"paired bootstrap: the variants were evaluated on different pairs ({len(order)} and {len(r)} pairs)")
+        out.append(m[col].to_numpy(float))
+    return np.stack(out)
+
+
+def paired_bootstrap(a: Runs, b: Runs, ev: Mapping[str, Any], n_resamples: int = 1000,
                      seed: int = 0) -> dict[str, dict[str, float]]:
     """Difference a - b of each headline metric on the same test pairs, with a 95 % paired-bootstrap interval.
 
     Args:
-        a, b: the evaluate stage's pairs.csv of two variants on one domain (same pairs, any order).
+        a, b: the evaluate stage's pairs.csv of two variants on one domain (same pairs, any order),
+            or one per run seed: a variant's metric is then the mean over its runs, and every
+            resample draws the same pairs for every run of both variants.
     Returns:
         {metric: {"diff", "low", "high"}}.
     Raises:
-        ValueError: when the two files do not hold the same pairs.
+        ValueError: when the files do not hold the same pairs.
     """
-    key = ["seq", "frame1", "frame2"]
-    m = a.merge(b, on=key, suffixes=("_a", "_b"), validate="one_to_one")
-    if len(m) != len(a) or len(m) != len(b):
-        raise ValueError(f"paired bootstrap: the variants were evaluated on different pairs ({len(a)} and {len(b)}, {len(m)} shared)")
+    order = a if isinstance(a, pd.DataFrame) else a[0]
+    n = len(order)
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(m), size=(n_resamples, len(m)))
+    idx = rng.integers(0, n, size=(n_resamples, n))
     out = {}
     for name, col, kind, _ in HEADLINE:
-        ea, eb = m[f"{col}_a"].to_numpy(), m[f"{col}_b"].to_numpy()
-        diff = float(_stat(ea, kind, ev) - _stat(eb, kind, ev))
-        boot = _stat(ea[idx], kind, ev) - _stat(eb[idx], kind, ev)
+        ea, eb = _aligned(a, order, col), _aligned(b, order, col)  # (Sa, P), (Sb, P)
+        diff = float(_stat(ea, kind, ev).mean() - _stat(eb, kind, ev).mean())
+        boot = _stat(ea[:, idx], kind, ev).mean(0) - _stat(eb[:, idx], kind, ev).mean(0)  # (B,)
         lo, hi = np.percentile(boot, [2.5, 97.5])
         out[name] = {"diff": diff, "low": float(lo), "high": float(hi)}
     return out
 
 
-def load_pairs(params: Mapping[str, Any], variants: Sequence[str], domain: str) -> dict[str, pd.DataFrame]:
-    """pairs.csv of each variant on ``domain``."""
-    return {v: pd.read_csv(paths.path(params, "pairs", variant=v, domain=domain), dtype={"seq": str}) for v in variants}
+def load_pairs(params: Mapping[str, Any], variants: Sequence[str], domain: str) -> dict[str, list[pd.DataFrame]]:
+    """pairs.csv of each run (seed) of each variant on ``domain``."""
+    read = lambda v, s: pd.read_csv(paths.path(params, "pairs", variant=v, domain=domain, seed=str(s)), dtype={"seq": str})
+    return {v: [read(v, s) for s in paths.variant_seeds(params, v)] for v in variants}
 
 
-def bootstrap_all(params: Mapping[str, Any], all_pairs: Mapping[str, Mapping[str, pd.DataFrame]]) -> dict[str, dict[str, Any]]:
+def bootstrap_all(params: Mapping[str, Any], all_pairs: Mapping[str, Mapping[str, Runs]]) -> dict[str, dict[str, Any]]:
     """{domain: {other variant: paired_bootstrap(OURS, other)}} on both report domains (empty without
     OURS), with ``report.bootstrap`` resamples and seed; ``all_pairs`` as :func:`claim_pairs`."""
     variants = list(params["variants"])
@@ -146,7 +163,7 @@ def _headline(metrics: Mapping[str, Any], ev: Mapping[str, Any], metric: str) ->
 
 
 def claim_verdicts(params: Mapping[str, Any], pose: Mapping[str, Mapping[str, Any]],
-                   pairs: Mapping[str, Mapping[str, pd.DataFrame]] | None = None) -> list[dict[str, Any]]:
+                   pairs: Mapping[str, Mapping[str, Runs]] | None = None) -> list[dict[str, Any]]:
     """Each claim with its comparisons and a verdict.
 
     A comparison has both values, whether ``a`` is better, and (given the per-pair files ``pairs``
@@ -181,14 +198,14 @@ def claim_verdicts(params: Mapping[str, Any], pose: Mapping[str, Mapping[str, An
     return out
 
 
-def claim_pairs(params: Mapping[str, Any]) -> dict[str, dict[str, pd.DataFrame]]:
-    """{domain: {variant: pairs.csv}} of every defined variant on the two report domains."""
+def claim_pairs(params: Mapping[str, Any]) -> dict[str, dict[str, list[pd.DataFrame]]]:
+    """{domain: {variant: [pairs.csv of each run seed]}} of every defined variant on the two report domains."""
     doms = {params["report"]["source_domain"], params["report"]["target_domain"]}
     return {d: load_pairs(params, list(params["variants"]), d) for d in doms}
 
 
 def summary_markdown(params: Mapping[str, Any], pose: Mapping[str, Mapping[str, Any]], boot: Mapping[str, Mapping[str, Any]],
-                     pairs: Mapping[str, Mapping[str, pd.DataFrame]] | None = None) -> str:
+                     pairs: Mapping[str, Mapping[str, Runs]] | None = None) -> str:
     """reports/summary.md: the verdict on each claim with the numbers behind it, and DeepFEPE's bootstrap intervals."""
     src, tgt = params["report"]["source_domain"], params["report"]["target_domain"]
     lines = ["# What the numbers say against the paper's claims", "",

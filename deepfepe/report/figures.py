@@ -34,7 +34,8 @@ def cdf_points(errors: np.ndarray, floor: float = 1e-3) -> tuple[np.ndarray, np.
 
 def load_pairs(params: Mapping[str, Any], domain: str) -> dict[str, pd.DataFrame]:
     """Per-pair estimates and errors of every variant on ``domain`` (the evaluate stage's CSVs)."""
-    return {v: pd.read_csv(paths.path(params, "pairs", variant=v, domain=domain), dtype={"seq": str}) for v in params["variants"]}
+    seed = str(params["seeds"][0])  # figures show the first run seed
+    return {v: pd.read_csv(paths.path(params, "pairs", variant=v, domain=domain, seed=seed), dtype={"seq": str}) for v in params["variants"]}
 
 
 def error_cdf_figure(pairs: Mapping[str, pd.DataFrame], domain: str, out: str | Path) -> None:

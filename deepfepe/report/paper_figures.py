@@ -80,11 +80,15 @@ def _deepf_weights(params: Mapping[str, Any], model: str | Path, row: Mapping[st
     return out["weights"][0, -1].double().cpu().numpy()
 
 
+def _first_seed(params: Mapping[str, Any]) -> str:
+    """Figures show the first run seed."""
+    return str(params["seeds"][0])
+
+
 def _model_of(params: Mapping[str, Any], variant: str) -> Path | None:
-    v = params["variants"][variant]
-    if v["pose"] != "deepf":
+    if params["variants"][variant]["pose"] != "deepf":
         return None
-    return paths.path(params, "e2e_deepf" if v["end_to_end"] else "pe_model", variant=variant)
+    return paths.deepf_model(params, variant, _first_seed(params))
 
 
 def comparison_figure(params: Mapping[str, Any], out: str | Path, variants: Sequence[str] = COMPARED, n_lines: int = 8) -> dict[str, Any]:
@@ -107,7 +111,7 @@ def comparison_figure(params: Mapping[str, Any], out: str | Path, variants: Sequ
         for row, v in enumerate(variants):
             ax = axes[row, col]
             ax.imshow(img2, cmap="gray", vmin=0, vmax=255)
-            est = pd.read_csv(paths.path(params, "pairs", variant=v, domain=domain), dtype={"seq": str})
+            est = pd.read_csv(paths.path(params, "pairs", variant=v, domain=domain, seed=_first_seed(params)), dtype={"seq": str})
             e = est[(est["seq"] == s) & (est["frame1"] == i)].iloc[0]
             R = e[[f"R{a}{b}" for a in range(3) for b in range(3)]].to_numpy(float).reshape(3, 3)
             t = e[["t0", "t1", "t2"]].to_numpy(float)
@@ -117,7 +121,7 @@ def comparison_figure(params: Mapping[str, Any], out: str | Path, variants: Sequ
                     seg = _line_segment(F @ p, w, h) if F is not None else None
                     if seg is not None:
                         ax.plot(*seg, color=colour, lw=0.9)
-            match = _cache_row(paths.variant_cache(params, v, domain), s, i)
+            match = _cache_row(paths.variant_cache(params, v, domain, _first_seed(params)), s, i)
             ax.scatter(match["pts2"][:, 0], match["pts2"][:, 1], s=3, c="yellow", lw=0)
             model = _model_of(params, v)
             if model is not None and len(match["pts1"]) >= 8:
@@ -138,7 +142,7 @@ def keypoint_distribution_figure(params: Mapping[str, Any], variant: str, out: s
     plt = _plt()
     domain = params["report"]["source_domain"]
     sets = {"frozen SuperPoint": paths.path(params, "cache", features="superpoint", domain=domain, split="test"),
-            f"{variant} (end-to-end)": paths.variant_cache(params, variant, domain)}
+            f"{variant} (end-to-end)": paths.variant_cache(params, variant, domain, _first_seed(params))}
     pts, counts = {}, {}
     keys = dict(zip(sets, ("frozen", "end_to_end")))
     for name, f in sets.items():
@@ -187,7 +191,7 @@ def vo_trajectories_figure(params: Mapping[str, Any], out: str | Path) -> None:
         gt = load_sequence(paths.domain_root(params, vo["domain"]), s, check_images=False).poses
         ax.plot(gt[:, 0, 3], gt[:, 2, 3], color="black", lw=2.0, label="ground truth")
         for v in variants:
-            est = read_kitti_poses(paths.path(params, "vo", variant=v).parent / f"{s}.txt")
+            est = read_kitti_poses(paths.path(params, "vo", variant=v, seed=_first_seed(params)).parent / f"{s}.txt")
             al = align_trajectory(est, gt, with_scale=bool(vo["align"])) if vo["align"] else est
             ax.plot(al[:, 0, 3], al[:, 2, 3], lw=1.0, label=v)
         ax.set_aspect("equal", adjustable="datalim")
@@ -211,8 +215,8 @@ def training_curves_figure(params: Mapping[str, Any], out: str | Path) -> list[s
         if d["pose"] != "deepf":
             continue
         stage = "e2e_train" if d["end_to_end"] else "pe_train"
-        loss = metric_history(stage, v, "loss", str(params["profile"]))
-        score = metric_history(stage, v, "val_score", str(params["profile"]))
+        loss = metric_history(stage, v, "loss", str(params["profile"]), _first_seed(params))
+        score = metric_history(stage, v, "val_score", str(params["profile"]), _first_seed(params))
         if not loss:
             continue
         steps, values = zip(*loss)

@@ -10,10 +10,13 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 from deepfepe import paths
 from deepfepe.io import read_json
 
-Row = tuple[str, list[float]]
+Row = tuple[str, list[float]]  # label, values (means over the run seeds)
+Std = list[float | None] | None  # per-value std over the run seeds (None: one seed)
 
 
 def row_label(params: Mapping[str, Any], variant: str) -> str:
@@ -34,9 +37,14 @@ def _tex(s: str) -> str:
     return s.replace("_", r"\_").replace("%", r"\%")
 
 
-def _bold_best(rows: Sequence[Row], better: Sequence[str], digits: int = 3) -> list[list[str]]:
-    """Format a table body; ``better[k]`` is 'max' or 'min' for column k (ties all bold)."""
+def _bold_best(rows: Sequence[Row], better: Sequence[str], digits: int = 3, stds: Sequence[Std] | None = None) -> list[list[str]]:
+    r"""Format a table body; ``better[k]`` is 'max' or 'min' for column k (ties all bold, on the means);
+    a value with a std (several seeds) prints as mean $\pm$ std."""
     cells = [[_fmt(v, digits) for v in vals] for _, vals in rows]
+    for i, sd in enumerate(stds or []):
+        for k, e in enumerate(sd or []):
+            if e is not None:
+                cells[i][k] += rf" $\pm$ {_fmt(e, digits)}"
     if len(rows) < 2:
         return cells
     for k, how in enumerate(better):
@@ -51,10 +59,11 @@ def _bold_best(rows: Sequence[Row], better: Sequence[str], digits: int = 3) -> l
     return cells
 
 
-def _body(rows: Sequence[Row], better: Sequence[str], ncols: int, empty_note: str, digits: int = 3) -> str:
+def _body(rows: Sequence[Row], better: Sequence[str], ncols: int, empty_note: str, digits: int = 3,
+          stds: Sequence[Std] | None = None) -> str:
     if not rows:
         return rf"\multicolumn{{{ncols}}}{{l}}{{\emph{{{empty_note}}}}} \\" + "\n"
-    cells = _bold_best(rows, better, digits)
+    cells = _bold_best(rows, better, digits, stds)
     return "".join(f"{_tex(label)} & " + " & ".join(c) + r" \\ \hline" + "\n" for (label, _), c in zip(rows, cells))
 
 
@@ -89,8 +98,10 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
 def _caption(params: Mapping[str, Any], title: str, domain: str, variants: Sequence[str], n_pairs: int | None, extra: str = "") -> str:
     seeds = ", ".join(map(str, params["seeds"]))
     pairs = f"{n_pairs} test pairs" if n_pairs is not None else "test pairs"
+    spread = (r" Trained variants: mean $\pm$ std over their runs with these seeds; the others do not depend on the seed."
+              if len(params["seeds"]) > 1 else "")
     text = (rf"\textbf{{{title}}} Data: {_domain_words(params, domain)}, {pairs}; profile \texttt{{{params['profile']}}}; "
-            rf"seed(s) {seeds}. {_training_words(params, variants)} {extra}")
+            rf"seed(s) {seeds}.{spread} {_training_words(params, variants)} {extra}")
     return _tex(text).strip()
 
 
@@ -110,13 +121,16 @@ def pose_table(params: Mapping[str, Any], metrics: Mapping[str, Mapping[str, Any
     rt, tt = f"{ev['rotation_threshold_deg']:g}", f"{ev['translation_threshold_deg']:g}"
     names = [v for v in params["report"]["tables"][table] if v in params["variants"] and domain in metrics.get(v, {})]
     rows: list[Row] = []
+    stds: list[Std] = []
+    keys = [f"rot_inlier_{rt}", "rot_mean", "rot_median", f"trans_inlier_{tt}", "trans_mean", "trans_median"]
     for v in names:
-        h = metrics[v][domain]["headline"]
-        rows.append((row_label(params, v), [h[f"rot_inlier_{rt}"], h["rot_mean"], h["rot_median"], h[f"trans_inlier_{tt}"], h["trans_mean"], h["trans_median"]]))
+        m = metrics[v][domain]
+        rows.append((row_label(params, v), [m["headline"][k] for k in keys]))
+        stds.append([m["std"]["headline"][k] for k in keys] if "std" in m else None)
     better = ["max", "min", "min", "max", "min", "min"]
     out = [r"\begin{table}[ht]", r"    \scriptsize", r"    \centering",
            POSE_HEADER.format(models=_tex(f"{params['report']['source_domain']} models"), dataset=_tex(domain), rt=rt, tt=tt).rstrip("\n")]
-    out.append(_body(rows, better, 7, "no variant of this table is defined in params.yaml yet").rstrip("\n"))
+    out.append(_body(rows, better, 7, "no variant of this table is defined in params.yaml yet", stds=stds).rstrip("\n"))
     out += [r"        \bottomrule", r"    \end{tabular}",
             rf"\caption{{\label{{{label}}} {_caption(params, title, domain, names, _n_pairs({v: metrics[v] for v in names}, domain))}}}",
             r"\end{table}"]
@@ -129,11 +143,16 @@ def vo_table(params: Mapping[str, Any], vo: Mapping[str, Mapping[str, Any]]) -> 
     seqs = list(params["domains"][dom]["splits"]["test"])
     names = [v for v in params["report"]["tables"]["vo"] if v in params["variants"] and v in vo]
     rows: list[Row] = []
+    stds: list[Std] = []
     for v in names:
         vals: list[float] = []
+        sd: list[float | None] = []
         for s in seqs:
             vals += [vo[v][s]["t_err_percent"], vo[v][s]["r_err_deg_per_100m"]]
+            e = vo[v].get("std", {}).get(s)
+            sd += [e["t_err_percent"], e["r_err_deg_per_100m"]] if e else [None, None]
         rows.append((row_label(params, v), vals))
+        stds.append(sd)
     n = 1 + 2 * len(seqs)
     head_seq = " & ".join(rf"\multicolumn{{2}}{{c}}{{Seq. {_tex(s)}}}" for s in seqs)
     head_cols = " & ".join([r"$t_{err}(\%)$ & $r_{err}(^\circ / 100m)$"] * len(seqs))
@@ -145,7 +164,7 @@ def vo_table(params: Mapping[str, Any], vo: Mapping[str, Mapping[str, Any]]) -> 
              f"starting every {params['evaluation']['vo']['step_frames']} frames. {path_len}")
     out = [r"\begin{table}[h]", r"    \scriptsize", r"    \centering", rf"    \begin{{tabular}}{{{'l' * n}}}", r"        \toprule",
            rf"        \multirow{{2}}{{*}}{{Methods}} & {head_seq} \\", rf"        {{}} & {head_cols} \\", r"        \midrule",
-           _body(rows, ["min"] * (n - 1), n, "no variant of this table is defined in params.yaml yet").rstrip("\n"),
+           _body(rows, ["min"] * (n - 1), n, "no variant of this table is defined in params.yaml yet", stds=stds).rstrip("\n"),
            r"        \bottomrule", r"    \end{tabular}",
            rf"\caption{{\label{{tab:exp_kitti_metric}} {_caption(params, 'Visual odometry.', dom, names, None, extra)}}}",
            r"\end{table}"]
@@ -159,17 +178,20 @@ def correspondence_table(params: Mapping[str, Any], corr: Mapping[str, Mapping[s
     src = lambda v: paths.correspondence_source(params, v)
     names = [v for v in params["report"]["tables"]["correspondences"] if v in params["variants"] and src(v) in corr]
     rows: list[Row] = []
+    stds: list[Std] = []
     for v in names:
         c = corr[src(v)]
         rows.append((v, [c["inlier_ratio"][t] for t in ths] + [c["matches_mean"], c["matches_median"]]))
+        e = c.get("std")
+        stds.append([e["inlier_ratio"][t] for t in ths] + [e["matches_mean"], e["matches_median"]] if e else None)
     n = 3 + len(ths)
     extra = ("Fraction of matches whose symmetric epipolar distance (sum of both directions, pixels) to the ground-truth "
              "fundamental matrix is below each threshold, averaged over pairs; mean and median number of matches per pair.")
-    n_pairs = {c["n_pairs"] for c in corr.values()}
+    n_pairs = {int(c["n_pairs"]) for c in corr.values()}
     out = [r"\begin{table}[h]", r"    \scriptsize", r"    \centering", rf"    \begin{{tabular}}{{{'l' * n}}}", r"        \toprule",
            rf"        \multirow{{2}}{{*}}{{}} & \multicolumn{{{n - 1}}}{{c}}{{{_tex(dom)} - epipolar distance (pixels), number of matches: mean / med.}} \\",
            rf"        {_tex(dom)} models & " + " & ".join(ths) + r" & Mean & Med. \\", r"        \midrule",
-           _body(rows, ["max"] * len(ths) + ["max", "max"], n, "no variant of this table is defined in params.yaml yet").rstrip("\n"),
+           _body(rows, ["max"] * len(ths) + ["max", "max"], n, "no variant of this table is defined in params.yaml yet", stds=stds).rstrip("\n"),
            r"        \bottomrule", r"    \end{tabular}",
            rf"\caption{{\label{{tab:exp_sp_epiDist}} {_caption(params, 'Correspondence quality.', dom, names, n_pairs.pop() if len(n_pairs) == 1 else None, extra)}}}",
            r"\end{table}"]
@@ -186,12 +208,41 @@ def collect(params: Mapping[str, Any]) -> tuple[dict, dict, dict]:
     for v in params["variants"]:
         if v not in listed:
             continue
-        pose[v] = {d: read_json(paths.path(params, "metrics", variant=v, domain=d)) for d in params["evaluation"]["domains"]}
+        seeds = paths.variant_seeds(params, v)
+        pose[v] = {d: over_seeds([read_json(paths.path(params, "metrics", variant=v, domain=d, seed=str(s))) for s in seeds])
+                   for d in params["evaluation"]["domains"]}
         if v in params["report"]["tables"]["vo"]:
-            vo[v] = read_json(paths.path(params, "vo", variant=v))
+            vo[v] = over_seeds([read_json(paths.path(params, "vo", variant=v, seed=str(s))) for s in seeds])
         if v in params["report"]["tables"]["correspondences"]:
-            corr[paths.correspondence_source(params, v)] = read_json(paths.correspondence_file(params, v, params["report"]["source_domain"]))
+            files = paths.correspondence_files(params, v, params["report"]["source_domain"])
+            corr[paths.correspondence_source(params, v)] = over_seeds([read_json(f) for f in files])
     return pose, vo, corr
+
+
+def over_seeds(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """One metrics tree from the runs of several seeds: every number is the mean over the runs, and
+    with two runs or more a ``std`` tree (sample std, same keys, numbers only) sits beside, and
+    ``n_seeds``. Non-numeric leaves are taken from the first run. One run is returned unchanged."""
+    if len(runs) == 1:
+        return dict(runs[0])
+
+    def mean(nodes: Sequence[Any]) -> Any:
+        if isinstance(nodes[0], Mapping):
+            return {k: mean([n[k] for n in nodes]) for k in nodes[0]}
+        if isinstance(nodes[0], (int, float)) and not isinstance(nodes[0], bool):
+            m = float(np.mean(nodes))
+            return int(m) if all(isinstance(n, int) for n in nodes) and m == int(m) else m
+        return nodes[0]
+
+    def std(nodes: Sequence[Any]) -> Any:
+        if isinstance(nodes[0], Mapping):
+            out = {k: std([n[k] for n in nodes]) for k in nodes[0]}
+            return {k: v for k, v in out.items() if v is not None}
+        if isinstance(nodes[0], (int, float)) and not isinstance(nodes[0], bool):
+            return float(np.std(nodes, ddof=1))
+        return None
+
+    return {**mean(runs), "std": std(runs), "n_seeds": len(runs)}
 
 
 def headline_metrics(params: Mapping[str, Any], pose: Mapping, vo: Mapping, corr: Mapping) -> dict[str, Any]:
@@ -199,8 +250,12 @@ def headline_metrics(params: Mapping[str, Any], pose: Mapping, vo: Mapping, corr
     out: dict[str, Any] = {}
     for v, doms in pose.items():
         out[v] = {d: dict(m["headline"], n_pairs=m["n_pairs"], n_failed=m["n_failed"]) for d, m in doms.items()}
+        for d, m in doms.items():
+            if "std" in m:
+                out[v][d].update(std=m["std"]["headline"], n_seeds=m["n_seeds"])
         if v in vo:
-            out[v]["vo"] = {s: {"t_err_percent": m["t_err_percent"], "r_err_deg_per_100m": m["r_err_deg_per_100m"]} for s, m in vo[v].items()}
+            out[v]["vo"] = {s: {"t_err_percent": m["t_err_percent"], "r_err_deg_per_100m": m["r_err_deg_per_100m"]}
+                            for s, m in vo[v].items() if s not in ("std", "n_seeds")}
     out["correspondences"] = {f: {"inlier_ratio": m["inlier_ratio"], "matches_mean": m["matches_mean"]} for f, m in corr.items()}
     return out
 

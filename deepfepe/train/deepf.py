@@ -181,11 +181,12 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
     return summary(state)
 
 
-def trainer_config(params: Mapping[str, Any], variant: str) -> dict[str, Any]:
-    """``pe.train`` plus the model and loss settings, and the variant's loss ('f' or 'pose')."""
+def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:
+    """``pe.train`` plus the model and loss settings, and the variant's loss ('f' or 'pose'); run
+    ``run_seed`` (one of ``seeds``) trains with seed ``pe.train.seed + run_seed``."""
     pe = params["pe"]
-    return {**pe["train"], "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"],
-            "loss": params["variants"][variant]["loss"]}
+    return {**pe["train"], "seed": int(pe["train"]["seed"]) + int(run_seed), "model": pe["model"], "f_loss": pe["f_loss"],
+            "pose_loss": pe["pose_loss"], "loss": params["variants"][variant]["loss"]}
 
 
 def load_deepf(params: Mapping[str, Any], path: str | Path) -> tuple[DeepF, torch.device]:

@@ -241,11 +241,11 @@ def validate_e2e(model: EndToEnd, pairs: ImagePairs, ev: Mapping[str, Any], dev:
 # ----------------------------------------------------------------------------- training
 
 
-def trainer_config(params: Mapping[str, Any], variant: str) -> dict[str, Any]:
+def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:
     """``e2e.train`` plus the switches, the DeepF model and loss settings, the extraction settings
-    and the variant's loss ('f' or 'pose')."""
+    and the variant's loss ('f' or 'pose'); run ``run_seed`` trains with ``e2e.train.seed + run_seed``."""
     e2e, pe = params["e2e"], params["pe"]
-    return {**e2e["train"], "train_fe": e2e["train_fe"], "train_pe": e2e["train_pe"], "softargmax": e2e["softargmax"],
+    return {**e2e["train"], "seed": int(e2e["train"]["seed"]) + int(run_seed), "train_fe": e2e["train_fe"], "train_pe": e2e["train_pe"], "softargmax": e2e["softargmax"],
             "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "extract": params["fe"]["extract"],
             "width": params["fe"]["width"], "loss": params["variants"][variant]["loss"]}
 

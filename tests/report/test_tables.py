@@ -9,6 +9,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from deepfepe import paths
@@ -321,12 +322,12 @@ def test_document_compiles(params, pose, tmp_path):
 def _write_metrics(params, pose, vo, corr) -> None:
     for v, doms in pose.items():
         for d, m in doms.items():
-            write_json(paths.path(params, "metrics", variant=v, domain=d), m)
+            write_json(paths.path(params, "metrics", variant=v, domain=d, seed="0"), m)
     for v, m in vo.items():
-        write_json(paths.path(params, "vo", variant=v), m)
+        write_json(paths.path(params, "vo", variant=v, seed="0"), m)
     for src, m in corr.items():  # a features name, or an end-to-end variant with its own correspondences
         dom = params["report"]["source_domain"]
-        out = paths.correspondence_file(params, src, dom) if src in params["variants"] else paths.path(params, "correspondences", features=src, domain=dom)
+        out = paths.correspondence_files(params, src, dom)[0] if src in params["variants"] else paths.path(params, "correspondences", features=src, domain=dom)
         write_json(out, m)
 
 
@@ -353,9 +354,42 @@ def test_collect_reads_the_listed_variants(default_params, pose, tmp_path, monke
     got_pose, got_vo, got_corr = collect(p)
     assert got_pose == pose and got_vo == vo and got_corr == corr
     # A missing metrics file is an error naming it.
-    paths.path(p, "metrics", variant="Si-MAGSAC", domain="synth-apollo").unlink()
-    with pytest.raises(FileNotFoundError, match="Si-MAGSAC/synth-apollo/metrics.json"):
+    paths.path(p, "metrics", variant="Si-MAGSAC", domain="synth-apollo", seed="0").unlink()
+    with pytest.raises(FileNotFoundError, match="Si-MAGSAC/synth-apollo/seed0/metrics.json"):
         collect(p)
+
+
+def test_several_seeds_give_mean_and_std_of_the_trained_variants(default_params, pose, tmp_path, monkeypatch):
+    """seeds [0, 1]: a DeepF variant's two runs average (sample std beside, printed as mean $\pm$ std);
+    a classical variant is evaluated once (seed 0) and printed plainly."""
+    monkeypatch.chdir(tmp_path)
+    p = copy.deepcopy(default_params)
+    p["seeds"] = [0, 1]
+    vo = {"Si-Ran": vo_metrics(3.0, 1.0, 4.0, 2.0), "Si-MAGSAC": vo_metrics(2.0, 1.5, 5.0, 1.0)}
+    corr = {"sift": corr_metrics(0.1, 0.2, 0.3, 0.4, 100.0, 90.0)}
+    _complete(p, pose, vo, corr)
+    _write_metrics(p, pose, vo, corr)  # seed 0 of everything
+    runs = {0: pose["Si-Df-fp"]["synth-kitti"], 1: pose_metrics(0.7, 0.5, 0.3, 0.6, 6.0, 3.0)}
+    for v in p["variants"]:
+        if p["variants"][v]["pose"] == "deepf":
+            for d in p["evaluation"]["domains"]:
+                write_json(paths.path(p, "metrics", variant=v, domain=d, seed="1"), runs[1] if v == "Si-Df-fp" else pose[v][d])
+            if v in vo:
+                write_json(paths.path(p, "vo", variant=v, seed="1"), vo[v])
+    for v in ("Sp-Df-f-end", "Sp-Df-p-end", "Sp-Df-fp-end"):
+        write_json(paths.path(p, "e2e_correspondences", variant=v, domain="synth-kitti", seed="1"), corr[v])
+    got, _, _ = collect(p)
+    h0, h1 = runs[0]["headline"], runs[1]["headline"]
+    m = got["Si-Df-fp"]["synth-kitti"]
+    assert m["n_seeds"] == 2 and m["n_pairs"] == 69
+    assert m["headline"]["rot_median"] == pytest.approx((h0["rot_median"] + h1["rot_median"]) / 2)
+    assert m["std"]["headline"]["rot_median"] == pytest.approx(np.std([h0["rot_median"], h1["rot_median"]], ddof=1))
+    assert "std" not in got["Si-Ran"]["synth-kitti"] and "std" not in got["Si-MAGSAC"]["synth-kitti"]
+    tex = render_tables(p, *collect(p))
+    row = next(line for line in tex.splitlines() if line.startswith("Si-Df-fp &"))
+    assert rf"{m['headline']['rot_median']:.3f} $\pm$ {m['std']['headline']['rot_median']:.3f}" in row
+    assert r"\pm" not in next(line for line in tex.splitlines() if line.startswith("Base(Si-Ran) &"))
+    assert "mean $\\pm$ std over their runs" in tex
 
 
 def test_tables_stage_writes_tex_and_metrics(repo, pose, tmp_path, monkeypatch):

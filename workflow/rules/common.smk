@@ -39,7 +39,7 @@ VARIANTS = list(config["variants"])
 EVAL_DOMAINS = list(config["evaluation"]["domains"])
 
 
-_WILDCARDS = ("features", "domain", "split", "variant", "seq")
+_WILDCARDS = ("features", "domain", "split", "variant", "seq", "seed")
 
 
 def P(kind, **fields):
@@ -70,6 +70,7 @@ wildcard_constraints:
     split="train|val|test",
     features="sift|superpoint",
     seq="[0-9A-Za-z_-]+",
+    seed="[0-9]+",
 
 
 def pose_files(domain, split):
@@ -93,16 +94,20 @@ def split_sequence_dirs(wildcards):
 
 
 def variant_cache(wildcards):
-    """The test-split cache a variant is evaluated on (an end-to-end variant's own, re-extracted)."""
-    return str(paths.variant_cache(config, wildcards.variant, wildcards.domain))
+    """The test-split cache a variant's run is evaluated on (an end-to-end variant's own, re-extracted)."""
+    return str(paths.variant_cache(config, wildcards.variant, wildcards.domain, wildcards.seed))
 
 
 def variant_model(wildcards):
-    """The DeepF checkpoint a deepf variant is evaluated with (none for the classical ones)."""
-    v = config["variants"][wildcards.variant]
-    if v["pose"] != "deepf":
+    """The DeepF checkpoint a deepf variant's run is evaluated with (none for the classical ones)."""
+    if config["variants"][wildcards.variant]["pose"] != "deepf":
         return []
-    return [P("e2e_deepf" if v["end_to_end"] else "pe_model", variant=wildcards.variant)]
+    return [str(paths.deepf_model(config, wildcards.variant, wildcards.seed))]
+
+
+def seeds_of(variant):
+    """The run seeds of a variant (deepfepe.paths.variant_seeds)."""
+    return paths.variant_seeds(config, variant)
 
 
 def write_benchmarks_report():

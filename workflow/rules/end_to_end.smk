@@ -9,7 +9,7 @@ def e2e_inputs(wildcards):
     v = config["variants"][wildcards.variant]
     return {
         "superpoint": P("superpoint"),
-        "init": P("pe_model", variant=v["init"]),
+        "init": P("pe_model", variant=v["init"], seed=wildcards.seed),
         "poses": pose_files(PE_DOMAIN, "train") + pose_files(PE_DOMAIN, "val"),
         "images": sequence_dirs(PE_DOMAIN, "train") + sequence_dirs(PE_DOMAIN, "val"),
     }
@@ -34,7 +34,7 @@ rule e2e_train:
         BENCHMARK("e2e_train")
     threads: 1
     shell:
-        "deepfepe e2e-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} "
+        "deepfepe e2e-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
         "--superpoint {input.superpoint} --init {input.init} --out-dir {params.out_dir} > {log} 2>&1"
 
 
@@ -56,7 +56,7 @@ rule e2e_cache:
         BENCHMARK("e2e_cache")
     threads: 1
     shell:
-        "deepfepe cache --configfile {CFG} --threads {threads} --features superpoint --variant {wildcards.variant} "
+        "deepfepe cache --configfile {CFG} --threads {threads} --features superpoint --variant {wildcards.variant} --seed {wildcards.seed} "
         "--domain {wildcards.domain} --split {wildcards.split} --out {output} --model {input.model} > {log} 2>&1"
 
 
@@ -76,5 +76,5 @@ rule e2e_correspondences:
         BENCHMARK("e2e_correspondences")
     threads: 1
     shell:
-        "deepfepe correspondences --configfile {CFG} --threads {threads} --features superpoint --variant {wildcards.variant} "
+        "deepfepe correspondences --configfile {CFG} --threads {threads} --features superpoint --variant {wildcards.variant} --seed {wildcards.seed} "
         "--domain {wildcards.domain} --cache {input.cache} --out {output} > {log} 2>&1"

@@ -18,14 +18,14 @@ rule evaluate:
         BENCHMARK("evaluate")
     threads: 1
     shell:
-        "deepfepe evaluate --configfile {CFG} --threads {threads} --variant {wildcards.variant} "
+        "deepfepe evaluate --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
         "--domain {wildcards.domain} --cache {input.cache} --pairs {output.pairs} --metrics {output.metrics} "
         "{params.model_flag} > {log} 2>&1"
 
 
 rule vo:
     input:
-        pairs=lambda w: P("pairs", variant=w.variant, domain=config["evaluation"]["vo"]["domain"]),
+        pairs=lambda w: P("pairs", variant=w.variant, domain=config["evaluation"]["vo"]["domain"], seed=w.seed),
         poses=pose_files(config["evaluation"]["vo"]["domain"], "test"),
         tracking=P("mlflow_init"),
     output:
@@ -38,5 +38,5 @@ rule vo:
         BENCHMARK("vo")
     threads: 1
     shell:
-        "deepfepe vo --configfile {CFG} --threads {threads} --variant {wildcards.variant} --pairs {input.pairs} "
+        "deepfepe vo --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} --pairs {input.pairs} "
         "--out {output} > {log} 2>&1"

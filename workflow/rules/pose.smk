@@ -9,7 +9,7 @@ def pe_inputs(wildcards):
     v = config["variants"][wildcards.variant]
     files = {s: P("cache", features=v["features"], domain=PE_DOMAIN, split=s) for s in ("train", "val")}
     if v["init"] != "none":
-        files["init"] = P("pe_model", variant=v["init"])
+        files["init"] = P("pe_model", variant=v["init"], seed=wildcards.seed)  # the same run seed
     return files
 
 
@@ -32,5 +32,5 @@ rule pe_train:
         BENCHMARK("pe_train")
     threads: 1
     shell:
-        "deepfepe pe-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} --train {input.train} "
+        "deepfepe pe-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} --train {input.train} "
         "--val {input.val} {params.init_flag} --out-dir {params.out_dir} > {log} 2>&1"

@@ -9,11 +9,11 @@ def table_inputs(wildcards):
     for v in VARIANTS:
         if v not in listed:
             continue
-        files += [P("metrics", variant=v, domain=d) for d in EVAL_DOMAINS]
+        files += [P("metrics", variant=v, domain=d, seed=s) for d in EVAL_DOMAINS for s in seeds_of(v)]
         if v in t["vo"]:
-            files.append(P("vo", variant=v))
+            files += [P("vo", variant=v, seed=s) for s in seeds_of(v)]
         if v in t["correspondences"]:
-            files.append(str(paths.correspondence_file(config, v, config["report"]["source_domain"])))
+            files += [str(f) for f in paths.correspondence_files(config, v, config["report"]["source_domain"])]
     # The main target also builds the figures (Snakemake report, DVC plots).
     files += [P(k, domain=d) for k in ("figure_cdf", "figure_pair") for d in EVAL_DOMAINS]
     files += keypoint_figure()
@@ -23,6 +23,7 @@ def table_inputs(wildcards):
 
 
 COMPARED = [v for v in ("Si-Ran", "Si-Df-fp", "Sp-Df-fp-end") if v in config["variants"]]
+FIRST_SEED = int(config["seeds"][0])  # figures show the first run seed
 E2E_SHOWN = ["Sp-Df-fp-end"] if "Sp-Df-fp-end" in E2E_VARIANTS else E2E_VARIANTS[:1]
 
 
@@ -42,14 +43,16 @@ def trained_models(wildcards=None):
     files = []
     for v, d in config["variants"].items():
         if d["pose"] == "deepf":
-            files += [P("e2e_deepf", variant=v), P("e2e_metrics", variant=v)] if d["end_to_end"] else [P("pe_model", variant=v), P("pe_metrics", variant=v)]
+            kinds = ("e2e_deepf", "e2e_metrics") if d["end_to_end"] else ("pe_model", "pe_metrics")
+            files += [P(k, variant=v, seed=s) for k in kinds for s in seeds_of(v)]
     return files
 
 
 rule summary:
     input:
-        pairs=[P("pairs", variant=v, domain=d) for v in VARIANTS for d in {config["report"]["source_domain"], config["report"]["target_domain"]}],
-        metrics=[P("metrics", variant=v, domain=d) for v in VARIANTS for d in EVAL_DOMAINS],
+        pairs=[P("pairs", variant=v, domain=d, seed=s) for v in VARIANTS for s in seeds_of(v)
+               for d in {config["report"]["source_domain"], config["report"]["target_domain"]}],
+        metrics=[P("metrics", variant=v, domain=d, seed=s) for v in VARIANTS for d in EVAL_DOMAINS for s in seeds_of(v)],
         tracking=P("mlflow_init"),
     output:
         summary=report(P("summary"), category="Tables", caption="../report/summary.rst"),
@@ -67,10 +70,10 @@ rule summary:
 
 rule paper_figures:
     input:
-        pairs=[P("pairs", variant=v, domain=config["report"]["source_domain"]) for v in COMPARED],
-        caches=[str(paths.variant_cache(config, v, config["report"]["source_domain"])) for v in COMPARED],
+        pairs=[P("pairs", variant=v, domain=config["report"]["source_domain"], seed=FIRST_SEED) for v in COMPARED],
+        caches=[str(paths.variant_cache(config, v, config["report"]["source_domain"], FIRST_SEED)) for v in COMPARED],
         models=trained_models(),
-        vo=[P("vo", variant=v) for v in config["report"]["tables"]["vo"] if v in config["variants"]],
+        vo=[P("vo", variant=v, seed=FIRST_SEED) for v in config["report"]["tables"]["vo"] if v in config["variants"]],
         poses=lambda w: pose_files(config["report"]["source_domain"], "test") + pose_files(config["evaluation"]["vo"]["domain"], "test"),
         images=lambda w: sequence_dirs(config["report"]["source_domain"], "test"),
         tracking=P("mlflow_init"),
@@ -93,7 +96,7 @@ rule paper_figures:
 rule keypoint_distribution:
     input:
         frozen=P("cache", features="superpoint", domain=config["report"]["source_domain"], split="test"),
-        tuned=lambda w: P("e2e_cache", variant=w.variant, domain=config["report"]["source_domain"], split="test"),
+        tuned=lambda w: P("e2e_cache", variant=w.variant, domain=config["report"]["source_domain"], split="test", seed=FIRST_SEED),
         images=lambda w: sequence_dirs(config["report"]["source_domain"], "test"),
         tracking=P("mlflow_init"),
     output:
@@ -114,7 +117,7 @@ rule keypoint_distribution:
 
 rule figures:
     input:
-        pairs=lambda w: [P("pairs", variant=v, domain=w.domain) for v in VARIANTS],
+        pairs=lambda w: [P("pairs", variant=v, domain=w.domain, seed=FIRST_SEED) for v in VARIANTS],
         poses=lambda w: pose_files(w.domain, "test"),
         images=lambda w: sequence_dirs(w.domain, "test"),
         tracking=P("mlflow_init"),
