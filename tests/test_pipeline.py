@@ -36,9 +36,9 @@ def test_tables_have_the_rows_of_every_defined_variant(ci_run):
         assert len(re.findall(rf"^{v} & ", tex, re.M)) == 2, v  # Tables II and IV, or III and V
     assert len(re.findall(r"^Si-Df-fp & ", tex, re.M)) == 3  # Tables III, V and VI
     assert re.search(r"^Si-Ran & ", tex, re.M) and re.search(r"^Sp-Ran & ", tex, re.M)  # Table VII
-    assert tex.count("Ours(Sp-Df-fp-end) &") == 5  # Tables II-VI (Table VII names variants plainly)
-    for v in ("Sp-Df-f-end", "Sp-Df-p-end", "Sp-Df-fp-end"):
-        assert len(re.findall(rf"^{v} & ", tex, re.M)) == (3 if v != "Sp-Df-fp-end" else 1), v  # Tables II, IV and VII
+    # End-to-end rows are "Ours(...)" in Tables II-VI (fp-end: all five, the others II and IV) and plain in Table VII.
+    for v, n in (("Sp-Df-f-end", 2), ("Sp-Df-p-end", 2), ("Sp-Df-fp-end", 5)):
+        assert tex.count(f"Ours({v}) &") == n and len(re.findall(rf"^{v} & ", tex, re.M)) == 1, v
     assert "no variant of this table is defined" not in tex
     assert "profile \\texttt{ci}" in tex and "rendered synth-kitti" in tex and "rendered synth-apollo" in tex
     for line in tex.splitlines():
@@ -108,7 +108,7 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
         assert r.data.tags["profile"] == "ci" and r.data.tags["git_commit"]
         if r.data.tags["stage"] == "evaluate":
             method = {"Si-MAGSAC": "estimators.magsac.threshold_px"}.get(r.data.tags["variant"], "estimators.ransac.threshold_px")
-            assert "headline.rot_median" in r.data.metrics and (r.data.tags["variant"] in DEEPF or method in r.data.params)
+            assert "headline.rot_median" in r.data.metrics and (r.data.tags["variant"] in DEEPF + E2E or method in r.data.params)
             assert {f.path for f in c.list_artifacts(r.info.run_id)} == {"metrics.json", "pairs.csv"}
 
 

@@ -360,7 +360,7 @@ def test_collect_reads_the_listed_variants(default_params, pose, tmp_path, monke
 
 
 def test_several_seeds_give_mean_and_std_of_the_trained_variants(default_params, pose, tmp_path, monkeypatch):
-    """seeds [0, 1]: a DeepF variant's two runs average (sample std beside, printed as mean $\pm$ std);
+    r"""seeds [0, 1]: a DeepF variant's two runs average (sample std beside, printed as mean $\pm$ std);
     a classical variant is evaluated once (seed 0) and printed plainly."""
     monkeypatch.chdir(tmp_path)
     p = copy.deepcopy(default_params)
