@@ -82,7 +82,7 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     var = params["variants"]
     classical = [v for v in variants if var[v]["pose"] in ("ransac", "magsac")]
     if classical:
-        parts.append(", ".join(classical) + " train nothing (classical estimators)")
+        parts.append(", ".join(classical) + (" train" if len(classical) > 1 else " trains") + " nothing (classical estimators)")
     frozen = [v for v in variants if var[v]["pose"] == "deepf" and not var[v]["end_to_end"]]
     if frozen:
         t = params["pe"]["train"]
