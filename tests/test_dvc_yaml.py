@@ -85,3 +85,28 @@ def test_stage_keys_exist_in_params(stage, default_params):
     w = {"domain": "synth-kitti", "features": "sift", "split": "test", "variant": "Si-Ran", "seq": "09"}
     for key in stage_keys(default_params, stage, w):
         lookup(default_params, key)
+
+
+def test_several_seeds_train_and_evaluate_each_deepf_variant_once_per_seed(tmp_path):
+    """seeds [0, 2]: every pe_train / e2e_train / DeepF evaluation job exists for both seeds, each
+    -fp (and end-to-end) run starts from its init variant's run of the same seed, and the classical
+    variants and the feature-extraction chain run once."""
+    (tmp_path / "seeds.yaml").write_text("seeds: [0, 2]\n")
+    jobs = _dry_run_jobs(REPO, "--configfile", "workflow/params/ci.yaml", str(tmp_path / "seeds.yaml"))
+    by_rule: dict[str, list[tuple[frozenset, set]]] = {}
+    for (rule, outs), ins in jobs.items():
+        by_rule.setdefault(rule, []).append((outs, ins))
+    assert len(by_rule["pe_train"]) == 2 * 5 and len(by_rule["e2e_train"]) == 2 * 3
+    assert len(by_rule["magicpoint"]) == 1 and len(by_rule["superpoint"]) == 1
+    evaluated = sorted(o for outs, _ in by_rule["evaluate"] for o in outs if o.endswith("metrics.json"))
+    assert "data/ci/eval/Si-Ran/synth-kitti/seed0/metrics.json" in evaluated
+    assert not any("Si-Ran" in o and "seed2" in o for o in evaluated)
+    assert "data/ci/eval/Sp-Df-fp-end/synth-apollo/seed2/metrics.json" in evaluated
+    assert len(evaluated) == 2 * (3 + 2 * 8)  # two domains: 3 classical once, 8 deepf variants per seed
+    (fp,) = [ins for outs, ins in by_rule["pe_train"] if "data/ci/pe/Si-Df-fp/seed2/best.pt" in outs]
+    assert "data/ci/pe/Si-Df-f/seed2/best.pt" in fp and "data/ci/pe/Si-Df-f/seed0/best.pt" not in fp
+    (end,) = [ins for outs, ins in by_rule["e2e_train"] if "data/ci/e2e/Sp-Df-fp-end/seed2/deepf.pt" in outs]
+    assert "data/ci/pe/Sp-Df-f/seed2/best.pt" in end
+    (tables,) = [ins for _, ins in by_rule["tables"]]
+    assert {"data/ci/eval/Si-Df-p/synth-kitti/seed0/metrics.json", "data/ci/eval/Si-Df-p/synth-kitti/seed2/metrics.json",
+            "data/ci/e2e/Sp-Df-p-end/seed2/correspondences/synth-kitti.json"} <= tables
