@@ -159,14 +159,29 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
     h = config_hash({**dict(cfg), "init": str(init) if init else None, "evaluation": dict(ev)})
 
     model, opt, state = start_or_resume(lambda: make_model(cfg).to(dev), cfg, out_dir / "last.pt", h, init)
+    return training_loop(model, opt, state, cfg, len(train), lambda idx, step: batch_loss(model, train.take(idx, dev), cfg, step),
+                         lambda: validate(model, val, cfg, ev, dev), out_dir, h, f"deepf ({cfg['loss']}-loss)", log, progress)
+
+
+def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any, cfg: Mapping[str, Any], n_train: int,
+                  step_loss: Callable[[np.ndarray, int], tuple[torch.Tensor, dict[str, float]]],
+                  validate_fn: Callable[[], dict[str, float]], out_dir: Path, cfg_hash: str, desc: str,
+                  log: MetricsLogger | None = None, progress: bool = True) -> dict[str, Any]:
+    """The step loop of the DeepF and end-to-end trainers, from ``state.step`` to ``cfg['iterations']``.
+
+    Step k draws ``batch_size`` of the ``n_train`` training items from the (seed, k) generator,
+    ``step_loss(idx, k)`` gives (loss, logged parts), the step is taken only when loss and gradients
+    are finite (a degenerate weighted design counts as non-finite), then validation and checkpoints
+    (:func:`deepfepe.train.checkpoint.end_of_step`, best by ``score``). Returns :func:`summary`.
+    """
     model.train()
-    bs = min(int(cfg["batch_size"]), len(train))
-    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=f"deepf ({cfg['loss']}-loss)", disable=not progress, mininterval=5.0)
+    bs = min(int(cfg["batch_size"]), n_train)
+    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=desc, disable=not progress, mininterval=5.0)
     while state.step < int(cfg["iterations"]):
         rng, _ = step_generators(int(cfg["seed"]), state.step)
-        idx = rng.choice(len(train), size=bs, replace=False)
+        idx = rng.choice(n_train, size=bs, replace=False)
         try:
-            loss, parts = batch_loss(model, train.take(idx, dev), cfg, state.step)
+            loss, parts = step_loss(idx, state.step)
             ok, gnorm = finite_step(loss, model, opt, cfg.get("max_grad_norm"))
         except GeometryError:  # a degenerate weighted design: skipped like a non-finite step
             loss, parts, ok, gnorm = torch.tensor(float("nan")), {}, False, float("nan")
@@ -176,7 +191,7 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
         if log:
             log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]), "skipped_steps": float(state.skipped_steps),
                  **parts}, state.step)
-        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate(model, val, cfg, ev, dev), "score", log)
+        end_of_step(state, cfg, model, opt, out_dir, cfg_hash, validate_fn, "score", log)
     bar.close()
     return summary(state)
 

@@ -32,13 +32,11 @@ from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, s
 from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.sift import to_gray
 from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
-from deepfepe.geometry import GeometryError
 from deepfepe.paths import domain_root
 from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
-from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, load_checkpoint,
-                                       save_checkpoint, start_or_resume, step_generators, summary)
-from deepfepe.train.deepf import batch_loss, make_model, pose_scores
+from deepfepe.train.checkpoint import config_hash, device, load_checkpoint, save_checkpoint, start_or_resume
+from deepfepe.train.deepf import batch_loss, make_model, pose_scores, training_loop
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
 
@@ -277,27 +275,10 @@ def train_end_to_end(cfg: Mapping[str, Any], train: ImagePairs, val: ImagePairs,
     out_dir = Path(out_dir)
     h = config_hash({**dict(cfg), "init": [str(superpoint_init), str(deepf_init)], "evaluation": dict(ev)})
     model, opt, state = start_or_resume(lambda: build_model(cfg, superpoint_init, deepf_init).to(dev), cfg, out_dir / "last.pt", h)
-    model.train()
-    bs = min(int(cfg["batch_size"]), len(train))
-    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=f"end-to-end ({cfg['loss']}-loss)", disable=not progress, mininterval=5.0)
-    while state.step < int(cfg["iterations"]):
-        rng, _ = step_generators(int(cfg["seed"]), state.step)
-        idx = rng.choice(len(train), size=bs, replace=False)
-        try:
-            loss, parts = e2e_loss(model, train.take(idx, dev), cfg, state.step)
-            ok, gnorm = finite_step(loss, model, opt, cfg.get("max_grad_norm"))
-        except GeometryError:  # a degenerate weighted design: skipped like a non-finite step
-            loss, parts, ok, gnorm = torch.tensor(float("nan")), {}, False, float("nan")
-        state.skipped_steps += int(not ok)
-        state.step += 1
-        bar.update(1)
-        if log:
-            log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]), "skipped_steps": float(state.skipped_steps),
-                 **parts}, state.step)
-        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate_e2e(model, val, ev, dev), "score", log)
-    bar.close()
+    result = training_loop(model, opt, state, cfg, len(train), lambda idx, step: e2e_loss(model, train.take(idx, dev), cfg, step),
+                           lambda: validate_e2e(model, val, ev, dev), out_dir, h, f"end-to-end ({cfg['loss']}-loss)", log, progress)
     export_parts(cfg, out_dir, h)
-    return summary(state)
+    return result
 
 
 def export_parts(cfg: Mapping[str, Any], out_dir: str | Path, cfg_hash: str) -> None:
