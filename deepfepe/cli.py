@@ -319,8 +319,18 @@ def _training_logger(run):
     return lambda metrics, step: run.log_metrics(metrics, step=step)
 
 
-def cmd_pe_train(args: argparse.Namespace) -> None:
+def _record_training(run, out_dir: Path, summary: dict[str, Any], n_train: int, n_val: int, checkpoints: Sequence[str]) -> None:
+    """A finished DeepF / end-to-end training: out_dir/metrics.json, the summary metrics and the artifacts in MLflow."""
     from deepfepe.io import write_json
+
+    write_json(out_dir / "metrics.json", json.loads(json.dumps(summary, default=float)))
+    run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"], "train_pairs": n_train, "val_pairs": n_val})
+    for f in checkpoints:
+        run.log_artifact(out_dir / f, "checkpoints")
+    run.log_artifact(out_dir / "metrics.json")
+
+
+def cmd_pe_train(args: argparse.Namespace) -> None:
     from deepfepe.train.deepf import read_pairs, train_deepf, trainer_config
 
     p = _params(args)
@@ -341,16 +351,11 @@ def cmd_pe_train(args: argparse.Namespace) -> None:
         summary = train_deepf(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.init, args.out_dir, log,
                               progress=not args.quiet)
         log.flush()
-        write_json(Path(args.out_dir) / "metrics.json", json.loads(json.dumps(summary, default=float)))
-        run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"], "train_pairs": len(train), "val_pairs": len(val)})
-        run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
-        run.log_artifact(Path(args.out_dir) / "last.pt", "checkpoints")
-        run.log_artifact(Path(args.out_dir) / "metrics.json")
+        _record_training(run, Path(args.out_dir), summary, len(train), len(val), ("best.pt", "last.pt"))
     print(f"DeepF {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
 
 
 def cmd_e2e_train(args: argparse.Namespace) -> None:
-    from deepfepe.io import write_json
     from deepfepe.train.end_to_end import read_image_pairs, train_end_to_end, trainer_config
 
     p = _params(args)
@@ -376,12 +381,7 @@ def cmd_e2e_train(args: argparse.Namespace) -> None:
         summary = train_end_to_end(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.superpoint, args.init,
                                    args.out_dir, log, progress=not args.quiet)
         log.flush()
-        out = Path(args.out_dir)
-        write_json(out / "metrics.json", json.loads(json.dumps(summary, default=float)))
-        run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"], "train_pairs": len(train), "val_pairs": len(val)})
-        for f in ("superpoint.pt", "deepf.pt", "last.pt"):
-            run.log_artifact(out / f, "checkpoints")
-        run.log_artifact(out / "metrics.json")
+        _record_training(run, Path(args.out_dir), summary, len(train), len(val), ("superpoint.pt", "deepf.pt", "last.pt"))
     print(f"end-to-end {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
 
 
