@@ -1346,6 +1346,9 @@ stages:
   summary:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules summary -- reports/summary.md reports/bootstrap.tex
     deps:
+    - data/default/e2e/Sp-Df-f-end/seed0/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-fp-end/seed0/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-p-end/seed0/correspondences/synth-kitti.json
     - data/default/eval/Si-Df-f/synth-apollo/seed0/metrics.json
     - data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv
     - data/default/eval/Si-Df-f/synth-kitti/seed0/metrics.json
@@ -1354,6 +1357,7 @@ stages:
     - data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv
     - data/default/eval/Si-Df-fp/synth-kitti/seed0/metrics.json
     - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/vo/seed0/vo.json
     - data/default/eval/Si-Df-p/synth-apollo/seed0/metrics.json
     - data/default/eval/Si-Df-p/synth-apollo/seed0/pairs.csv
     - data/default/eval/Si-Df-p/synth-kitti/seed0/metrics.json
@@ -1362,10 +1366,12 @@ stages:
     - data/default/eval/Si-MAGSAC/synth-apollo/seed0/pairs.csv
     - data/default/eval/Si-MAGSAC/synth-kitti/seed0/metrics.json
     - data/default/eval/Si-MAGSAC/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-MAGSAC/vo/seed0/vo.json
     - data/default/eval/Si-Ran/synth-apollo/seed0/metrics.json
     - data/default/eval/Si-Ran/synth-apollo/seed0/pairs.csv
     - data/default/eval/Si-Ran/synth-kitti/seed0/metrics.json
     - data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Si-Ran/vo/seed0/vo.json
     - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/metrics.json
     - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/metrics.json
@@ -1378,6 +1384,7 @@ stages:
     - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json
     - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
     - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
@@ -1390,6 +1397,9 @@ stages:
     - data/default/eval/Sp-Ran/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Ran/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Ran/vo/seed0/vo.json
+    - data/default/eval/correspondences/sift/synth-kitti.json
+    - data/default/eval/correspondences/superpoint/synth-kitti.json
     - data/default/mlflow/init.json
     - deepfepe
     - workflow/rules/report.smk

@@ -53,6 +53,8 @@ rule summary:
         pairs=[P("pairs", variant=v, domain=d, seed=s) for v in VARIANTS for s in seeds_of(v)
                for d in {config["report"]["source_domain"], config["report"]["target_domain"]}],
         metrics=[P("metrics", variant=v, domain=d, seed=s) for v in VARIANTS for d in EVAL_DOMAINS for s in seeds_of(v)],
+        # tables.collect reads the VO and correspondence files too
+        tables=lambda w: [f for f in table_inputs(w) if f.endswith(".json")],
         tracking=P("mlflow_init"),
     output:
         summary=report(P("summary"), category="Tables", caption="../report/summary.rst"),
