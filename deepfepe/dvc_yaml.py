@@ -210,7 +210,10 @@ def record_in_dvc(configfiles: Sequence[str], root: str | Path = ".") -> None:
     # modification times in whatever order it visits them; Snakemake would then see inputs newer
     # than outputs and rerun finished jobs. Their times are put back afterwards.
     times = _file_times(paths)
-    r = subprocess.run(["dvc", "commit", "--force", "--quiet", *ready], cwd=root, capture_output=True, text=True,
+    # With no target DVC rewrites dvc.lock once; with targets it re-parses and rewrites it once per
+    # target (165 s instead of 15 s for the default profile's 78 stages).
+    targets = [] if len(ready) == len(stages) else ready
+    r = subprocess.run(["dvc", "commit", "--force", "--quiet", *targets], cwd=root, capture_output=True, text=True,
                        env=dict(os.environ, DVC_NO_ANALYTICS="1"))
     for f, (atime, mtime) in times.items():
         if f.exists():

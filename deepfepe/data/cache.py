@@ -77,6 +77,7 @@ class CacheWriter:
         self.f = h5py.File(self.tmp, "w")
         P, N = self.n_pairs, self.n_max
         c = max(1, min(64, P))
+        self.chunk, self.buffer = c, []
         opts = dict(compression="gzip", compression_opts=4, shuffle=True)
         spec = {
             "pts1": ((P, N, 2), "f4"), "pts2": ((P, N, 2), "f4"), "score": ((P, N), "f4"),
@@ -94,18 +95,32 @@ class CacheWriter:
         return self
 
     def add(self, r: PairRecord) -> None:
-        if self.i >= self.n_pairs:
+        if self.i + len(self.buffer) >= self.n_pairs:
             raise IndexError(f"{self.path}: more than the {self.n_pairs} pairs announced")
         if len(r.seq.encode()) > 16:
             raise ValueError(f"{self.path}: sequence id {r.seq!r} is longer than the 16 bytes the cache stores")
-        i, f = self.i, self.f
-        f["pts1"][i], f["pts2"][i], f["score"][i], f["valid"][i] = r.pts1, r.pts2, r.score, r.valid
-        f["n_matches"][i], f["K1"][i], f["K2"][i], f["R"][i], f["t"][i] = r.n_matches, r.K1, r.K2, r.R, r.t
-        f["seq"][i], f["frame1"][i], f["frame2"][i], f["image_size"][i] = r.seq.encode(), r.frame1, r.frame2, r.image_size
-        self.i += 1
+        self.buffer.append(r)
+        if len(self.buffer) == self.chunk:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Write the buffered pairs as one slice per dataset: a pair at a time would recompress
+        each gzip chunk once per pair."""
+        if not self.buffer:
+            return
+        rows, i, f = self.buffer, self.i, self.f
+        j = i + len(rows)
+        for name in ("pts1", "pts2", "score", "valid", "n_matches", "K1", "K2", "R", "t", "frame1", "frame2", "image_size"):
+            f[name][i:j] = np.stack([np.asarray(getattr(r, name)) for r in rows])
+        f["seq"][i:j] = np.array([r.seq.encode() for r in rows], dtype="S16")
+        self.i, self.buffer = j, []
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self.f.close()
+        try:
+            if exc_type is None:
+                self._flush()
+        finally:
+            self.f.close()
         if exc_type is None and self.i != self.n_pairs:
             self.tmp.unlink(missing_ok=True)
             raise CacheError(f"{self.path}: wrote {self.i} of {self.n_pairs} pairs")

@@ -11,9 +11,29 @@ import torch
 import torch.nn.functional as F
 
 
-def _window_max(x: torch.Tensor, radius: int) -> torch.Tensor:
-    """Max over the (2 radius + 1)^2 window around each pixel (windows clipped at the border)."""
-    return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
+def _running_max(x: torch.Tensor, dim: int, radius: int) -> torch.Tensor:
+    """Max over [i - radius, i + radius] along ``dim`` (clipped at the ends), by doubling: windows
+    of width 1, 2, 4, ... w <= 2 radius + 1, then two overlapping width-w windows cover the rest."""
+    n, k = x.shape[dim], 2 * radius + 1
+    pad = [0, 0] * (x.ndim - 1 - dim) + [radius, radius]
+    m = F.pad(x, pad, value=float("-inf"))  # (.., n + 2 radius, ..)
+    w = 1
+    while 2 * w <= k:
+        length = m.shape[dim] - w
+        m = torch.maximum(m.narrow(dim, 0, length), m.narrow(dim, w, length))
+        w *= 2
+    return torch.maximum(m.narrow(dim, 0, n), m.narrow(dim, k - w, n))
+
+
+def window_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Max over the (2 radius + 1)^2 window around each pixel (windows clipped at the border) of a
+    floating-point (B, C, H, W) tensor; equals ``F.max_pool2d(x, 2 radius + 1, 1, radius)``.
+
+    Separable and by doubling because torch's CPU max_pool2d is slow for large kernels: 0.13 ms
+    instead of 6 ms for radius 4 on 128 x 416 (benchmarks/bench_nms.py), and NMS was the largest
+    share of SuperPoint extraction.
+    """
+    return _running_max(_running_max(x, 3, radius), 2, radius)
 
 
 def nms(heatmap: torch.Tensor, radius: int) -> torch.Tensor:
@@ -28,7 +48,7 @@ def nms(heatmap: torch.Tensor, radius: int) -> torch.Tensor:
     round keeps every undecided pixel that is the maximum among undecided pixels in its window
     (all higher pixels nearby are already suppressed, so greedy keeps it too), then marks every
     undecided pixel within radius of a newly kept one as suppressed. The best undecided pixel is
-    always kept, so the loop terminates; each round is two max_pool2d calls over the whole batch.
+    always kept, so the loop terminates; each round is two window maxima over the whole batch.
 
     Guarantees: kept pixels are pairwise more than ``radius`` apart, and every suppressed pixel
     has a kept pixel of higher or equal score within ``radius``.
@@ -63,9 +83,9 @@ def nms(heatmap: torch.Tensor, radius: int) -> torch.Tensor:
     kept = torch.zeros_like(candidate)
     while bool(undecided.any()):
         k = torch.where(undecided, key, background)
-        new = undecided & (_window_max(k, radius) == k)
+        new = undecided & (window_max(k, radius) == k)
         kept |= new
-        undecided &= _window_max(new.to(rank_dtype), radius) <= 0  # drops the new ones too
+        undecided &= window_max(new.to(rank_dtype), radius) <= 0  # drops the new ones too
     return torch.where(kept, heatmap, torch.zeros_like(heatmap))
 
 

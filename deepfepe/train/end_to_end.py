@@ -165,18 +165,25 @@ class EndToEnd(nn.Module):
         """
         B = img1.shape[0]
         kps, desc = self.keypoints(torch.cat([img1, img2]))
-        p1s, p2s = [], []
-        for b in range(B):
-            i1, i2, dist = mutual_nn_match(desc[b], desc[B + b], self.max_distance)
-            order = torch.argsort(dist, stable=True)[: self.max_matches]  # closest first, as the cache keeps them
-            p1s.append(kps[b][i1[order]])
-            p2s.append(kps[B + b][i2[order]])
-        n = torch.tensor([len(p) for p in p1s], dtype=torch.long)
+        return self.pad_matches([self.match(kps[b], desc[b], kps[B + b], desc[B + b]) for b in range(B)], img1.device)
+
+    def match(self, kps1: Tensor, desc1: Tensor, kps2: Tensor, desc2: Tensor) -> tuple[Tensor, Tensor]:
+        """Mutual-NN matches of two images' keypoints (K_i, 2) / descriptors (K_i, D): the matched
+        points (M, 2) of each, closest first and at most ``max_matches``, as the cache keeps them."""
+        i1, i2, dist = mutual_nn_match(desc1, desc2, self.max_distance)
+        order = torch.argsort(dist, stable=True)[: self.max_matches]
+        return kps1[i1[order]], kps2[i2[order]]
+
+    @staticmethod
+    def pad_matches(matches: list[tuple[Tensor, Tensor]], dev: torch.device) -> dict[str, Tensor]:
+        """Per-pair matches (M_b, 2) x 2 -> pts1, pts2 (B, N, 2) zero-padded to the largest M_b,
+        valid (B, N) bool, n_matches (B,) long."""
+        n = torch.tensor([len(p1) for p1, _ in matches], dtype=torch.long)
         N = max(1, int(n.max()))
         pad = lambda p: torch.cat([p, p.new_zeros((N - len(p), 2))])
         valid = torch.arange(N)[None, :] < n[:, None]
-        return {"pts1": torch.stack([pad(p) for p in p1s]), "pts2": torch.stack([pad(p) for p in p2s]),
-                "valid": valid.to(img1.device), "n_matches": n}
+        return {"pts1": torch.stack([pad(p1) for p1, _ in matches]), "pts2": torch.stack([pad(p2) for _, p2 in matches]),
+                "valid": valid.to(dev), "n_matches": n}
 
 
 def build_model(cfg: Mapping[str, Any], superpoint_init: str | Path, deepf_init: str | Path) -> EndToEnd:
@@ -193,10 +200,11 @@ def build_model(cfg: Mapping[str, Any], superpoint_init: str | Path, deepf_init:
     return model
 
 
-def with_correspondences(model: EndToEnd, b: Mapping[str, Tensor]) -> tuple[dict[str, Tensor], Tensor]:
-    """The batch ``b`` (ImagePairs.take) with its matches, restricted to pairs with >= 8 matches;
-    also returns the kept mask (B,)."""
-    c = model.correspondences(b["img1"], b["img2"])
+def with_correspondences(model: EndToEnd, b: Mapping[str, Tensor], c: Mapping[str, Tensor] | None = None) -> tuple[dict[str, Tensor], Tensor]:
+    """The batch ``b`` (ImagePairs.take) with its matches ``c`` (computed from its images when not
+    given), restricted to pairs with >= 8 matches; also returns the kept mask (B,)."""
+    if c is None:
+        c = model.correspondences(b["img1"], b["img2"])
     keep = c["valid"].sum(1) >= MIN_POINTS
     out = {k: v[keep] for k, v in c.items() if k != "n_matches"}
     out.update({k: b[k][keep] for k in ("K1", "K2", "R", "t", "image_size")})
@@ -222,9 +230,17 @@ def validate_e2e(model: EndToEnd, pairs: ImagePairs, ev: Mapping[str, Any], dev:
     R = np.tile(np.eye(3), (P, 1, 1))
     t = np.tile([0.0, 0.0, 1.0], (P, 1))  # placeholders of failed pairs (scored as failures)
     ok = np.zeros(P, bool)
+    # A frame is in two pairs; describe each frame once (half of the SuperPoint passes).
+    frames = torch.unique(torch.cat([pairs.first, pairs.second]))
+    feats: dict[int, tuple[Tensor, Tensor]] = {}
+    for s in range(0, len(frames), 2 * batch_size):
+        f = frames[s:s + 2 * batch_size]
+        kps, desc = model.keypoints((pairs.images[f].to(dev, torch.float32) / 255.0)[:, None])
+        feats.update(zip(f.tolist(), zip(kps, desc)))
     for s in range(0, P, batch_size):
         idx = torch.arange(s, min(P, s + batch_size))
-        c, keep = with_correspondences(model, pairs.take(idx, dev))
+        m = [model.match(*feats[int(pairs.first[i])], *feats[int(pairs.second[i])]) for i in idx]
+        c, keep = with_correspondences(model, pairs.take(idx, dev), model.pad_matches(m, dev))
         if not bool(keep.any()):
             continue
         F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"])["F"][:, -1].double().cpu().numpy()

@@ -87,6 +87,17 @@ def test_round_trip_read_and_attrs(tmp_path):
         assert f["pts1"].dtype == np.float32 and f["R"].dtype == np.float64 and f["valid"].dtype == bool
 
 
+def test_round_trip_across_write_buffer_chunks(tmp_path):
+    """The writer buffers one 64-pair chunk at a time: 150 pairs (two full chunks and a partial
+    one) read back exactly, in order."""
+    recs = random_records(150, seed=5)
+    path = tmp_path / "big.h5"
+    write(path, recs)
+    with CorrespondenceCache(path) as c:
+        assert len(c) == 150
+        assert_same(c.read(), expected_arrays(recs))
+
+
 @pytest.mark.parametrize("batch_size", [1, 3, 4, 256])
 def test_batches_cover_every_pair_once(tmp_path, batch_size):
     recs = random_records(11, seed=3)  # 11 is not divisible by 3 or 4

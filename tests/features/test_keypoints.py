@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from deepfepe.features.keypoints import extract_keypoints, nms, sample_descriptors, softargmax_refine
+import torch.nn.functional as F
+
+from deepfepe.features.keypoints import extract_keypoints, nms, sample_descriptors, softargmax_refine, window_max
 
 
 def greedy_nms_reference(heat: np.ndarray, radius: int) -> set[tuple[int, int]]:
@@ -29,6 +31,16 @@ def greedy_nms_reference(heat: np.ndarray, radius: int) -> set[tuple[int, int]]:
 
 def kept_set(heat: torch.Tensor) -> set[tuple[int, int]]:
     return {(int(r), int(c)) for r, c in torch.nonzero(heat > 0).tolist()}
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2, 3, 4, 7])
+@pytest.mark.parametrize("shape", [(2, 1, 5, 3), (1, 1, 37, 64), (3, 2, 16, 17)])
+def test_window_max_equals_max_pool2d(radius: int, shape: tuple[int, ...]) -> None:
+    """The separable doubling window max is exactly torch's max_pool2d with 'same' padding,
+    also where the window is larger than the image and on ties (quantised values)."""
+    g = torch.Generator().manual_seed(radius)
+    x = torch.randint(-3, 4, shape, generator=g).float() + (torch.rand(shape, generator=g) if radius % 2 else 0.0)
+    assert torch.equal(window_max(x, radius), F.max_pool2d(x, 2 * radius + 1, stride=1, padding=radius))
 
 
 @pytest.mark.parametrize("radius", [1, 2, 4])

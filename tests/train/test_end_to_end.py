@@ -235,3 +235,36 @@ def test_batches_without_eight_matches_are_skipped_not_stepped(inits, ci_params,
 def test_no_gradient_path_is_an_error(ci_params, over, words):
     with pytest.raises(ValueError, match=words):
         check_gradient_path(_cfg(ci_params, **over))
+
+
+def test_validation_describes_each_frame_once_and_scores_like_per_pair_matching(pairs, inits, ci_params):
+    """Pairs of one sequence share frames; validation's per-frame features give the same scores as
+    extracting both images of every pair (the training path), with half the SuperPoint passes."""
+    from deepfepe.pose.deepf_pose import poses_from_fundamentals
+    from deepfepe.train.deepf import pose_scores
+    from deepfepe.train.end_to_end import validate_e2e, with_correspondences
+
+    src = pairs[0]
+    n = 5
+    seq = ImagePairs(src.images[:n + 1], torch.arange(n), torch.arange(1, n + 1), src.K[:n], src.R[:n], src.t[:n],
+                     src.image_size[:n], ["00"] * n, list(range(n)))
+    cfg = _cfg(ci_params)
+    model = build_model(cfg, *inits).eval()
+    calls = []
+    model.superpoint.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    got = validate_e2e(model, seq, ci_params["evaluation"], torch.device("cpu"), batch_size=2)
+    assert sum(calls) == n + 1
+    R, t, ok = np.tile(np.eye(3), (n, 1, 1)), np.tile([0.0, 0, 1], (n, 1)), np.zeros(n, bool)
+    with torch.no_grad():
+        for i in range(n):
+            c, keep = with_correspondences(model, seq.take(torch.tensor([i]), torch.device("cpu")))
+            if keep.any():
+                F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"])["F"][:, -1].double().numpy()
+                Rb, tb, okb = poses_from_fundamentals(F, c["pts1"].numpy(), c["pts2"].numpy(), c["valid"].numpy(),
+                                                      c["K1"].numpy(), c["K2"].numpy())
+                R[i], t[i], ok[i] = Rb[0], tb[0], okb[0]
+    want = pose_scores(R, t, ok, seq.R.numpy(), seq.t.numpy(), ci_params["evaluation"])
+    assert ok.sum() >= 3
+    assert got.keys() == want.keys()
+    for k in want:
+        assert got[k] == pytest.approx(want[k], rel=1e-4, abs=1e-6), k
