@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -228,7 +229,7 @@ def cmd_benchmarks_report(args: argparse.Namespace) -> None:
     p = _params(args)
     bench = Path(data_dir(p)) / "benchmarks"
     try:
-        write_text(args.out, benchmarks_markdown(p, bench))
+        write_text(args.out, benchmarks_markdown(p, bench, Path(args.out).with_name("micro-benchmarks.md")))
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
     print(f"wrote {args.out}")
@@ -669,6 +670,10 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _terminated(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     from deepfepe.config import ConfigError
     from deepfepe.data.cache import CacheError
@@ -678,6 +683,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     from deepfepe.train.fe_stages import LabelsFileError
 
     args = build_parser().parse_args(argv)
+    # A terminated job (Snakemake stopping on Ctrl-C or an error, Slurm's scancel) unwinds like
+    # Ctrl-C, so the writers remove their temporary files instead of leaving them behind.
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         _threads(args.threads)
         args.func(args)
@@ -685,6 +693,15 @@ def main(argv: Sequence[str] | None = None) -> None:
             LabelsFileError) as exc:
         print(f"deepfepe {args.command}: error: {exc}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:
+        print(f"deepfepe {args.command}: interrupted; nothing unfinished was kept under its final name "
+              "(a training job resumes from its last checkpoint when rerun)", file=sys.stderr)
+        sys.exit(130)
+    except SystemExit as exc:
+        if exc.code == 128 + signal.SIGTERM:
+            print(f"deepfepe {args.command}: terminated; nothing unfinished was kept under its final name "
+                  "(a training job resumes from its last checkpoint when rerun)", file=sys.stderr)
+        raise
 
 
 if __name__ == "__main__":

@@ -1,11 +1,18 @@
 """Helpers for tests that run the Snakemake pipeline in a temporary copy of the project."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import signal
+import socket
 import subprocess
 import sys
+import time
+import urllib.request
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable, Iterator
 
 from tests.conftest import REPO
 
@@ -35,3 +42,41 @@ def snakemake(cwd: Path, *args: str) -> subprocess.CompletedProcess:
     """``snakemake -c2 <args>`` in ``cwd`` (output captured)."""
     cmd = [sys.executable, "-m", "snakemake", "-c2", *args]
     return subprocess.run(cmd, cwd=cwd, env=env(), capture_output=True, text=True, timeout=1500)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def mlflow_ui(store: Path, cwd: Path) -> Iterator[Callable[[str, dict | None], dict]]:
+    """The README's `mlflow ui` on ``store`` (an mlflow.db), on a free loopback port; yields
+    ``api(path, body=None)`` for its REST API (GET without a body, POST with one)."""
+    port = _free_port()
+    cmd = [str(Path(sys.executable).parent / "mlflow"), "ui", "--backend-store-uri", f"sqlite:///{store}",
+           "--host", "127.0.0.1", "--port", str(port)]
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(240):
+            try:
+                with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                time.sleep(0.5)
+        else:
+            raise AssertionError("mlflow ui did not start: " + proc.stderr.read1(4000).decode(errors="replace"))
+
+        def api(path: str, body: dict | None = None) -> dict:
+            data = None if body is None else json.dumps(body).encode()
+            req = urllib.request.Request(f"{base}/api/2.0/mlflow/{path}", data=data, headers={"Content-Type": "application/json"})
+            with urllib.request.urlopen(req, timeout=30) as r:
+                return json.loads(r.read())
+
+        yield api
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)

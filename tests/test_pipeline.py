@@ -3,19 +3,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.pipeline import copy_project as _copy_project, snakemake as _snakemake
 
 pytestmark = pytest.mark.slow
-
-from tests.pipeline import copy_project as _copy_project, env as _pipeline_env, snakemake as _snakemake
 
 E2E = ("Sp-Df-f-end", "Sp-Df-p-end", "Sp-Df-fp-end")
 VARIANTS = ("Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p") + E2E
@@ -112,42 +107,11 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
             assert {f.path for f in c.list_artifacts(r.info.run_id)} == {"metrics.json", "pairs.csv"}
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_mlflow_ui_serves_the_runs_of_each_variant(ci_run):
     """The README's `mlflow ui` command, on a free loopback port, answers the REST API."""
-    import signal
-    import time
-    import urllib.request
+    from tests.pipeline import mlflow_ui
 
-    port = _free_port()
-    cmd = [str(Path(sys.executable).parent / "mlflow"), "ui", "--backend-store-uri", f"sqlite:///{ci_run / 'mlflow.db'}",
-           "--host", "127.0.0.1", "--port", str(port)]
-    proc = subprocess.Popen(cmd, cwd=ci_run, env=_pipeline_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(240):
-            try:
-                with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                time.sleep(0.5)
-        else:
-            raise AssertionError("mlflow ui did not start: " + proc.stderr.read1(4000).decode(errors="replace"))
-
-        def api(path: str, body: dict | None = None) -> dict:
-            data = None if body is None else json.dumps(body).encode()
-            req = urllib.request.Request(f"{base}/api/2.0/mlflow/{path}", data=data, headers={"Content-Type": "application/json"})
-            with urllib.request.urlopen(req, timeout=30) as r:
-                return json.loads(r.read())
-
+    with mlflow_ui(ci_run / "mlflow.db", ci_run) as api:
         exp = api("experiments/get-by-name?experiment_name=deepfepe")["experiment"]
         for variant in VARIANTS:
             found = api("runs/search", {"experiment_ids": [exp["experiment_id"]],
@@ -158,9 +122,6 @@ def test_mlflow_ui_serves_the_runs_of_each_variant(ci_run):
             assert domains == ["synth-apollo", "synth-kitti"]
             metrics = {m["key"] for m in runs[0]["data"]["metrics"]}
             assert {"headline.rot_median", "headline.trans_median"} <= metrics
-    finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=30)
 
 
 def test_snakemake_html_report_holds_tables_and_figures(ci_run):

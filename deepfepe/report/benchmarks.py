@@ -43,8 +43,9 @@ def span_s(jobs: pd.DataFrame) -> float:
     return float(jobs["end"].max() - (jobs["end"] - jobs["wall_s"]).min()) if len(jobs) else 0.0
 
 
-def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path) -> str:
-    """The report: totals against the budgets, then per stage and per job."""
+def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path, micro: str | Path | None = None) -> str:
+    """The report: totals against the budgets, per stage and per job, then the micro-benchmarks
+    file ``micro`` (written by benchmarks/run_all.py) when it exists."""
     jobs = job_table(bench_dir)
     if jobs.empty:
         raise FileNotFoundError(f"no benchmark files under {bench_dir}: run the pipeline first")
@@ -61,6 +62,8 @@ def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path) -> str
              f"- Largest peak memory: {peak['max_rss_mb']:.0f} MB ({peak['job']}; budget {RSS_BUDGET_MB} MB per job).", "",
              "## Per stage", "", fmt(st), "", "## Per job", "",
              fmt(jobs.drop(columns=["end"]).set_index("job").sort_values("wall_s", ascending=False)), ""]
+    if micro is not None and Path(micro).is_file():
+        lines += [Path(micro).read_text().strip(), ""]
     return "\n".join(lines)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -74,6 +75,8 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.o
         CheckpointError: naming the file, when it is unreadable or was written for other parameters.
     """
     path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} not found; run the stage that writes it (snakemake makes it when asked for it)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
         model.load_state_dict(payload["model"])
@@ -109,9 +112,11 @@ def start_or_resume(build, cfg: Mapping[str, Any], last: str | Path, cfg_hash: s
         try:
             state = load_checkpoint(last, model, opt, cfg_hash)
             if state.step < int(cfg["iterations"]):
+                print(f"{last}: resuming at step {state.step} of {int(cfg['iterations'])}", file=sys.stderr)
                 return model, opt, state
-        except CheckpointError:
-            pass
+            print(f"{last}: finished run (step {state.step}); starting over", file=sys.stderr)
+        except CheckpointError as exc:
+            print(f"{exc}; starting over", file=sys.stderr)
         model, opt = fresh()  # a failed or discarded load may have changed some weights
     return model, opt, TrainState()
 

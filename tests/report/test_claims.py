@@ -155,6 +155,11 @@ def test_benchmarks_report_uses_each_jobs_last_run(tmp_path):
     md = benchmarks_markdown({"profile": "default"}, tmp_path)
     assert "Jobs: 3; job time 122 s" in md and "210 s (3.5 min" in md and "900 MB (pe_train/Si-Df-f" in md
     assert "| pe_train | 1 | 100.0 | 100.0 | 95.0 | 900.0 |" in md
+    assert "Micro-benchmarks" not in md
+    micro = tmp_path / "micro.md"
+    micro.write_text("## Micro-benchmarks\n\nSuperPoint inference: 12.0 images/s\n")
+    md2 = benchmarks_markdown({"profile": "default"}, tmp_path, micro)
+    assert md2.startswith(md.rstrip("\n")) and md2.rstrip().endswith("SuperPoint inference: 12.0 images/s")
 
 
 def test_markdown_table():

@@ -3,6 +3,10 @@
 
 FE = config["fe"]
 HA_DOMAIN = FE["adaptation"]["domain"]
+# MagicPoint and SuperPoint take half the cores: a job that needs every core waits until all are
+# free at once, and with -c2 one-core jobs kept it waiting for minutes (the FE chain is the
+# critical path). Profiles (workflow/profiles/slurm) set threads per rule instead.
+FE_TRAIN_THREADS = max(1, workflow.cores // 2)
 
 
 rule shapes:
@@ -17,6 +21,7 @@ rule shapes:
     benchmark:
         BENCHMARK("shapes")
     threads: 1
+    priority: 50
     shell:
         "deepfepe shapes --configfile {CFG} --threads {threads} --split {wildcards.split} --out {output} > {log} 2>&1"
 
@@ -36,7 +41,8 @@ rule magicpoint:
         LOG("magicpoint"),
     benchmark:
         BENCHMARK("magicpoint")
-    threads: 2
+    threads: FE_TRAIN_THREADS
+    priority: 50
     shell:
         "deepfepe magicpoint --configfile {CFG} --threads {threads} --train {input.train} --val {input.val} "
         "--out-dir {params.out_dir} > {log} 2>&1"
@@ -57,6 +63,7 @@ rule ha_labels:
     benchmark:
         BENCHMARK("ha_labels")
     threads: 1
+    priority: 50
     shell:
         "deepfepe ha-labels --configfile {CFG} --threads {threads} --domain {wildcards.domain} --split {wildcards.split} "
         "--model {input.model} --out {output} > {log} 2>&1"
@@ -78,7 +85,8 @@ rule superpoint:
         LOG("superpoint"),
     benchmark:
         BENCHMARK("superpoint")
-    threads: 2
+    threads: FE_TRAIN_THREADS
+    priority: 50
     shell:
         "deepfepe superpoint --configfile {CFG} --threads {threads} --train {input.train} --val {input.val} "
         "--init {input.init} --out-dir {params.out_dir} > {log} 2>&1"

@@ -31,6 +31,7 @@ rule pe_train:
     benchmark:
         BENCHMARK("pe_train")
     threads: 1
+    priority: 20
     shell:
         "deepfepe pe-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} --train {input.train} "
         "--val {input.val} {params.init_flag} --out-dir {params.out_dir} > {log} 2>&1"

@@ -1,0 +1,197 @@
+"""Faults during a pipeline run, on a copy of the ci-profile run: a training job killed with
+SIGKILL resumes from its checkpoint to the same result as the uninterrupted run, and Snakemake
+interrupted during a stage completes on the next run without manual cleanup and without taking a
+half-written file as finished."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import psutil
+import pytest
+import torch
+
+pytestmark = pytest.mark.slow
+
+CI = ("--configfile", "workflow/params/ci.yaml")
+
+
+def _copy_run(ci_run: Path, dst: Path) -> Path:
+    """The finished ci run (project files, data, Snakemake metadata, MLflow store), copied with
+    modification times so that Snakemake sees it as up to date."""
+    shutil.copytree(ci_run, dst, symlinks=True)
+    return dst
+
+
+class Snake(subprocess.Popen):
+    """A background `snakemake -c2` whose output goes to a file (a full pipe would block it)."""
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")
+
+
+def _start(work: Path, *targets: str) -> Snake:
+    from tests.pipeline import env
+
+    cmd = [sys.executable, "-m", "snakemake", "-c2", *targets, *CI]
+    log = work / f"snakemake-{time.monotonic_ns()}.out"
+    with open(log, "w") as f:
+        p = Snake(cmd, cwd=work, env=env(), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+    p.log = log
+    return p
+
+
+def _stage_processes(snake: Snake, stage: str) -> list[psutil.Process]:
+    """The running `deepfepe <stage>` processes under this Snakemake."""
+    try:
+        kids = psutil.Process(snake.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+    out = []
+    for p in kids:
+        try:
+            cmd = p.cmdline()
+        except psutil.Error:
+            continue
+        if any(Path(c).name == "deepfepe" for c in cmd[:2]) and stage in cmd:
+            out.append(p)
+    return out
+
+
+def _wait_for(cond, snake: Snake, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        if snake.poll() is not None:
+            raise AssertionError(f"snakemake ended before {what}:\n{snake.output()[-3000:]}")
+        time.sleep(0.02)
+    snake.kill()
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _rerun(work: Path, *targets: str) -> str:
+    from tests.pipeline import snakemake
+
+    r = snakemake(work, *targets, *CI)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
+    return r.stdout + r.stderr
+
+
+def _state(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, map_location="cpu", weights_only=True)["model"]
+
+
+# (stage command, its output folder in the ci run, the files to compare)
+TRAINING = [
+    ("magicpoint", "data/ci/fe/magicpoint", ("best.pt", "metrics.json")),
+    ("superpoint", "data/ci/fe/superpoint", ("best.pt", "metrics.json")),
+    ("pe-train", "data/ci/pe/Sp-Df-f/seed0", ("best.pt", "metrics.json")),
+    ("e2e-train", "data/ci/e2e/Sp-Df-fp-end/seed0", ("superpoint.pt", "deepf.pt", "metrics.json")),
+]
+
+
+@pytest.mark.parametrize("stage, folder, files", TRAINING, ids=[t[0] for t in TRAINING])
+def test_killed_training_job_resumes_to_the_uninterrupted_result(ci_run, tmp_path, stage, folder, files):
+    """SIGKILL the job once its first checkpoint is written; Snakemake reports the failure, and
+    the next `snakemake` resumes from last.pt and ends with the uninterrupted run's weights and
+    metrics (same seed, CPU)."""
+    work = _copy_run(ci_run, tmp_path / "run")
+    out = work / folder
+    targets = [str(Path(folder) / f) for f in files]
+    for f in out.iterdir():
+        if f.is_file():
+            f.unlink()  # the job's outputs and checkpoints: Snakemake will run it again
+    snake = _start(work, *targets)
+    _wait_for(lambda: (out / "last.pt").is_file(), snake, 600, f"{folder}/last.pt")
+    procs = _stage_processes(snake, stage)
+    assert procs, f"no running `deepfepe {stage}` process under snakemake"
+    for p in procs:
+        p.send_signal(signal.SIGKILL)
+    assert not (out / files[-1]).exists(), "the job finished before it could be killed"
+    snake.wait(timeout=300)
+    assert snake.returncode != 0, snake.output()[-2000:]
+    assert (out / "last.pt").is_file()
+    _rerun(work, *targets)
+    job_log = (work / "data/ci/logs").rglob("*.log")
+    fresh = [p for p in job_log if p.stat().st_mtime > (out / files[-1]).stat().st_mtime - 600 and stage.replace("-", "_") in str(p)]
+    assert any("resuming at step" in p.read_text(errors="replace") for p in fresh), "the rerun did not resume from the checkpoint"
+    for f in files:
+        if f.endswith(".json"):
+            got, want = json.loads((out / f).read_text()), json.loads((ci_run / folder / f).read_text())
+            assert got == want, f
+        else:
+            a, b = _state(out / f), _state(ci_run / folder / f)
+            assert a.keys() == b.keys()
+            assert all(torch.equal(a[k], b[k]) for k in a), f
+
+
+def test_interrupted_snakemake_completes_on_rerun_without_cleanup(ci_run, tmp_path):
+    """Ctrl-C (SIGINT) to Snakemake while a cache job writes its HDF5 file: nothing is left under
+    the cache's name, and a plain rerun finishes with the same cache as the uninterrupted run."""
+    work = _copy_run(ci_run, tmp_path / "run")
+    cache = Path("data/ci/cache/superpoint/synth-kitti/test.h5")
+    (work / cache).unlink()
+    snake = _start(work, str(cache))
+    folder = (work / cache).parent
+    _wait_for(lambda: any(p.name.startswith(f".{cache.name}.tmp") for p in folder.iterdir()) and _stage_processes(snake, "cache"),
+              snake, 300, "the cache job to start writing")
+    time.sleep(1.0)
+    assert not (work / cache).exists(), "the cache job finished before the interrupt"
+    os.killpg(snake.pid, signal.SIGINT)  # Ctrl-C reaches Snakemake and its jobs
+    snake.wait(timeout=300)
+    assert snake.returncode != 0, snake.output()[-2000:]
+    assert not (work / cache).exists(), "a half-written cache was left under its final name"
+    _rerun(work, str(cache))
+    with h5py.File(work / cache) as a, h5py.File(ci_run / cache) as b:
+        assert sorted(a) == sorted(b)
+        for k in a:
+            assert np.array_equal(a[k][()], b[k][()]), k
+    assert [p.name for p in folder.iterdir() if ".tmp" in p.name] == []  # the interrupted writer removed its file
+
+
+def test_rerun_while_the_mlflow_ui_is_open_loses_and_duplicates_no_run(ci_run, tmp_path):
+    """Two evaluation jobs rerun in parallel (-c2) while `mlflow ui` serves the same store and is
+    queried: each job adds exactly one finished run, and every earlier run is still there once."""
+    from tests.pipeline import mlflow_ui
+
+    work = _copy_run(ci_run, tmp_path / "run")
+    targets = [f"data/ci/eval/Si-MAGSAC/{d}/seed0/metrics.json" for d in ("synth-kitti", "synth-apollo")]
+
+    def runs(api, exp_id: str) -> list[tuple]:
+        out, token = [], None
+        while True:
+            body = {"experiment_ids": [exp_id], "max_results": 1000, **({"page_token": token} if token else {})}
+            page = api("runs/search", body)
+            for r in page.get("runs", []):
+                tags = {t["key"]: t["value"] for t in r["data"]["tags"]}
+                out.append((r["info"]["run_id"], r["info"]["status"], tags["stage"], tags["variant"], tags["domain"]))
+            token = page.get("next_page_token")
+            if not token:
+                return out
+
+    with mlflow_ui(work / "mlflow.db", work) as api:
+        exp_id = api("experiments/get-by-name?experiment_name=deepfepe")["experiment"]["experiment_id"]
+        before = runs(api, exp_id)
+        snake = _start(work, *targets, "--forcerun", "evaluate")
+        polls = 0
+        while snake.poll() is None:  # the UI keeps reading the store while the jobs write to it
+            runs(api, exp_id)
+            polls += 1
+            time.sleep(0.2)
+        assert snake.returncode == 0, snake.output()[-3000:]
+        after = runs(api, exp_id)
+    assert polls > 0
+    assert len({r[0] for r in after}) == len(after)  # no run listed twice
+    assert set(before) <= set(after)
+    new = sorted(r[2:] for r in set(after) - set(before))
+    assert new == [("evaluate", "Si-MAGSAC", "synth-apollo"), ("evaluate", "Si-MAGSAC", "synth-kitti")]
+    assert all(r[1] == "FINISHED" for r in set(after) - set(before))

@@ -1,0 +1,211 @@
+"""Scale-out: the ci profile through `snakemake --executor slurm` on a single-node Slurm cluster
+started by this test, with the tables equal to the local run's.
+
+The cluster: Debian's slurm-wlm and munge (installed when missing; needs root and apt-get), a
+private munge socket and a slurm.conf written under a temporary folder, slurmctld and slurmd in the
+foreground, stopped by PID at the end. Facts behind the configuration: ../shared/SLURM.md.
+
+Skipped where Slurm cannot be set up (not root, no apt-get); DEEPFEPE_TEST_SLURM=1 (set by
+.ci/run) turns that skip into a failure.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import REPO
+
+pytestmark = [pytest.mark.slow, pytest.mark.slurm]
+
+PARTITION = "deepfepe"
+SBIN = ("/usr/sbin", "/usr/bin", "/sbin")
+
+
+def _unavailable(why: str) -> None:
+    if os.environ.get("DEEPFEPE_TEST_SLURM") == "1":
+        pytest.fail(f"Slurm test required (DEEPFEPE_TEST_SLURM=1) but {why}")
+    pytest.skip(why)
+
+
+def _which(name: str) -> str | None:
+    return shutil.which(name) or next((str(Path(d) / name) for d in SBIN if (Path(d) / name).exists()), None)
+
+
+def _install() -> None:
+    """Debian's Slurm and munge, when slurmctld is not there yet."""
+    if _which("slurmctld") and _which("slurmd") and _which("munged"):
+        return
+    if os.geteuid() != 0 or not shutil.which("apt-get"):
+        _unavailable("Slurm is not installed and installing it needs root and apt-get")
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    cmd = ["apt-get", "install", "-y", "-q", "--no-install-recommends", "slurm-wlm", "munge"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    if r.returncode != 0:  # a fresh machine has no package lists yet
+        subprocess.run(["apt-get", "update", "-q"], env=env, capture_output=True, text=True, timeout=900)
+        r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    if r.returncode != 0:
+        _unavailable(f"apt-get install slurm-wlm munge failed:\n{r.stdout[-1500:]}{r.stderr[-1500:]}")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _node_line() -> str:
+    """This machine's topology as slurmd reports it (NodeName=... CPUs=... RealMemory=...)."""
+    out = subprocess.run([_which("slurmd"), "-C"], capture_output=True, text=True, timeout=60).stdout
+    line = next(ln for ln in out.splitlines() if ln.startswith("NodeName="))
+    return " ".join(f for f in line.split() if not f.startswith("UpTime="))
+
+
+def _slurm_conf(root: Path, host: str, munge_socket: Path) -> Path:
+    for d in ("state", "spool", "log", "run"):
+        (root / d).mkdir(parents=True, exist_ok=True)
+    conf = root / "slurm.conf"
+    conf.write_text("\n".join([
+        "ClusterName=deepfepe-test",
+        f"SlurmctldHost={host}",
+        f"SlurmctldPort={_free_port()}",
+        f"SlurmdPort={_free_port()}",
+        "SlurmUser=root",
+        "AuthType=auth/munge",
+        "CredType=cred/munge",
+        f"AuthInfo=socket={munge_socket}",
+        "ProctrackType=proctrack/linuxproc",
+        "TaskPlugin=task/none",
+        "MpiDefault=none",
+        "SchedulerType=sched/backfill",
+        "SelectType=select/cons_tres",
+        "SelectTypeParameters=CR_Core_Memory",
+        "DefMemPerCPU=1000",
+        "ReturnToService=2",
+        "MinJobAge=600",  # squeue keeps finished jobs long enough for the executor's status checks
+        "JobAcctGatherType=jobacct_gather/none",
+        "AccountingStorageType=accounting_storage/none",
+        f"StateSaveLocation={root / 'state'}",
+        f"SlurmdSpoolDir={root / 'spool'}",
+        f"SlurmctldPidFile={root / 'run/slurmctld.pid'}",
+        f"SlurmdPidFile={root / 'run/slurmd.pid'}",
+        f"SlurmctldLogFile={root / 'log/slurmctld.log'}",
+        f"SlurmdLogFile={root / 'log/slurmd.log'}",
+        _node_line() + " State=UNKNOWN",
+        f"PartitionName={PARTITION} Nodes=ALL Default=YES MaxTime=INFINITE State=UP",
+        "",
+    ]))
+    return conf
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in reversed(procs):
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in reversed(procs):
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A running single-node cluster; yields the environment its clients need (SLURM_CONF)."""
+    _install()
+    root = tmp_path_factory.mktemp("slurm")
+    host = _node_line().split()[0].split("=", 1)[1]  # the name slurmd will register as
+    key = Path("/etc/munge/munge.key")
+    munge = root / "munge"
+    munge.mkdir()
+    procs: list[subprocess.Popen] = []
+    try:
+        if not key.exists():
+            subprocess.run([_which("mungekey") or "mungekey", "--create", "--keyfile", str(key)], check=True, timeout=60)
+            shutil.chown(key, "munge", "munge")
+            key.chmod(0o400)
+        shutil.chown(munge, "munge", "munge")
+        sock = munge / "munge.socket"
+        procs.append(subprocess.Popen(
+            ["runuser", "-u", "munge", "--", _which("munged"), "--foreground", f"--socket={sock}", f"--pid-file={munge / 'munged.pid'}",
+             f"--log-file={munge / 'munged.log'}", f"--seed-file={munge / 'munged.seed'}", "--force"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        _wait(lambda: sock.exists(), 30, "munged did not create its socket", root)
+        conf = _slurm_conf(root, host, sock)
+        env = dict(os.environ, SLURM_CONF=str(conf))
+        for daemon in ("slurmctld", "slurmd"):
+            procs.append(subprocess.Popen([_which(daemon), "-D", "-f", str(conf)], env=env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        sinfo = lambda: subprocess.run(["sinfo", "-h", "-o", "%T"], env=env, capture_output=True, text=True).stdout.strip()
+        _wait(lambda: sinfo() == "idle", 90, "the node never became idle", root)
+        yield env
+    finally:
+        _stop(procs)
+
+
+def _wait(ok, timeout: float, what: str, root: Path) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if ok():
+            return
+        time.sleep(1)
+    logs = "".join(f"\n--- {p.name}\n{p.read_text()[-1500:]}" for p in root.rglob("*.log"))
+    raise AssertionError(f"{what}{logs}")
+
+
+def test_slurm_profile_sets_resources_per_rule_and_rules_set_none():
+    """Threads, memory, runtime and the GPU of training rules are in the profile; the rules keep
+    only their local default of threads."""
+    prof = yaml.safe_load((REPO / "workflow/profiles/slurm/config.yaml").read_text())
+    assert prof["executor"] == "slurm"
+    for rule in ("magicpoint", "superpoint", "pe_train", "e2e_train"):
+        assert prof["set-resources"][rule]["gpu"] == 1, rule
+        assert prof["set-threads"][rule] >= 4, rule
+    rules = "".join(p.read_text() for p in (REPO / "workflow/rules").glob("*.smk"))
+    assert "resources:" not in rules and "mem_mb" not in rules and "runtime" not in rules
+
+
+def _test_profile(dst: Path, cpus: int) -> Path:
+    """The repository's Slurm profile for this one small node: no GPU, threads and memory capped,
+    the partition started above, quick status checks, logs kept for the assertions."""
+    prof = yaml.safe_load((REPO / "workflow/profiles/slurm/config.yaml").read_text())
+    prof["default-resources"].update(slurm_partition=PARTITION, mem_mb=1500, runtime=30)
+    prof["set-threads"] = {r: min(int(t), cpus) for r, t in prof["set-threads"].items()}
+    prof["set-resources"] = {r: {"mem_mb": 3000, "runtime": 30} for r in prof["set-resources"]}
+    prof.update({"jobs": 4, "latency-wait": 10, "retries": 0, "slurm-init-seconds-before-status-checks": 5,
+                 "slurm-status-command": "squeue", "slurm-keep-successful-logs": True})
+    dst.mkdir(parents=True)
+    (dst / "config.yaml").write_text(yaml.safe_dump(prof, sort_keys=False))
+    return dst
+
+
+def test_ci_profile_through_slurm_equals_the_local_run(cluster, ci_run, tmp_path):
+    from tests.pipeline import copy_project, env
+
+    work = copy_project(tmp_path / "work")
+    cpus = int(subprocess.run(["nproc"], capture_output=True, text=True).stdout)
+    profile = _test_profile(tmp_path / "profile", cpus)
+    e = {**env(), "SLURM_CONF": cluster["SLURM_CONF"]}
+    cmd = [sys.executable, "-m", "snakemake", "--profile", str(profile), "reports/tables.tex",
+           "--configfile", "workflow/params/ci.yaml"]
+    try:
+        r = subprocess.run(cmd, cwd=work, env=e, capture_output=True, text=True, timeout=2400)
+    except subprocess.TimeoutExpired as exc:
+        subprocess.run(["scancel", "--user", "root"], env=e)
+        raise AssertionError(f"snakemake on Slurm ran past 40 min:\n{(exc.stderr or b'')[-3000:]}") from None
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
+    # Every job ran as a Slurm job: one kept Slurm log per job of the local run.
+    slurm_logs = list((work / ".snakemake/slurm_logs").rglob("*.log"))
+    local_jobs = list((ci_run / "data/ci/benchmarks").rglob("*.tsv"))
+    assert len(slurm_logs) == len(local_jobs) > 50
+    for name in ("reports/tables.tex", "reports/metrics.json"):
+        assert (work / name).read_bytes() == (ci_run / name).read_bytes(), name
