@@ -55,7 +55,9 @@ def ci_run(tmp_path_factory) -> Path:
     from tests.pipeline import copy_project, snakemake
 
     reuse = os.environ.get("DEEPFEPE_TEST_CI_RUN")
-    if reuse:
+    if reuse and not Path(reuse).exists():
+        work = copy_project(Path(reuse))
+    elif reuse:
         work = Path(reuse)
         for name in ("Snakefile", "params.yaml", "dvc.yaml"):
             shutil.copy2(REPO / name, work / name)

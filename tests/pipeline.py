@@ -29,6 +29,7 @@ def env() -> dict[str, str]:
 
 def copy_project(dst: Path) -> Path:
     """The files a pipeline run needs (no data, no reports), copied into ``dst``."""
+    dst.mkdir(parents=True, exist_ok=True)
     for name in PROJECT_FILES:
         src = REPO / name
         if src.is_dir():

@@ -136,6 +136,9 @@ BAD_EDITS: list[tuple[str, Callable[[dict], None], str, tuple[str, ...]]] = [
     ("end-to-end-from-end-to-end", _set("variants.Sp-Df-fp-end.init", "Sp-Df-f-end"), "variants.Sp-Df-fp-end.init",
      ("'Sp-Df-f-end' is end-to-end",)),
     ("e2e-lr-string", _set("e2e.train.lr", "1e-4"), "e2e.train.lr", ("str",)),
+    ("negative-learning-rate", _set("pe.train.lr", -1.0e-4), "pe.train.lr", ("-0.0001",)),
+    ("zero-magicpoint-lr", _set("fe.magicpoint.lr", 0.0), "fe.magicpoint.lr", ("0.0",)),
+    ("fe-width-string", _set("fe.width", "0.5"), "fe.width", ("str",)),
     ("e2e-unknown-key", _set("e2e.train.epochs", 3), "e2e.train.epochs", ("unknown key",)),
 ]
 

@@ -16,16 +16,7 @@ import yaml
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
-# The ci profile plus a test overlay with token FE training: DVC's behaviour does not depend on
-# how well SuperPoint learns, and the pipeline test already trains the ci profile's networks.
-OVERLAY = "workflow/params/test-tiny-fe.yaml"
-TINY_FE = """fe:
-  magicpoint: {iterations: 20, val_every: 10, checkpoint_every: 10}
-  superpoint: {iterations: 8, val_every: 4, checkpoint_every: 4}
-e2e:
-  train: {iterations: 2, val_every: 2, checkpoint_every: 2}
-"""
-CI = ["--configfile", "workflow/params/ci.yaml", OVERLAY]
+CI = ["--configfile", "workflow/params/ci.yaml"]
 
 
 def _env() -> dict[str, str]:
@@ -60,7 +51,12 @@ def edit(path: Path, old: str, new: str) -> None:
 
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory) -> Path:
-    """A git clone of the project with the ci profile's dvc.yaml, after a full `dvc repro`."""
+    """A git clone of the project with the ci profile's dvc.yaml, after a full run from clean.
+
+    The run is `snakemake -c2` (jobs in parallel), whose `onsuccess` records every stage in
+    dvc.lock; the tests below then drive DVC. (A `dvc repro` from clean runs the same jobs one
+    Snakemake start per stage, 78 of them: the edits below exercise that path on subsets.)
+    """
     work = tmp_path_factory.mktemp("dvcrepo")
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, capture_output=True, text=True).stdout.split()
     for f in files:
@@ -71,15 +67,22 @@ def repo(tmp_path_factory) -> Path:
     # dvc exp commits through its own git library, which reads the repository's config.
     sh(work, "git", "config", "user.name", "deepfepe tests")
     sh(work, "git", "config", "user.email", "tests@deepfepe.invalid")
-    (work / OVERLAY).write_text(TINY_FE)
-    sh(work, "deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml", OVERLAY)
+    sh(work, "deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml")
     sh(work, "git", "add", "-A")
-    sh(work, "git", "commit", "-qm", "ci profile with token FE training")
-    out = sh(work, "dvc", "repro")
-    assert "Running stage 'tables'" in out
+    sh(work, "git", "commit", "-qm", "ci profile")
+    out = sh(work, sys.executable, "-m", "snakemake", "-c2", *CI)
+    n_stages = len(yaml.safe_load((work / "dvc.yaml").read_text())["stages"])
+    assert f"recorded {n_stages} stage(s) in dvc.lock" in out
     sh(work, "git", "add", "-A")
-    sh(work, "git", "commit", "-qm", "first repro")
+    sh(work, "git", "commit", "-qm", "first run")
     return work
+
+
+def test_two_runs_from_clean_give_byte_identical_tables_and_metrics(repo, ci_run):
+    """Determinism: this checkout's run and the pipeline test's run, both from clean on CPU with
+    the same seeds, write the same bytes."""
+    for name in ("reports/tables.tex", "reports/metrics.json", "reports/bootstrap.tex", "reports/summary.md"):
+        assert (repo / name).read_bytes() == (ci_run / name).read_bytes(), name
 
 
 def test_second_repro_runs_nothing_and_snakemake_agrees(repo):

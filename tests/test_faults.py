@@ -120,10 +120,10 @@ def test_killed_training_job_resumes_to_the_uninterrupted_result(ci_run, tmp_pat
     snake.wait(timeout=300)
     assert snake.returncode != 0, snake.output()[-2000:]
     assert (out / "last.pt").is_file()
+    t_rerun = time.time()
     _rerun(work, *targets)
-    job_log = (work / "data/ci/logs").rglob("*.log")
-    fresh = [p for p in job_log if p.stat().st_mtime > (out / files[-1]).stat().st_mtime - 600 and stage.replace("-", "_") in str(p)]
-    assert any("resuming at step" in p.read_text(errors="replace") for p in fresh), "the rerun did not resume from the checkpoint"
+    logs = [p.read_text(errors="replace") for p in (work / "data/ci/logs").rglob("*.log") if p.stat().st_mtime >= t_rerun - 1]
+    assert any("resuming at step" in text for text in logs), "the rerun did not resume from the checkpoint"
     for f in files:
         if f.endswith(".json"):
             got, want = json.loads((out / f).read_text()), json.loads((ci_run / folder / f).read_text())
@@ -134,28 +134,52 @@ def test_killed_training_job_resumes_to_the_uninterrupted_result(ci_run, tmp_pat
             assert all(torch.equal(a[k], b[k]) for k in a), f
 
 
-def test_interrupted_snakemake_completes_on_rerun_without_cleanup(ci_run, tmp_path):
-    """Ctrl-C (SIGINT) to Snakemake while a cache job writes its HDF5 file: nothing is left under
-    the cache's name, and a plain rerun finishes with the same cache as the uninterrupted run."""
+def _same_files(a: Path, b: Path) -> None:
+    """Two outputs hold the same data: HDF5 datasets equal, other files (and folders' files) byte-equal."""
+    if a.is_dir():
+        names = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+        assert names == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file()) and names
+        for n in names:
+            assert (a / n).read_bytes() == (b / n).read_bytes(), n
+    elif a.suffix == ".h5":
+        with h5py.File(a) as x, h5py.File(b) as y:
+            assert sorted(x) == sorted(y)
+            for k in x:
+                assert np.array_equal(x[k][()], y[k][()]), k
+    else:
+        assert a.read_bytes() == b.read_bytes()
+
+
+# (stage command, the outputs of one job, the output whose temporary file shows the job is writing)
+INTERRUPTED = [
+    ("render", ("data/ci/scenes/synth-kitti/sequences/09", "data/ci/scenes/synth-kitti/poses/09.txt"), 0),
+    ("cache", ("data/ci/cache/superpoint/synth-kitti/test.h5",), 0),
+]
+
+
+@pytest.mark.parametrize("stage, outputs, watched", INTERRUPTED, ids=[t[0] for t in INTERRUPTED])
+def test_interrupted_snakemake_completes_on_rerun_without_cleanup(ci_run, tmp_path, stage, outputs, watched):
+    """Ctrl-C (SIGINT to Snakemake and its jobs) while a job writes (rendered images, an HDF5
+    cache): nothing is left under the outputs' names, no temporary file stays behind, and a plain
+    rerun finishes with the same files as the uninterrupted run."""
     work = _copy_run(ci_run, tmp_path / "run")
-    cache = Path("data/ci/cache/superpoint/synth-kitti/test.h5")
-    (work / cache).unlink()
-    snake = _start(work, str(cache))
-    folder = (work / cache).parent
-    _wait_for(lambda: any(p.name.startswith(f".{cache.name}.tmp") for p in folder.iterdir()) and _stage_processes(snake, "cache"),
-              snake, 300, "the cache job to start writing")
+    for o in outputs:
+        (shutil.rmtree if (work / o).is_dir() else Path.unlink)(work / o)
+    out = Path(outputs[watched])
+    folder = (work / out).parent
+    writing = lambda: any(p.name.startswith(f".{out.name}") and "tmp" in p.name for p in folder.iterdir())
+    snake = _start(work, *outputs)
+    _wait_for(lambda: folder.is_dir() and writing() and _stage_processes(snake, stage), snake, 300, f"the {stage} job to start writing")
     time.sleep(1.0)
-    assert not (work / cache).exists(), "the cache job finished before the interrupt"
+    assert not (work / out).exists(), f"the {stage} job finished before the interrupt"
     os.killpg(snake.pid, signal.SIGINT)  # Ctrl-C reaches Snakemake and its jobs
     snake.wait(timeout=300)
     assert snake.returncode != 0, snake.output()[-2000:]
-    assert not (work / cache).exists(), "a half-written cache was left under its final name"
-    _rerun(work, str(cache))
-    with h5py.File(work / cache) as a, h5py.File(ci_run / cache) as b:
-        assert sorted(a) == sorted(b)
-        for k in a:
-            assert np.array_equal(a[k][()], b[k][()]), k
-    assert [p.name for p in folder.iterdir() if ".tmp" in p.name] == []  # the interrupted writer removed its file
+    assert not any((work / o).exists() for o in outputs), "a half-written output was left under its final name"
+    assert not writing(), "the interrupted job left its temporary file"
+    _rerun(work, *outputs)
+    for o in outputs:
+        _same_files(work / o, ci_run / o)
 
 
 def test_rerun_while_the_mlflow_ui_is_open_loses_and_duplicates_no_run(ci_run, tmp_path):
