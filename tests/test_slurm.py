@@ -16,6 +16,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -125,8 +126,8 @@ def cluster(tmp_path_factory):
     root = tmp_path_factory.mktemp("slurm")
     host = _node_line().split()[0].split("=", 1)[1]  # the name slurmd will register as
     key = Path("/etc/munge/munge.key")
-    munge = root / "munge"
-    munge.mkdir()
+    # The munge user must reach its socket folder: not under pytest's root-only temporary folder.
+    munge = Path(tempfile.mkdtemp(prefix="deepfepe-munge-"))
     procs: list[subprocess.Popen] = []
     try:
         if not key.exists():
@@ -139,7 +140,7 @@ def cluster(tmp_path_factory):
             ["runuser", "-u", "munge", "--", _which("munged"), "--foreground", f"--socket={sock}", f"--pid-file={munge / 'munged.pid'}",
              f"--log-file={munge / 'munged.log'}", f"--seed-file={munge / 'munged.seed'}", "--force"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        _wait(lambda: sock.exists(), 30, "munged did not create its socket", root)
+        _wait(lambda: sock.exists(), 30, "munged did not create its socket", munge)
         conf = _slurm_conf(root, host, sock)
         env = dict(os.environ, SLURM_CONF=str(conf))
         for daemon in ("slurmctld", "slurmd"):
@@ -150,6 +151,7 @@ def cluster(tmp_path_factory):
         yield env
     finally:
         _stop(procs)
+        shutil.rmtree(munge, ignore_errors=True)
 
 
 def _wait(ok, timeout: float, what: str, root: Path) -> None:
