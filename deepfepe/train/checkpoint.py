@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,10 @@ def step_generators(seed: int, step: int, dev: torch.device | None = None) -> tu
     g = torch.Generator(device="cpu")
     g.manual_seed(int(ss.generate_state(1, dtype=np.uint64)[0] % (2**63 - 1)))
     return np_rng, g
+
+
+# The best weights while a run is in progress (best.pt, the job's output, is written at the end).
+RUNNING_BEST = "running_best.pt"
 
 
 def config_hash(cfg: Mapping[str, Any]) -> str:
@@ -147,10 +152,16 @@ def end_of_step(state: TrainState, cfg: Mapping[str, Any], model: torch.nn.Modul
     """Validation, best-checkpoint and periodic-checkpoint bookkeeping after ``state.step`` advanced.
 
     Every ``val_every`` steps (and at the last): ``validate()`` -> metrics dict, logged with a
-    ``val_`` prefix; ``best.pt`` is rewritten when ``metrics[metric]`` improves. Every
-    ``checkpoint_every`` steps (and at the last): ``last.pt`` for resuming.
+    ``val_`` prefix; the best weights so far go to ``running_best.pt`` when ``metrics[metric]``
+    improves. Every ``checkpoint_every`` steps (and at the last): ``last.pt`` for resuming. At the
+    last step ``running_best.pt`` is published as ``best.pt``.
+
+    ``best.pt`` is the job's declared output, and Snakemake deletes the outputs of a failed job;
+    the running copy under another name survives a killed job, so a resumed run still knows the
+    best step before the checkpoint it resumed from.
     """
     last_step = state.step == int(cfg["iterations"])
+    running = out_dir / RUNNING_BEST
     if state.step % int(cfg["val_every"]) == 0 or last_step:
         m = validate()
         state.history.append({"step": float(state.step), **m})
@@ -158,9 +169,15 @@ def end_of_step(state: TrainState, cfg: Mapping[str, Any], model: torch.nn.Modul
             log({f"val_{k}": v for k, v in m.items()}, state.step)
         if m[metric] > state.best_metric:
             state.best_metric, state.best_step = m[metric], state.step
-            save_checkpoint(out_dir / "best.pt", model, None, state, cfg_hash)
+            save_checkpoint(running, model, None, state, cfg_hash)
     if state.step % int(cfg["checkpoint_every"]) == 0 or last_step:
         save_checkpoint(out_dir / "last.pt", model, optimizer, state, cfg_hash)
+    if last_step:
+        if not running.is_file():
+            raise CheckpointError(f"{running} is missing: the best weights of this run are lost; delete {out_dir / 'last.pt'} to train again")
+        tmp = out_dir / f".best.pt.tmp-{os.getpid()}"
+        shutil.copyfile(running, tmp)
+        os.replace(tmp, out_dir / "best.pt")
 
 
 def summary(state: TrainState) -> dict[str, Any]:

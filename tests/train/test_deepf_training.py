@@ -91,10 +91,36 @@ def test_resume_equals_uninterrupted(caches, ci_params, tmp_path, variant):
     with pytest.raises(Interrupted):
         train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed", kill_at_25, progress=False)
     assert torch.load(tmp_path / "resumed" / "last.pt", weights_only=True)["state"]["step"] == 20
+    # Snakemake deletes a failed job's outputs: best.pt must not be needed to resume.
+    assert not (tmp_path / "resumed" / "best.pt").exists()
     resumed = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed", progress=False)
     assert resumed["steps"] == full["steps"] == 40 and full["skipped_steps"] == 0
     assert resumed["best"] == full["best"]
-    for a, b in zip(_weights(tmp_path / "full" / "last.pt", cfg), _weights(tmp_path / "resumed" / "last.pt", cfg)):
+    for name in ("last.pt", "best.pt"):
+        for a, b in zip(_weights(tmp_path / "full" / name, cfg), _weights(tmp_path / "resumed" / name, cfg)):
+            assert torch.equal(a, b)
+
+
+def test_best_step_before_the_kill_survives_snakemake_removing_outputs(caches, ci_params, tmp_path):
+    """The best validation comes before the job is killed, and Snakemake then removes the failed
+    job's outputs (best.pt): the resumed run still publishes the weights of that best step."""
+    p = _params(ci_params, iterations=30, val_every=10, checkpoint_every=10)
+    cfg = trainer_config(p, "Si-Df-f")
+    cfg["lr"] = 5.0e-2  # so large that later steps get worse: the best is an early step
+    train, val = read_pairs(caches[0]), read_pairs(caches[1])
+    full = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "full", progress=False)
+    assert full["best_step"] < 30, "the test needs a best step before the end"
+
+    def kill(metrics, step):
+        if step == full["best_step"] + 1:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed", kill, progress=False)
+    (tmp_path / "resumed" / "best.pt").unlink(missing_ok=True)  # what Snakemake does to a failed job's outputs
+    resumed = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed", progress=False)
+    assert resumed == full
+    for a, b in zip(_weights(tmp_path / "full" / "best.pt", cfg), _weights(tmp_path / "resumed" / "best.pt", cfg)):
         assert torch.equal(a, b)
 
 
