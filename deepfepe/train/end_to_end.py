@@ -66,12 +66,14 @@ class ImagePairs:
     def __len__(self) -> int:
         return int(self.first.shape[0])
 
-    def take(self, idx: Tensor | np.ndarray, dev: torch.device) -> dict[str, Tensor]:
-        """Pairs ``idx`` (B,): img1, img2 (B, 1, H, W) float32 in [0, 1], K1 = K2, R, t, image_size."""
+    def take(self, idx: Tensor | np.ndarray, dev: torch.device, images: bool = True) -> dict[str, Tensor]:
+        """Pairs ``idx`` (B,): img1, img2 (B, 1, H, W) float32 in [0, 1] (unless ``images`` is
+        False), K1 = K2, R, t, image_size."""
         idx = torch.as_tensor(idx, dtype=torch.long)
         img = lambda which: (self.images[which[idx]].to(dev, torch.float32) / 255.0)[:, None]
-        return {"img1": img(self.first), "img2": img(self.second), "K1": self.K[idx].to(dev), "K2": self.K[idx].to(dev),
-                "R": self.R[idx].to(dev), "t": self.t[idx].to(dev), "image_size": self.image_size[idx].to(dev)}
+        geometry = {"K1": self.K[idx].to(dev), "K2": self.K[idx].to(dev), "R": self.R[idx].to(dev), "t": self.t[idx].to(dev),
+                    "image_size": self.image_size[idx].to(dev)}
+        return {"img1": img(self.first), "img2": img(self.second), **geometry} if images else geometry
 
 
 def read_image_pairs(params: Mapping[str, Any], domain: str, split: str, progress: bool = False) -> ImagePairs:
@@ -240,7 +242,7 @@ def validate_e2e(model: EndToEnd, pairs: ImagePairs, ev: Mapping[str, Any], dev:
     for s in range(0, P, batch_size):
         idx = torch.arange(s, min(P, s + batch_size))
         m = [model.match(*feats[int(pairs.first[i])], *feats[int(pairs.second[i])]) for i in idx]
-        c, keep = with_correspondences(model, pairs.take(idx, dev), model.pad_matches(m, dev))
+        c, keep = with_correspondences(model, pairs.take(idx, dev, images=False), model.pad_matches(m, dev))
         if not bool(keep.any()):
             continue
         F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"])["F"][:, -1].double().cpu().numpy()

@@ -3,6 +3,8 @@ import os
 import re
 import sys
 
+from snakemake.exceptions import WorkflowError
+
 from deepfepe import paths
 from deepfepe.config import ConfigError, load_params, validate
 from deepfepe.dvc_yaml import record_in_dvc as _record_in_dvc

@@ -6,7 +6,10 @@ HA_DOMAIN = FE["adaptation"]["domain"]
 # MagicPoint and SuperPoint take half the cores: a job that needs every core waits until all are
 # free at once, and with -c2 one-core jobs kept it waiting for minutes (the FE chain is the
 # critical path). Profiles (workflow/profiles/slurm) set threads per rule instead.
-FE_TRAIN_THREADS = max(1, workflow.cores // 2)
+try:
+    FE_TRAIN_THREADS = max(1, workflow.cores // 2)
+except WorkflowError:  # no --cores: a cluster executor, whose profile sets threads per rule
+    FE_TRAIN_THREADS = 1
 
 
 rule shapes:
