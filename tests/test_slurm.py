@@ -28,6 +28,7 @@ from tests.conftest import REPO
 pytestmark = [pytest.mark.slow, pytest.mark.slurm]
 
 PARTITION = "deepfepe"
+SYSTEM_CONF = Path("/etc/slurm/slurm.conf")
 SBIN = ("/usr/sbin", "/usr/bin", "/sbin")
 
 
@@ -129,6 +130,7 @@ def cluster(tmp_path_factory):
     # The munge user must reach its socket folder: not under pytest's root-only temporary folder.
     munge = Path(tempfile.mkdtemp(prefix="deepfepe-munge-"))
     procs: list[subprocess.Popen] = []
+    linked = False
     try:
         if not key.exists():
             subprocess.run([_which("mungekey") or "mungekey", "--create", "--keyfile", str(key)], check=True, timeout=60)
@@ -142,6 +144,15 @@ def cluster(tmp_path_factory):
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         _wait(lambda: sock.exists(), 30, "munged did not create its socket", munge)
         conf = _slurm_conf(root, host, sock)
+        # The jobstep plugin drops SLURM_CONF from the environment of the srun it starts inside
+        # each job, so the configuration must also be at the default path while the test runs.
+        if SYSTEM_CONF.is_symlink() and "pytest-of-" in os.readlink(SYSTEM_CONF):
+            SYSTEM_CONF.unlink()  # left by an earlier run of this test that was killed
+        if SYSTEM_CONF.exists():
+            _unavailable(f"{SYSTEM_CONF} exists (a real Slurm set-up); this test does not replace it")
+        SYSTEM_CONF.parent.mkdir(parents=True, exist_ok=True)
+        SYSTEM_CONF.symlink_to(conf)
+        linked = True
         env = dict(os.environ, SLURM_CONF=str(conf))
         for daemon in ("slurmctld", "slurmd"):
             procs.append(subprocess.Popen([_which(daemon), "-D", "-f", str(conf)], env=env,
@@ -152,6 +163,8 @@ def cluster(tmp_path_factory):
     finally:
         _stop(procs)
         shutil.rmtree(munge, ignore_errors=True)
+        if linked:
+            SYSTEM_CONF.unlink(missing_ok=True)
 
 
 def _wait(ok, timeout: float, what: str, root: Path) -> None:
