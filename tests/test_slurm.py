@@ -189,12 +189,14 @@ def test_slurm_profile_sets_resources_per_rule_and_rules_set_none():
     assert "resources:" not in rules and "mem_mb" not in rules and "runtime" not in rules
 
 
-def _test_profile(dst: Path, cpus: int) -> Path:
-    """The repository's Slurm profile for this one small node: no GPU, threads and memory capped,
+def _test_profile(dst: Path) -> Path:
+    """The repository's Slurm profile for this one small node: no GPU, one thread, memory capped,
     the partition started above, quick status checks, logs kept for the assertions."""
     prof = yaml.safe_load((REPO / "workflow/profiles/slurm/config.yaml").read_text())
     prof["default-resources"].update(slurm_partition=PARTITION, mem_mb=1500, runtime=30)
-    prof["set-threads"] = {r: min(int(t), cpus) for r, t in prof["set-threads"].items()}
+    # One thread per job, as the local `-c2` run: CPU float reductions depend on the thread count,
+    # so only the same threads give the same bytes (other threads give other, equally valid numbers).
+    prof["set-threads"] = {r: 1 for r in prof["set-threads"]}
     prof["set-resources"] = {r: {"mem_mb": 3000, "runtime": 30} for r in prof["set-resources"]}
     prof.update({"jobs": 4, "latency-wait": 10, "retries": 0, "slurm-init-seconds-before-status-checks": 5,
                  "slurm-status-command": "squeue", "slurm-keep-successful-logs": True})
@@ -207,8 +209,7 @@ def test_ci_profile_through_slurm_equals_the_local_run(cluster, ci_run, tmp_path
     from tests.pipeline import copy_project, env
 
     work = copy_project(tmp_path / "work")
-    cpus = int(subprocess.run(["nproc"], capture_output=True, text=True).stdout)
-    profile = _test_profile(tmp_path / "profile", cpus)
+    profile = _test_profile(tmp_path / "profile")
     e = {**env(), "SLURM_CONF": cluster["SLURM_CONF"]}
     cmd = [sys.executable, "-m", "snakemake", "--profile", str(profile), "reports/tables.tex",
            "--configfile", "workflow/params/ci.yaml"]
