@@ -88,6 +88,7 @@ def main() -> None:
     for _ in range(args.steps):
         step(True)
     total = time.perf_counter() - t0
+    measured = dict(parts)
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         step(False)
     ops = prof.key_averages()
@@ -97,11 +98,11 @@ def main() -> None:
 
     dt = total / args.steps
     print(f"end-to-end training ({args.variant}, batch {bs} pairs, {args.threads} thread(s)): {1 / dt:.2f} steps/s, {dt:.3f} s/step")
-    for name, s in parts.items():
+    for name, s in measured.items():
         print(f"  {name:28s} {s / args.steps * 1e3:8.1f} ms  {s / total:6.1%}")
     print(f"  {'of which SVD (profiler)':28s} {svd_share * dt * 1e3:8.1f} ms  {svd_share:6.1%}")
-    non_network = (parts["data loading"] + parts["heatmap + NMS + extraction"] + parts["Softargmax"]
-                   + parts["descriptors + matching"]) / total + svd_share
+    non_network = (measured["data loading"] + measured["heatmap + NMS + extraction"] + measured["Softargmax"]
+                   + measured["descriptors + matching"]) / total + svd_share
     print(f"non-network share (data, NMS, Softargmax, matching, SVD): {non_network:.1%} (target < 25%)")
     print(f"{cfg['iterations']} iterations = {int(cfg['iterations']) * dt:.0f} s (+ validation)")
 

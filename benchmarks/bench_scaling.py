@@ -12,6 +12,7 @@ at 4x).
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
@@ -49,11 +50,18 @@ def run(factor: int, cores: int, targets: list[str]) -> tuple[float, pd.DataFram
             (shutil.copytree if src.is_dir() else shutil.copy2)(src, work / name)
         (work / "scale.yaml").write_text(yaml.safe_dump(overlay(factor)))
         cmd = [sys.executable, "-m", "snakemake", f"-c{cores}", *targets, "--configfile", "workflow/params/ci.yaml", "scale.yaml"]
+        # The stage commands (`deepfepe ...`) are found beside this interpreter, activated or not.
+        env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+                   DVC_NO_ANALYTICS="1", MLFLOW_DISABLE_TELEMETRY="true")
+        env.pop("MLFLOW_TRACKING_URI", None)
+        env.pop("DEEPFEPE_ROOT", None)
         t0 = time.perf_counter()
-        r = subprocess.run(cmd, cwd=work, capture_output=True, text=True)
+        r = subprocess.run(cmd, cwd=work, capture_output=True, text=True, env=env)
         wall = time.perf_counter() - t0
         if r.returncode != 0:
-            raise SystemExit(f"{factor}x failed:\n{r.stderr[-3000:]}")
+            logs = "".join(f"\n--- {q.relative_to(work)}\n{q.read_text()[-800:]}" for q in (work / "data/ci/logs").rglob("*.log")
+                           if "rror" in q.read_text())
+            raise SystemExit(f"{factor}x failed:\n{r.stderr[-2000:]}{logs}")
         return wall, stage_table(job_table(work / "data/ci/benchmarks"))
 
 

@@ -46,13 +46,14 @@ def main() -> None:
     for title, cmd in runs:
         print(f"== {title}", flush=True)
         r = subprocess.run([sys.executable, str(REPO / "benchmarks" / cmd[0]), *cmd[1:]], cwd=REPO, capture_output=True, text=True)
-        text = r.stdout.strip() if r.returncode == 0 else f"failed ({r.returncode}): {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else ''}"
+        text = r.stdout.strip() if r.returncode == 0 else f"failed ({r.returncode}):\n{r.stderr.strip()[-1500:]}"
         print(text, flush=True)
         lines += [f"### {title}", "", "```", text, "```", ""]
     tmp = OUT.with_name(f".{OUT.name}.tmp")
     tmp.write_text("\n".join(lines))
     os.replace(tmp, OUT)
-    subprocess.run(["deepfepe", "benchmarks-report", "--configfile", *args.configfile, "--out", "reports/benchmarks.md"], cwd=REPO)
+    subprocess.run([sys.executable, "-m", "deepfepe.cli", "benchmarks-report", "--configfile", *args.configfile,
+                    "--out", "reports/benchmarks.md"], cwd=REPO, check=True)
     print(f"wrote {OUT.relative_to(REPO)} (included in reports/benchmarks.md)")
 
 
