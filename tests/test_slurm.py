@@ -71,7 +71,7 @@ def _node_line() -> str:
     return " ".join(f for f in line.split() if not f.startswith("UpTime="))
 
 
-def _slurm_conf(root: Path, host: str, munge_socket: Path) -> Path:
+def _slurm_conf(root: Path, host: str, node: str, munge_socket: Path) -> Path:
     for d in ("state", "spool", "log", "run"):
         (root / d).mkdir(parents=True, exist_ok=True)
     conf = root / "slurm.conf"
@@ -101,7 +101,7 @@ def _slurm_conf(root: Path, host: str, munge_socket: Path) -> Path:
         f"SlurmdPidFile={root / 'run/slurmd.pid'}",
         f"SlurmctldLogFile={root / 'log/slurmctld.log'}",
         f"SlurmdLogFile={root / 'log/slurmd.log'}",
-        _node_line() + " State=UNKNOWN",
+        node + " State=UNKNOWN",
         f"PartitionName={PARTITION} Nodes=ALL Default=YES MaxTime=INFINITE State=UP",
         "",
     ]))
@@ -125,7 +125,8 @@ def cluster(tmp_path_factory):
     """A running single-node cluster; yields the environment its clients need (SLURM_CONF)."""
     _install()
     root = tmp_path_factory.mktemp("slurm")
-    host = _node_line().split()[0].split("=", 1)[1]  # the name slurmd will register as
+    node = _node_line()
+    host = node.split()[0].split("=", 1)[1]  # the name slurmd will register as
     key = Path("/etc/munge/munge.key")
     # The munge user must reach its socket folder: not under pytest's root-only temporary folder.
     munge = Path(tempfile.mkdtemp(prefix="deepfepe-munge-"))
@@ -143,7 +144,7 @@ def cluster(tmp_path_factory):
              f"--log-file={munge / 'munged.log'}", f"--seed-file={munge / 'munged.seed'}", "--force"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         _wait(lambda: sock.exists(), 30, "munged did not create its socket", munge)
-        conf = _slurm_conf(root, host, sock)
+        conf = _slurm_conf(root, host, node, sock)
         # The jobstep plugin drops SLURM_CONF from the environment of the srun it starts inside
         # each job, so the configuration must also be at the default path while the test runs.
         if SYSTEM_CONF.is_symlink() and "pytest-of-" in os.readlink(SYSTEM_CONF):
