@@ -27,13 +27,25 @@ def _params(args: argparse.Namespace) -> dict[str, Any]:
     return load_params(args.configfile)
 
 
-def _threads(n: int) -> None:
-    """Hold torch and OpenCV to the job's thread budget (Snakemake's `threads`)."""
-    import cv2
-    import torch
+# Stage commands that never run a network: they skip importing torch (~2 s per job).
+NO_TORCH = frozenset({"render", "tables", "summary", "mlflow-init", "runs", "dvc-yaml", "benchmarks-report"})
 
-    torch.set_num_threads(max(1, n))
-    cv2.setNumThreads(max(1, n))
+
+def _threads(n: int, command: str = "") -> None:
+    """Hold torch and OpenCV to the job's thread budget (Snakemake's `threads`).
+
+    Commands in NO_TORCH leave torch unimported; should they import it anyway, it starts with at
+    most ``n`` threads from OMP_NUM_THREADS.
+    """
+    n = max(1, n)
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(n)
+    if command not in NO_TORCH or "torch" in sys.modules:
+        import torch
+
+        torch.set_num_threads(n)
+    import cv2
+
+    cv2.setNumThreads(n)
 
 
 def _run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, **wildcards: str):
@@ -679,15 +691,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     from deepfepe.data.cache import CacheError
     from deepfepe.data.kitti import KittiLayoutError
     from deepfepe.data.shapes import ShapesFileError
-    from deepfepe.train.checkpoint import CheckpointError
-    from deepfepe.train.fe_stages import LabelsFileError
+    from deepfepe.errors import CheckpointError, LabelsFileError
 
     args = build_parser().parse_args(argv)
     # A terminated job (Snakemake stopping on Ctrl-C or an error, Slurm's scancel) unwinds like
     # Ctrl-C, so the writers remove their temporary files instead of leaving them behind.
     signal.signal(signal.SIGTERM, _terminated)
     try:
-        _threads(args.threads)
+        _threads(args.threads, args.command)
         args.func(args)
     except (UserError, ConfigError, CacheError, KittiLayoutError, FileNotFoundError, ShapesFileError, CheckpointError,
             LabelsFileError) as exc:

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import copy
 import os
-import shutil
 from pathlib import Path
 
 import pytest
@@ -47,24 +46,17 @@ def ci_params(_ci_params) -> dict:
 
 @pytest.fixture(scope="session")
 def ci_run(tmp_path_factory) -> Path:
-    """The whole ci-profile pipeline (`snakemake -c2 reports/tables.tex`), once per session, in a copy.
+    """The whole ci-profile pipeline (`snakemake -c2 reports/tables.tex`) from clean, once per
+    session, in a git + DVC checkout (tests.pipeline.ci_checkout) whose dvc.lock the run records.
 
-    DEEPFEPE_TEST_CI_RUN=<dir> reuses (and brings up to date) an earlier run's copy instead: for
-    iterating on the pipeline tests, never set in CI.
+    Tests that change or rerun anything work on copies. DEEPFEPE_TEST_CI_RUN=<dir> reuses (and
+    brings up to date) an earlier run's checkout instead: for iterating on the pipeline tests,
+    never set in CI.
     """
-    from tests.pipeline import copy_project, snakemake
+    from tests.pipeline import ci_checkout, snakemake
 
     reuse = os.environ.get("DEEPFEPE_TEST_CI_RUN")
-    if reuse and not Path(reuse).exists():
-        work = copy_project(Path(reuse))
-    elif reuse:
-        work = Path(reuse)
-        for name in ("Snakefile", "params.yaml", "dvc.yaml"):
-            shutil.copy2(REPO / name, work / name)
-        shutil.rmtree(work / "workflow")
-        shutil.copytree(REPO / "workflow", work / "workflow")
-    else:
-        work = copy_project(tmp_path_factory.mktemp("pipeline"))
+    work = ci_checkout(Path(reuse) if reuse else tmp_path_factory.mktemp("pipeline"))
     r = snakemake(work, "reports/tables.tex", "--configfile", "workflow/params/ci.yaml")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
     return work

@@ -39,6 +39,36 @@ def copy_project(dst: Path) -> Path:
     return dst
 
 
+def ci_checkout(dst: Path) -> Path:
+    """A git + DVC checkout of the project in ``dst`` for the ci profile: every file git tracks or
+    would track (tests excepted), dvc.yaml generated for params.yaml + workflow/params/ci.yaml,
+    committed. Snakemake's `onsuccess` then records its runs in dvc.lock, as in a user's checkout.
+
+    An existing ``dst`` (a reused run, DEEPFEPE_TEST_CI_RUN) gets the current files and dvc.yaml,
+    uncommitted.
+    """
+    fresh = not (dst / ".git").exists()
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.split()
+    for f in files:
+        if (REPO / f).is_file() and not f.startswith("tests/"):
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / f, dst / f)
+    e = {**env(), "GIT_AUTHOR_NAME": "deepfepe tests", "GIT_AUTHOR_EMAIL": "tests@deepfepe.invalid",
+         "GIT_COMMITTER_NAME": "deepfepe tests", "GIT_COMMITTER_EMAIL": "tests@deepfepe.invalid"}
+    steps = [["deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml"]]
+    if fresh:
+        # dvc exp commits through its own git library, which reads the repository's config.
+        steps = [["git", "init", "-q"], ["git", "config", "user.name", "deepfepe tests"],
+                 ["git", "config", "user.email", "tests@deepfepe.invalid"], *steps,
+                 ["git", "add", "-A"], ["git", "commit", "-qm", "ci profile"]]
+    for cmd in steps:
+        r = subprocess.run(cmd, cwd=dst, env=e, capture_output=True, text=True, timeout=300)
+        if r.returncode != 0:
+            raise AssertionError(f"{' '.join(cmd)} failed in {dst}:\n{r.stdout[-2000:]}{r.stderr[-2000:]}")
+    return dst
+
+
 def snakemake(cwd: Path, *args: str) -> subprocess.CompletedProcess:
     """``snakemake -c2 <args>`` in ``cwd`` (output captured)."""
     cmd = [sys.executable, "-m", "snakemake", "-c2", *args]

@@ -30,13 +30,46 @@ STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "fig
 
 @pytest.fixture(autouse=True)
 def _keep_thread_settings():
-    """main() sets torch / OpenCV thread counts for the process; restore them for other tests."""
+    """main() sets torch / OpenCV thread counts (and OMP/MKL_NUM_THREADS) for the process; restore
+    them for other tests."""
+    import os
+
     import torch
 
     n_torch, n_cv = torch.get_num_threads(), cv2.getNumThreads()
+    env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
     yield
     torch.set_num_threads(n_torch)
     cv2.setNumThreads(n_cv)
+    for k, v in env.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def _python(code: str, **env: str) -> str:
+    """stdout of ``python -c code`` in a fresh interpreter, without inherited thread settings."""
+    import os
+
+    e = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    r = subprocess.run([sys.executable, "-c", code], env={**e, **env}, capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout.strip()
+
+
+def test_thread_budget_reaches_torch_in_every_command():
+    net = _python("from deepfepe.cli import _threads; _threads(3, 'cache'); import torch, cv2; print(torch.get_num_threads(), cv2.getNumThreads())")
+    light = _python("import torch; from deepfepe.cli import _threads; _threads(3, 'tables'); print(torch.get_num_threads())")
+    assert net == "3 3" and light == "3"
+
+
+def test_stages_without_networks_do_not_import_torch():
+    """Importing torch costs ~2 s per job; the stage commands that never use it do not pay it."""
+    code = ("import sys; from deepfepe import cli; cli._threads(1, 'tables'); import deepfepe.report.tables, deepfepe.report.claims, "
+            "deepfepe.data.synth, deepfepe.tracking, deepfepe.report.benchmarks, deepfepe.config, deepfepe.errors, "
+            "deepfepe.io, deepfepe.dvc_yaml; print('torch' in sys.modules)")
+    assert _python(code) == "False"
 
 
 def run(argv: list[str], capsys) -> tuple[int, str, str]:

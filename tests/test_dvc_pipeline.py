@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
 CI = ["--configfile", "workflow/params/ci.yaml"]
@@ -50,39 +49,27 @@ def edit(path: Path, old: str, new: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def repo(tmp_path_factory) -> Path:
-    """A git clone of the project with the ci profile's dvc.yaml, after a full run from clean.
+def repo(ci_run, tmp_path_factory) -> Path:
+    """A copy of the session's ci run: a git clone of the project with the ci profile's dvc.yaml,
+    after one `snakemake -c2` from clean (jobs in parallel) whose `onsuccess` recorded every stage
+    in dvc.lock. The tests below then drive DVC on it.
 
-    The run is `snakemake -c2` (jobs in parallel), whose `onsuccess` records every stage in
-    dvc.lock; the tests below then drive DVC. (A `dvc repro` from clean runs the same jobs one
-    Snakemake start per stage, 78 of them: the edits below exercise that path on subsets.)
+    (A `dvc repro` from clean runs the same jobs one Snakemake start per stage, 78 of them: the
+    edits below exercise that path on subsets.)
     """
-    work = tmp_path_factory.mktemp("dvcrepo")
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, capture_output=True, text=True).stdout.split()
-    for f in files:
-        if (REPO / f).is_file() and not f.startswith("tests/"):
-            (work / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(REPO / f, work / f)
-    sh(work, "git", "init", "-q")
-    # dvc exp commits through its own git library, which reads the repository's config.
-    sh(work, "git", "config", "user.name", "deepfepe tests")
-    sh(work, "git", "config", "user.email", "tests@deepfepe.invalid")
-    sh(work, "deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml")
-    sh(work, "git", "add", "-A")
-    sh(work, "git", "commit", "-qm", "ci profile")
-    out = sh(work, sys.executable, "-m", "snakemake", "-c2", *CI)
-    n_stages = len(yaml.safe_load((work / "dvc.yaml").read_text())["stages"])
-    assert f"recorded {n_stages} stage(s) in dvc.lock" in out
+    work = tmp_path_factory.mktemp("dvcrepo") / "work"
+    shutil.copytree(ci_run, work, symlinks=True)
     sh(work, "git", "add", "-A")
     sh(work, "git", "commit", "-qm", "first run")
     return work
 
 
-def test_two_runs_from_clean_give_byte_identical_tables_and_metrics(repo, ci_run):
-    """Determinism: this checkout's run and the pipeline test's run, both from clean on CPU with
-    the same seeds, write the same bytes."""
-    for name in ("reports/tables.tex", "reports/metrics.json", "reports/bootstrap.tex", "reports/summary.md"):
-        assert (repo / name).read_bytes() == (ci_run / name).read_bytes(), name
+def test_snakemake_recorded_every_stage_in_dvc_lock(repo):
+    stages = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    lock = lock_hashes(repo)
+    assert set(lock) == set(stages) and len(stages) > 50
+    assert all(h and all(h.values()) for h in lock.values() if h), "an output without its md5 in dvc.lock"
+    assert "up to date" in sh(repo, "dvc", "status")
 
 
 def test_second_repro_runs_nothing_and_snakemake_agrees(repo):

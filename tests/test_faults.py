@@ -26,8 +26,9 @@ CI = ("--configfile", "workflow/params/ci.yaml")
 
 def _copy_run(ci_run: Path, dst: Path) -> Path:
     """The finished ci run (project files, data, Snakemake metadata, MLflow store), copied with
-    modification times so that Snakemake sees it as up to date."""
-    shutil.copytree(ci_run, dst, symlinks=True)
+    modification times so that Snakemake sees it as up to date; without git and DVC (the DVC test
+    covers those), so reruns here do not also record dvc.lock."""
+    shutil.copytree(ci_run, dst, symlinks=True, ignore=shutil.ignore_patterns(".git", ".dvc", "dvc.lock"))
     return dst
 
 

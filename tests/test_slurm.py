@@ -11,7 +11,9 @@ Skipped where Slurm cannot be set up (not root, no apt-get); DEEPFEPE_TEST_SLURM
 from __future__ import annotations
 
 import os
+import re
 import shutil
+from collections import Counter
 import signal
 import socket
 import subprocess
@@ -30,12 +32,21 @@ pytestmark = [pytest.mark.slow, pytest.mark.slurm]
 PARTITION = "deepfepe"
 SYSTEM_CONF = Path("/etc/slurm/slurm.conf")
 SBIN = ("/usr/sbin", "/usr/bin", "/sbin")
+REPORTS = ("reports/tables.tex", "reports/metrics.json", "reports/bootstrap.tex", "reports/summary.md")
 
 
 def _unavailable(why: str) -> None:
     if os.environ.get("DEEPFEPE_TEST_SLURM") == "1":
         pytest.fail(f"Slurm test required (DEEPFEPE_TEST_SLURM=1) but {why}")
     pytest.skip(why)
+
+
+def setup_possible() -> bool:
+    """Whether this machine can run the cluster below (Slurm installed or installable, and no
+    real Slurm configuration in the way); the determinism test leaves its run to this one then."""
+    can_install = all(_which(n) for n in ("slurmctld", "slurmd", "munged")) or (os.geteuid() == 0 and shutil.which("apt-get"))
+    stale = SYSTEM_CONF.is_symlink() and "pytest-of-" in os.readlink(SYSTEM_CONF)
+    return bool(can_install) and os.geteuid() == 0 and (stale or not SYSTEM_CONF.exists())
 
 
 def _which(name: str) -> str | None:
@@ -188,6 +199,13 @@ def test_slurm_profile_sets_resources_per_rule_and_rules_set_none():
         assert prof["set-threads"][rule] >= 4, rule
     rules = "".join(p.read_text() for p in (REPO / "workflow/rules").glob("*.smk"))
     assert "resources:" not in rules and "mem_mb" not in rules and "runtime" not in rules
+    # Grouped are only short CPU jobs; `cores` caps every job's threads, so it must not cut any.
+    assert set(prof["groups"]) >= {"render", "tables", "summary", "vo"}
+    assert not set(prof["groups"]) & {"magicpoint", "ha_labels", "superpoint", "pe_train", "e2e_train", "cache", "e2e_cache", "evaluate"}
+    assert prof["cores"] >= max(prof["set-threads"].values())
+    assert set(prof["group-components"]) == set(prof["groups"].values())
+    defined = {m for p in (REPO / "workflow/rules").glob("*.smk") for m in re.findall(r"^rule (\w+):", p.read_text(), re.M)}
+    assert set(prof["groups"]) <= defined and set(prof["set-threads"]) <= defined and set(prof["set-resources"]) <= defined
 
 
 def _test_profile(dst: Path) -> Path:
@@ -199,7 +217,8 @@ def _test_profile(dst: Path) -> Path:
     # so only the same threads give the same bytes (other threads give other, equally valid numbers).
     prof["set-threads"] = {r: 1 for r in prof["set-threads"]}
     prof["set-resources"] = {r: {"mem_mb": 3000, "runtime": 30} for r in prof["set-resources"]}
-    prof.update({"jobs": 4, "latency-wait": 10, "retries": 0, "slurm-init-seconds-before-status-checks": 5,
+    # Group jobs (the profile's render and report groups) fill this node's two cores.
+    prof.update({"cores": 2, "jobs": 4, "latency-wait": 10, "retries": 0, "slurm-init-seconds-before-status-checks": 3,
                  "slurm-status-command": "squeue", "slurm-keep-successful-logs": True})
     dst.mkdir(parents=True)
     (dst / "config.yaml").write_text(yaml.safe_dump(prof, sort_keys=False))
@@ -220,9 +239,17 @@ def test_ci_profile_through_slurm_equals_the_local_run(cluster, ci_run, tmp_path
         subprocess.run(["scancel", "--user", "root"], env=e)
         raise AssertionError(f"snakemake on Slurm ran past 40 min:\n{(exc.stderr or b'')[-3000:]}") from None
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
-    # Every job ran as a Slurm job: one kept Slurm log per job of the local run.
-    slurm_logs = list((work / ".snakemake/slurm_logs").rglob("*.log"))
-    local_jobs = list((ci_run / "data/ci/benchmarks").rglob("*.tsv"))
-    assert len(slurm_logs) == len(local_jobs) > 50
-    for name in ("reports/tables.tex", "reports/metrics.json"):
+    # Every job ran in Slurm: one kept Slurm log per job of the local run, except that the jobs of
+    # each group of the profile (render, report) shared one Slurm job.
+    logs_dir, bench = work / ".snakemake/slurm_logs", ci_run / "data/ci/benchmarks"
+    logs = [q.relative_to(logs_dir).parts[0] for q in logs_dir.rglob("*.log")]
+    local = Counter(q.relative_to(bench).parts[0].removesuffix(".tsv") for q in bench.rglob("*.tsv"))
+    groups = yaml.safe_load((profile / "config.yaml").read_text())["groups"]
+    assert Counter(d.removeprefix("rule_") for d in logs if d.startswith("rule_")) == {
+        r: n for r, n in local.items() if r not in groups}
+    assert sorted(d.split("_")[1] for d in logs if d.startswith("group_")) == sorted(set(groups.values()))
+    assert sum(local.values()) > 50 and sum(local[r] for r in groups) > 10
+    # Also the determinism check: a second full run from clean writes the same bytes (see
+    # tests/test_determinism.py, which runs a local second run where this test cannot run).
+    for name in REPORTS:
         assert (work / name).read_bytes() == (ci_run / name).read_bytes(), name

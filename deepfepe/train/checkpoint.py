@@ -19,9 +19,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-
-class CheckpointError(RuntimeError):
-    """A checkpoint file is unreadable or belongs to another configuration."""
+from deepfepe.errors import CheckpointError  # noqa: F401  (raised here; defined apart for the CLI)
 
 
 def device() -> torch.device:

@@ -19,16 +19,13 @@ from deepfepe import paths
 from deepfepe.data.homography import sample_homographies
 from deepfepe.data.kitti import load_sequence
 from deepfepe.data.shapes import generate_split, read_shapes_h5, write_shapes_h5
+from deepfepe.errors import LabelsFileError  # noqa: F401  (raised here; defined apart for the CLI)
 from deepfepe.features.adaptation import homography_adaptation, pseudo_labels
 from deepfepe.features.sift import to_gray
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import device, load_checkpoint
 
 LABELS_FORMAT_VERSION = 1
-
-
-class LabelsFileError(OSError):
-    """A pseudo-label file is missing or unreadable."""
 
 
 def trainer_config(params: Mapping[str, Any], stage: str) -> dict[str, Any]:
