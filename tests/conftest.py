@@ -59,4 +59,8 @@ def ci_run(tmp_path_factory) -> Path:
     work = ci_checkout(Path(reuse) if reuse else tmp_path_factory.mktemp("pipeline"))
     r = snakemake(work, "reports/tables.tex", "--configfile", "workflow/params/ci.yaml")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
+    if reuse:  # a run with nothing to do skips `onsuccess`, which records dvc.lock
+        from deepfepe.dvc_yaml import record_in_dvc
+
+        record_in_dvc(["params.yaml", "workflow/params/ci.yaml"], root=work)
     return work

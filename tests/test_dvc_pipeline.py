@@ -60,7 +60,7 @@ def repo(ci_run, tmp_path_factory) -> Path:
     work = tmp_path_factory.mktemp("dvcrepo") / "work"
     shutil.copytree(ci_run, work, symlinks=True)
     sh(work, "git", "add", "-A")
-    sh(work, "git", "commit", "-qm", "first run")
+    sh(work, "git", "commit", "-q", "--allow-empty", "-m", "first run")
     return work
 
 

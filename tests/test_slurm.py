@@ -189,7 +189,7 @@ def _wait(ok, timeout: float, what: str, root: Path) -> None:
     raise AssertionError(f"{what}{logs}")
 
 
-def test_slurm_profile_sets_resources_per_rule_and_rules_set_none():
+def test_slurm_profile_sets_resources_per_rule_and_rules_set_none(tmp_path):
     """Threads, memory, runtime and the GPU of training rules are in the profile; the rules keep
     only their local default of threads."""
     prof = yaml.safe_load((REPO / "workflow/profiles/slurm/config.yaml").read_text())
@@ -199,13 +199,11 @@ def test_slurm_profile_sets_resources_per_rule_and_rules_set_none():
         assert prof["set-threads"][rule] >= 4, rule
     rules = "".join(p.read_text() for p in (REPO / "workflow/rules").glob("*.smk"))
     assert "resources:" not in rules and "mem_mb" not in rules and "runtime" not in rules
-    # Grouped are only short CPU jobs; `cores` caps every job's threads, so it must not cut any.
-    assert set(prof["groups"]) >= {"render", "tables", "summary", "vo"}
-    assert not set(prof["groups"]) & {"magicpoint", "ha_labels", "superpoint", "pe_train", "e2e_train", "cache", "e2e_cache", "evaluate"}
-    assert prof["cores"] >= max(prof["set-threads"].values())
-    assert set(prof["group-components"]) == set(prof["groups"].values())
     defined = {m for p in (REPO / "workflow/rules").glob("*.smk") for m in re.findall(r"^rule (\w+):", p.read_text(), re.M)}
-    assert set(prof["groups"]) <= defined and set(prof["set-threads"]) <= defined and set(prof["set-resources"]) <= defined
+    assert set(prof["set-threads"]) <= defined and set(prof["set-resources"]) <= defined
+    # The one-node profile of the test below: groups of existing rules, each group given its size.
+    test_prof = yaml.safe_load((_test_profile(tmp_path / "p") / "config.yaml").read_text())
+    assert set(test_prof["groups"]) <= defined and set(test_prof["group-components"]) == set(test_prof["groups"].values())
 
 
 def _test_profile(dst: Path) -> Path:
@@ -217,8 +215,14 @@ def _test_profile(dst: Path) -> Path:
     # so only the same threads give the same bytes (other threads give other, equally valid numbers).
     prof["set-threads"] = {r: 1 for r in prof["set-threads"]}
     prof["set-resources"] = {r: {"mem_mb": 3000, "runtime": 30} for r in prof["set-resources"]}
-    # Group jobs (the profile's render and report groups) fill this node's two cores.
-    prof.update({"cores": 2, "jobs": 4, "latency-wait": 10, "retries": 0, "slurm-init-seconds-before-status-checks": 3,
+    # On this one small node a Slurm job costs more than most ci jobs (a Snakemake start-up and a
+    # status poll), so the short jobs travel in groups: all renders, and the reporting jobs at the
+    # end in two groups. A group job runs its jobs one after another (plugin issue #469), so it asks
+    # for one CPU (`cores`, which also caps every job's threads: one, as set above).
+    prof["groups"] = {"render": "render", **{r: "report" for r in ("vo", "figures", "paper_figures", "summary", "tables")},
+                      **{r: "stats" for r in ("correspondences", "e2e_correspondences", "keypoint_figure", "keypoint_distribution")}}
+    prof["group-components"] = {g: 100 for g in set(prof["groups"].values())}
+    prof.update({"cores": 1, "jobs": 4, "latency-wait": 10, "retries": 0, "slurm-init-seconds-before-status-checks": 3,
                  "slurm-status-command": "squeue", "slurm-keep-successful-logs": True})
     dst.mkdir(parents=True)
     (dst / "config.yaml").write_text(yaml.safe_dump(prof, sort_keys=False))

@@ -15,26 +15,10 @@ default-resources:
   slurm_partition: "main"
   mem_mb: 4000
   runtime: 60
-# Short CPU jobs travel together: one Slurm job per group instead of one per job, since each Slurm
-# job costs a queue wait and a Snakemake start-up. All renders form one group job, and so do the
-# reporting jobs at the end of the DAG (VO, correspondence statistics, figures, tables, summary).
-# A group job asks for at most `cores` CPUs (also the cap on any job's threads) and runs its jobs
-# in layers inside them; its memory is the sum over one layer.
-cores: 8
-groups:
-  render: render
-  vo: report
-  correspondences: report
-  e2e_correspondences: report
-  figures: report
-  keypoint_figure: report
-  keypoint_distribution: report
-  paper_figures: report
-  summary: report
-  tables: report
-group-components:
-  render: 1000
-  report: 1000
+# No job groups: with snakemake-executor-plugin-slurm 2.8 a group job asks for the CPUs of its
+# jobs side by side but runs them one after another (plugin issue #469), and `cores`, which would
+# cap a group's request, also caps every job's threads. Where a site wants short jobs batched,
+# add e.g. `groups: {render: render}` and `group-components: {render: 64}` here.
 set-threads:
   render: 2
   shapes: 2
@@ -76,6 +60,3 @@ set-resources:
   evaluate:
     mem_mb: 8000
     runtime: 120
-  render:
-    mem_mb: 2000
-    runtime: 60
