@@ -41,7 +41,7 @@ def copy_project(dst: Path) -> Path:
 
 def ci_checkout(dst: Path) -> Path:
     """A git + DVC checkout of the project in ``dst`` for the ci profile: every file git tracks or
-    would track (tests excepted), dvc.yaml generated for params.yaml + workflow/params/ci.yaml,
+    would track (tests and the default profile's dvc.lock excepted), dvc.yaml generated for params.yaml + workflow/params/ci.yaml,
     committed. Snakemake's `onsuccess` then records its runs in dvc.lock, as in a user's checkout.
 
     An existing ``dst`` (a reused run, DEEPFEPE_TEST_CI_RUN) gets the current files and dvc.yaml,
@@ -51,7 +51,8 @@ def ci_checkout(dst: Path) -> Path:
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, capture_output=True, text=True,
                            check=True).stdout.split()
     for f in files:
-        if (REPO / f).is_file() and not f.startswith("tests/"):
+        # dvc.lock belongs to the default profile's dvc.yaml; the ci run records its own.
+        if (REPO / f).is_file() and not f.startswith("tests/") and f != "dvc.lock":
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / f, dst / f)
     e = {**env(), "GIT_AUTHOR_NAME": "deepfepe tests", "GIT_AUTHOR_EMAIL": "tests@deepfepe.invalid",

@@ -122,17 +122,17 @@ def test_renderer_parameter_reruns_everything_downstream(repo):
 
 
 def test_snakemake_then_dvc_redoes_nothing(repo):
-    # An evaluation-only parameter (training reads the headline thresholds, not this list).
-    edit(repo / "params.yaml", "  thresholds_deg: [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0]",
-         "  thresholds_deg: [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0]")
+    # A reporting parameter: Snakemake reruns the tables and the summary only.
+    edit(repo / "params.yaml", "  bootstrap: {resamples: 1000, seed: 0}", "  bootstrap: {resamples: 500, seed: 0}")
     out = sh(repo, sys.executable, "-m", "snakemake", "-c2", *CI)
-    assert "rule evaluate:" in out and "rule pe_train:" not in out and "rule e2e_train:" not in out
+    assert "rule summary:" in out and "rule tables:" in out
+    assert "rule evaluate:" not in out and "rule pe_train:" not in out and "rule e2e_train:" not in out
     assert "recorded" in out and "in dvc.lock" in out
     assert "up to date" in sh(repo, "dvc", "status")
     assert ran_stages(sh(repo, "dvc", "repro")) == set()
     assert "Nothing to be done" in sh(repo, sys.executable, "-m", "snakemake", "-n", "-c1", *CI)
     sh(repo, "git", "add", "-A")
-    sh(repo, "git", "commit", "-qm", "evaluation thresholds")
+    sh(repo, "git", "commit", "-qm", "bootstrap resamples")
 
 
 def test_experiment_sweep_of_an_evaluation_parameter(repo):
