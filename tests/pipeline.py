@@ -41,8 +41,9 @@ def copy_project(dst: Path) -> Path:
 
 def ci_checkout(dst: Path) -> Path:
     """A git + DVC checkout of the project in ``dst`` for the ci profile: every file git tracks or
-    would track (tests and the default profile's dvc.lock excepted), dvc.yaml generated for params.yaml + workflow/params/ci.yaml,
-    committed. Snakemake's `onsuccess` then records its runs in dvc.lock, as in a user's checkout.
+    would track (tests and the default profile's dvc.lock excepted), and dvc.yaml generated for
+    params.yaml + workflow/params/ci.yaml, committed. Snakemake's `onsuccess` then records its
+    runs in dvc.lock, as in a user's checkout.
 
     An existing ``dst`` (a reused run, DEEPFEPE_TEST_CI_RUN) gets the current files and dvc.yaml,
     uncommitted.

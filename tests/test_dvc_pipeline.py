@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 import yaml
 
-
 pytestmark = pytest.mark.slow
 CI = ["--configfile", "workflow/params/ci.yaml"]
 
@@ -68,7 +67,7 @@ def test_snakemake_recorded_every_stage_in_dvc_lock(repo):
     stages = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
     lock = lock_hashes(repo)
     assert set(lock) == set(stages) and len(stages) > 50
-    assert all(h and all(h.values()) for h in lock.values() if h), "an output without its md5 in dvc.lock"
+    assert all(all(h.values()) for h in lock.values()), "an output without its md5 in dvc.lock"
     assert "up to date" in sh(repo, "dvc", "status")
 
 

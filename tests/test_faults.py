@@ -45,7 +45,10 @@ def _start(work: Path, *targets: str) -> Snake:
     cmd = [sys.executable, "-m", "snakemake", "-c2", *targets, *CI]
     log = work / f"snakemake-{time.monotonic_ns()}.out"
     with open(log, "w") as f:
-        p = Snake(cmd, cwd=work, env=env(), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        # Ctrl-C as at a terminal, even when pytest itself was started in the background (`cmd &`
+        # leaves SIGINT ignored, and an ignored signal stays ignored across exec).
+        p = Snake(cmd, cwd=work, env=env(), stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     p.log = log
     return p
 
