@@ -27,6 +27,12 @@ def env() -> dict[str, str]:
     return e
 
 
+def git_env() -> dict[str, str]:
+    """env() with a git identity, for commits in temporary checkouts."""
+    who = {"NAME": "deepfepe tests", "EMAIL": "tests@deepfepe.invalid"}
+    return {**env(), **{f"GIT_{role}_{k}": v for role in ("AUTHOR", "COMMITTER") for k, v in who.items()}}
+
+
 def copy_project(dst: Path) -> Path:
     """The files a pipeline run needs (no data, no reports), copied into ``dst``."""
     dst.mkdir(parents=True, exist_ok=True)
@@ -56,8 +62,7 @@ def ci_checkout(dst: Path) -> Path:
         if (REPO / f).is_file() and not f.startswith("tests/") and f != "dvc.lock":
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / f, dst / f)
-    e = {**env(), "GIT_AUTHOR_NAME": "deepfepe tests", "GIT_AUTHOR_EMAIL": "tests@deepfepe.invalid",
-         "GIT_COMMITTER_NAME": "deepfepe tests", "GIT_COMMITTER_EMAIL": "tests@deepfepe.invalid"}
+    e = git_env()
     steps = [["deepfepe", "dvc-yaml", "--configfile", "params.yaml", "workflow/params/ci.yaml"]]
     if fresh:
         # dvc exp commits through its own git library, which reads the repository's config.

@@ -3,7 +3,6 @@ same checkout as Snakemake without either redoing the other's finished work."""
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -13,20 +12,14 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.pipeline import git_env
+
 pytestmark = pytest.mark.slow
 CI = ["--configfile", "workflow/params/ci.yaml"]
 
 
-def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "DEEPFEPE_ROOT", "DEEPFEPE_FROM_DVC")}
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    env.update(DVC_NO_ANALYTICS="1", MLFLOW_DISABLE_TELEMETRY="true", GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@t",
-               GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
-    return env
-
-
 def sh(cwd: Path, *cmd: str, check: bool = True) -> str:
-    r = subprocess.run(list(cmd), cwd=cwd, env=_env(), capture_output=True, text=True, timeout=1200)
+    r = subprocess.run(list(cmd), cwd=cwd, env=git_env(), capture_output=True, text=True, timeout=1200)
     if check and r.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
     return r.stdout + r.stderr
