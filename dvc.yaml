@@ -162,6 +162,60 @@ stages:
     - evaluation.epipolar_thresholds_px
     outs:
     - data/default/eval/correspondences/superpoint/synth-kitti.json
+  diagnose_Si-Df-fp_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules diagnose -- data/default/eval/Si-Df-fp/synth-kitti/seed0/diagnose.json
+    deps:
+    - data/default/cache/sift/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-fp/seed0/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Si-Df-fp
+    - pe.model
+    - evaluation.diagnose.oracle_px
+    - estimators.ransac
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/diagnose.json
+  diagnose_Sp-Df-f_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules diagnose -- data/default/eval/Sp-Df-f/synth-kitti/seed0/diagnose.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-f
+    - pe.model
+    - evaluation.diagnose.oracle_px
+    - estimators.ransac
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/diagnose.json
+  diagnose_Sp-Df-fp-end_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules diagnose -- data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/diagnose.json
+    deps:
+    - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
+    - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
+    - data/default/mlflow/init.json
+    - deepfepe
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-fp-end
+    - pe.model
+    - evaluation.diagnose.oracle_px
+    - estimators.ransac
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/diagnose.json
   e2e_cache_Sp-Df-f-end_0_synth-apollo_test:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
     deps:
@@ -329,6 +383,7 @@ stages:
     - pe.model
     - pe.f_loss
     - pe.pose_loss
+    - pe.inlier_loss
     - variants.Sp-Df-f-end
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
@@ -366,6 +421,7 @@ stages:
     - pe.model
     - pe.f_loss
     - pe.pose_loss
+    - pe.inlier_loss
     - variants.Sp-Df-fp-end
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
@@ -403,6 +459,7 @@ stages:
     - pe.model
     - pe.f_loss
     - pe.pose_loss
+    - pe.inlier_loss
     - variants.Sp-Df-p-end
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
@@ -1355,6 +1412,7 @@ stages:
     - data/default/eval/Si-Df-f/synth-kitti/seed0/pairs.csv
     - data/default/eval/Si-Df-fp/synth-apollo/seed0/metrics.json
     - data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Si-Df-fp/synth-kitti/seed0/diagnose.json
     - data/default/eval/Si-Df-fp/synth-kitti/seed0/metrics.json
     - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
     - data/default/eval/Si-Df-fp/vo/seed0/vo.json
@@ -1378,10 +1436,12 @@ stages:
     - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
     - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/diagnose.json
     - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
     - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/diagnose.json
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json

@@ -159,10 +159,17 @@ fe:
     frame_step: 2                 # label every 2nd frame: neighbours are near duplicates
     n_homographies: 8             # the paper profile uses 100
     batch_size: 8
+    scale: 1.0                    # frames resized by this before MagicPoint sees them (labels stay in frame pixels)
     nms_radius: 4
-    threshold: 0.005              # reference 0.015, for a MagicPoint trained 200k steps; ours is less confident
+    # Reference 0.015, for a MagicPoint trained 200k steps; ours is less confident. 0.003 (with the
+    # rotation range below) gives 102 labels per frame instead of 78, and SuperPoint trained on them
+    # 217 matches per test pair instead of 170 at the same precision (63 % within 1 px).
+    threshold: 0.003
     top_k: 600
     border: 4
+    # Driving frames do not rotate by 90 deg: the reference sampler's max_angle pi/2 (normalised
+    # coordinates, so anisotropic on 3.25:1 frames) rotated 32 % of draws by 45 deg or more.
+    homography: {max_angle: 0.2}
   superpoint:
     iterations: 400
     batch_size: 2
@@ -171,6 +178,19 @@ fe:
     val_every: 100
     checkpoint_every: 50
     val_frames: 16
+    # Frames and warps in one forward pass: BatchNorm statistics over 4 images instead of 2 (the
+    # reference runs two passes, at batch 4-8).
+    joint_batchnorm: true
+    crop: []                      # train on whole frames (a window [h, w] of frames resized by `scale` otherwise)
+    homography: {max_angle: 0.2}  # as fe.adaptation: driving frames do not rotate by 90 deg
+    # The reference's KITTI SuperPoint augmentation, milder than the shapes' above (at our 128x416 a
+    # 7 px motion blur wipes out the corners SuperPoint must localise to a pixel).
+    photometric:
+      random_brightness: {prob: 0.5, max_abs_change: 0.196}
+      random_contrast: {prob: 0.5, strength_range: [0.5, 1.5]}
+      additive_gaussian_noise: {prob: 0.5, stddev_range: [0.0, 0.039]}
+      additive_shade: {prob: 0.5, nb_ellipses: 20, transparency_range: [-0.5, 0.5], kernel_size_range: [100, 150]}
+      motion_blur: {prob: 0.5, max_kernel_size: 3}
     photometric_probability: 0.5
     max_grad_norm: 10.0
     sigma_fe: 0.2
@@ -185,7 +205,14 @@ fe:
     top_k: 600
     match_px: 3.0
     max_distance: 1.0
-  extract:                        # SuperPoint correspondences for the cache
+    scale: 1.0                    # frames (and labels) resized by this for training; crop: [] trains on whole frames
+  extract:                        # SuperPoint correspondences for the cache and the end-to-end model
+    # Extraction scale: SuperPoint sees the frames resized by it (cache, end-to-end training,
+    # `deepfepe estimate`); NMS radius and border are in frame pixels and keypoints come back in
+    # frame pixels. At 128x416 a stride-8 network has 16x52 cells: on 2x frames the same
+    # checkpoint gave 205 matches per pair instead of 92, 62 % within 1 px instead of 48 %, and
+    # Sp-Ran 0.48 / 4.6 deg instead of 2.2 / 33 (first 40 test pairs). Paper: 1.0 (frames 3x ours).
+    scale: 2.0
     nms_radius: 4
     threshold: 0.005
     border: 4
@@ -201,10 +228,22 @@ pe:
     width: 0.25                   # DeepF width multiplier (1.0 = the reference 64-128-1024-512-256-1)
     passes: 5                     # D: weight prediction + weighted 8-point, iterated
     residual_clamp: 0.5           # clamp of the epipolar residual fed to passes 2..D
+    # The match score (SIFT: 1 - Lowe ratio; SuperPoint: 1 - descriptor distance / 2) as a fifth
+    # input of every pass, as DFE feeds side information; the paper feeds coordinates only.
+    score_input: true
+    # log: passes 2..D see the log of the residuals. Clamped linear residuals (the paper) put a
+    # 0.3 px inlier and a 3 px outlier hundredths of a deviation apart after the instance norm.
+    residual_features: log
+    # Each pass takes the previous estimate as given (no gradient back through earlier solves).
+    # Through five chained SVDs the reference's end-to-end gradient made training chaotic here:
+    # validation medians jumped between 0.3/2.4 and 0.8/16 deg every 200 steps; detached, pass 1
+    # alone reached 0.19/1.6 deg after 600 steps and the last pass 0.10/1.0. Paper: false.
+    detach_passes: true
   train:
     iterations: 600
     batch_size: 8
     lr: 1.0e-3                    # reference 1.0e-4 over tens of thousands of steps
+    lr_schedule: {kind: cosine, final_fraction: 0.05}   # paper: constant
     seed: 0
     val_every: 100
     checkpoint_every: 100
@@ -219,6 +258,13 @@ pe:
     lambda_rt: 0.1
     selection: closest_to_gt      # the reference code; `cheirality` is the paper's wording
     schedule: []                  # e.g. [{from_step: 3000, c_r: 0.01, c_t: 0.3}] (the reference tightens at 3k and 6k)
+  # Optional: binary cross-entropy of every pass's logits against the true inliers (symmetric
+  # epipolar distance under threshold_px), added to the variant's F- or pose-loss, as Yi et al.
+  # (CVPR 2018) supervise each weight directly. Off, as in the paper: with detached passes the
+  # paper's losses alone train (SIFT val split, 400 steps: F-loss 0.086 / 0.75 deg without it,
+  # 0.10 / 1.0 with weight 1; pose-loss 0.13 / 1.14 without, 0.12 / 0.94 with). Without detached
+  # passes it was what made training progress at all.
+  inlier_loss: {weight: 0.0, threshold_px: 1.0}
 
 # End-to-end fine-tuning (the *-end variants): images -> SuperPoint -> Softargmax keypoints ->
 # mutual-NN matches (fe.extract settings, as the cache) -> DeepF -> the variant's loss (pe.f_loss or
@@ -228,13 +274,19 @@ e2e:
   train_pe: true                  # false freezes DeepF (the paper's Fig. 5 experiment: only FE learns)
   softargmax: true                # the only gradient path into SuperPoint (matching is not differentiable)
   train:
-    iterations: 150
+    iterations: 100               # at the 2x extraction scale a step costs ~3x what it did at 1x; in the
+                                  # 150-step runs every variant's best validation was at step 100
     batch_size: 2                 # image pairs per step
     lr: 1.0e-4                    # the reference's rate for every PE and end-to-end stage
+    lr_schedule: {kind: constant, final_fraction: 1.0}
     seed: 0
     val_every: 50
     checkpoint_every: 25
     max_grad_norm: 10.0
+    # The starting point (the pre-trained networks) is validated too and competes for best.pt:
+    # fine-tuning that only makes validation worse publishes its start, not a degraded model
+    # (paper: the last step).
+    validate_start: true
 
 # Classical pose estimators (the -Ran and -MAGSAC variants).
 estimators:
@@ -275,6 +327,9 @@ evaluation:
     lengths_m: [100.0, 200.0, 300.0, 400.0]
     step_frames: 10
     align: true
+  diagnose:                        # the diagnose stage: the weighted 8-point with oracle / RANSAC / the network's weights
+    oracle_px: 1.0                 # oracle weights: 1 on matches within this symmetric epipolar distance of the truth
+    variants: [Si-Df-fp, Sp-Df-f, Sp-Df-fp-end]   # the claims' DeepF variants (each job costs about an evaluation)
 
 report:
   source_domain: synth-kitti       # Tables II, III, VII (the paper's KITTI)

@@ -18,7 +18,8 @@ from deepfepe.config import load_params
 from deepfepe.data.homography import sample_homographies
 from deepfepe.data.shapes import generate_split
 from deepfepe.features.adaptation import homography_adaptation
-from deepfepe.features.superpoint import SuperPoint, flops_per_image, heatmap_from_logits
+from deepfepe.features.scaling import scaled_size
+from deepfepe.features.superpoint import InferenceSuperPoint, SuperPoint, flops_per_image, heatmap_from_logits
 from deepfepe.train.fe_stages import trainer_config
 from deepfepe.train.magicpoint import make_batch
 from deepfepe.train.superpoint import make_pair_batch
@@ -52,11 +53,23 @@ def main() -> None:
     print(f"matmul ceiling: {matmul_gflops():.1f} GFLOP/s")
 
     net = SuperPoint(width=float(fe["width"])).eval()
-    x = torch.rand(1, 1, h, w)
-    with torch.inference_mode():
-        dt = timed(lambda: net(x), args.repeat)
-    gf = flops_per_image(net, h, w) / 1e9
-    print(f"SuperPoint inference {w}x{h}: {1 / dt:.1f} images/s, {gf:.2f} GFLOP/image -> {gf / dt:.1f} GFLOP/s")
+    for m in net.modules():  # non-trivial BatchNorm statistics, so that folding them is checked
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    fast = InferenceSuperPoint(net)
+    s = float(fe["extract"].get("scale", 1.0))
+    for label, (hh, ww) in (("frame", (h, w)), (f"extraction x{s:g}", scaled_size(h, w, s))):
+        hh, ww = hh + (-hh % 8), ww + (-ww % 8)
+        x = torch.rand(1, 1, hh, ww)
+        gf = flops_per_image(net, hh, ww) / 1e9
+        with torch.inference_mode():
+            diff = max(float((a - b).abs().max()) for a, b in zip(net(x).values(), fast(x).values()))
+            for name, model in (("SuperPoint", net), ("InferenceSuperPoint (BN folded, channels-last)", fast)):
+                dt = timed(lambda: model(x), args.repeat)
+                print(f"{name} inference {ww}x{hh} ({label}): {1 / dt:.1f} images/s, {dt * 1000:.1f} ms, "
+                      f"{gf:.2f} GFLOP/image -> {gf / dt:.1f} GFLOP/s")
+        print(f"  largest output difference of the folded copy: {diff:.2e}")
 
     t0 = time.perf_counter()
     shapes = generate_split(20, tuple(fe["shapes"]["image_size"]), 0, "train")

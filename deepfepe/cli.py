@@ -138,6 +138,24 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     print(f"{args.variant} on {args.domain}: " + ", ".join(f"{k}={v:.3f}" for k, v in h.items()))
 
 
+def cmd_diagnose(args: argparse.Namespace) -> None:
+    from deepfepe.evaluate.diagnose import diagnose
+    from deepfepe.io import write_json
+
+    p = _params(args)
+    _check_choice(args.variant, list(p["variants"]), "variant")
+    if p["variants"][args.variant]["pose"] != "deepf":
+        raise UserError(f"variant {args.variant} does not estimate with DeepF; the diagnostic is for the *-Df-* variants")
+    with _run(p, "diagnose", args.variant, args.domain, variant=args.variant, domain=args.domain, **_seed_tag(args)) as run:
+        result = diagnose(p, args.cache, args.model, progress=not args.quiet)
+        result.update(variant=args.variant, domain=args.domain, cache=str(args.cache))
+        write_json(args.out, result)
+        run.log_metrics({r["weights"].split(" ")[0]: {k: v for k, v in r.items() if k != "weights"} for r in result["rows"]})
+        run.log_artifact(args.out)
+    for r in result["rows"]:
+        print(f"{r['weights']:>18}: rot {r['rot_median']:.3f} / trans {r['trans_median']:.2f} deg, inlier mass {r['inlier_mass']:.3f}")
+
+
 def cmd_vo(args: argparse.Namespace) -> None:
     from deepfepe.evaluate.vo import evaluate_vo
     from deepfepe.io import write_json
@@ -189,6 +207,7 @@ def cmd_tables(args: argparse.Namespace) -> None:
 def cmd_summary(args: argparse.Namespace) -> None:
     from deepfepe.io import write_text
     from deepfepe.report.claims import bootstrap_all, bootstrap_table, claim_pairs, claim_verdicts, summary_markdown
+    from deepfepe.report.diagnostics import load_diagnostics
     from deepfepe.report.tables import collect
 
     p = _params(args)
@@ -196,7 +215,7 @@ def cmd_summary(args: argparse.Namespace) -> None:
         pose, _, _ = collect(p)
         pairs = claim_pairs(p)
         boot = bootstrap_all(p, pairs)
-        write_text(args.out, summary_markdown(p, pose, boot, pairs))
+        write_text(args.out, summary_markdown(p, pose, boot, pairs, load_diagnostics(p)))
         write_text(args.bootstrap, bootstrap_table(p, boot, {d: len(next(iter(v.values()))[0]) for d, v in pairs.items()}))
         verdicts = claim_verdicts(p, pose, pairs)
         run.log_metrics({f"claim_{i}_holds": float(c["verdict"] == "holds") for i, c in enumerate(verdicts)})
@@ -453,9 +472,10 @@ def cmd_estimate(args: argparse.Namespace) -> None:
     p = _params(args)
     _check_choice(args.variant, list(p["variants"]), "variant")
     K = _parse_intrinsics(args.intrinsics)
+    K2 = _parse_intrinsics(args.intrinsics2) if args.intrinsics2 else None
     try:
         img1, img2 = read_image(Path(args.image1)), read_image(Path(args.image2))
-        result = estimate_pair(p, args.variant, img1, img2, K, superpoint=args.superpoint, deepf=args.checkpoint)
+        result = estimate_pair(p, args.variant, img1, img2, K, superpoint=args.superpoint, deepf=args.checkpoint, K2=K2)
     except (KittiLayoutError, EstimateError) as exc:
         raise UserError(str(exc)) from None
     if args.plot:
@@ -550,6 +570,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--metrics", required=True)
     sp.add_argument("--model", help="the trained DeepF checkpoint (deepf variants)")
     sp.add_argument("--seed", type=int, help="the run seed (see `seeds` in params.yaml) the model belongs to (MLflow tag)")
+
+    sp = stage("diagnose", cmd_diagnose, "does DeepF learn? the weighted 8-point under reference weights and the trained network",
+               "Reads: --cache (test split of --domain) and --model (a trained DeepF), params evaluation.diagnose,\n"
+               "estimators.ransac. Writes: --out (JSON: pose errors and weight mass on true inliers of uniform,\n"
+               "oracle and RANSAC-inlier weights and of each of the network's passes).")
+    sp.add_argument("--variant", required=True)
+    sp.add_argument("--domain", required=True)
+    sp.add_argument("--cache", required=True)
+    sp.add_argument("--model", required=True, help="the trained DeepF checkpoint")
+    sp.add_argument("--seed", type=int, help="the run seed the model belongs to (MLflow tag)")
+    sp.add_argument("--out", required=True)
 
     sp = stage("pe-train", cmd_pe_train, "train DeepF (pose estimation) from the correspondence cache with the F- or pose-loss",
                "Reads: --train / --val caches (train and val splits of pe.domain for the variant's features), --init\n"
@@ -656,14 +687,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp = stage("estimate", cmd_estimate, "relative pose of any image pair",
                "Reads: two images (any size, colour or grey, any format OpenCV decodes) and, for learned variants,\n"
                "the pipeline's checkpoints (or --checkpoint / --superpoint); learned variants resize both images to\n"
-               "their training resolution and scale the intrinsics with them.\n"
+               "about the pixel count of their training frames, keeping the aspect ratio, and scale the intrinsics\n"
+               "with them.\n"
                "Prints: JSON with R (3x3), t (unit 3-vector), rotation angle and vector (deg), keypoint/match/inlier\n"
                "counts, the resolution used and a summary of DeepF's weights.\n"
                "Convention: X2 = R X1 + t, i.e. R, t map points from camera-1 to camera-2 coordinates.\n"
                "Exit status 3 when no pose could be estimated.")
     sp.add_argument("image1")
     sp.add_argument("image2")
-    sp.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels of both images")
+    sp.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels of both images (of image 1 with --intrinsics2)")
+    sp.add_argument("--intrinsics2", help="fx,fy,cx,cy of image 2 when its camera differs (e.g. a rectified stereo pair's right view)")
     sp.add_argument("--variant", default="Sp-Df-fp-end", help="any variant of params.yaml (default: %(default)s)")
     sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
     sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")

@@ -1,10 +1,13 @@
 """Relative pose of any image pair with any variant (`deepfepe estimate`).
 
 Classical SIFT variants run at the images' own resolution. Variants with learned parts
-(SuperPoint features or DeepF) run at the resolution they were trained at, that of ``pe.domain``
-(``model_resolution``): both images are resized to it and the intrinsics scaled with them
-(:func:`scale_intrinsics`); the pose does not depend on the resizing, and the printed keypoint
-coordinates are those of the resized images.
+(SuperPoint features or DeepF) run at about the pixel count they were trained at, that of
+``pe.domain``'s frames (:func:`model_resolution`), with the images' own aspect ratio
+(:func:`working_size`): SuperPoint is fully convolutional and DeepF works in coordinates
+normalised by the image size, so neither needs the training frame's shape, and squeezing a
+4:3 photograph into 128x416 would distort every structure in it. Both images are resized and
+the intrinsics scaled with them (:func:`scale_intrinsics`); the pose does not depend on the
+resizing, and the printed keypoint coordinates are those of the resized images.
 """
 from __future__ import annotations
 
@@ -42,6 +45,13 @@ def model_resolution(params: Mapping[str, Any]) -> tuple[int, int]:
     return tuple(int(v) for v in seq.image_size)  # type: ignore[return-value]
 
 
+def working_size(src_hw: tuple[int, int], model_hw: tuple[int, int]) -> tuple[int, int]:
+    """(h, w) with the aspect ratio of ``src_hw`` and about the pixel count of ``model_hw``
+    (each side rounded, at least 16): the resolution learned variants run at."""
+    s = np.sqrt(model_hw[0] * model_hw[1] / (src_hw[0] * src_hw[1]))
+    return max(16, int(round(src_hw[0] * s))), max(16, int(round(src_hw[1] * s)))
+
+
 def default_checkpoints(params: Mapping[str, Any], variant: str) -> dict[str, Path]:
     """The pipeline's checkpoints of a variant (its first run seed): 'superpoint' (Sp-*) and 'deepf' (*-Df-*)."""
     v = params["variants"][variant]
@@ -77,12 +87,13 @@ def weight_summary(w: np.ndarray) -> dict[str, float]:
 
 
 def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img2: np.ndarray, K: np.ndarray,
-                  superpoint: str | Path | None = None, deepf: str | Path | None = None) -> dict[str, Any]:
+                  superpoint: str | Path | None = None, deepf: str | Path | None = None, K2: np.ndarray | None = None) -> dict[str, Any]:
     """Relative pose of (img1, img2) with ``variant`` (X2 = R X1 + t, unit t).
 
     Args:
         img1, img2: (H, W) grey or (H, W, 3) RGB uint8 images of one size.
-        K: (3, 3) intrinsics of both images at their own size.
+        K: (3, 3) intrinsics of both images at their own size (of image 1 when ``K2`` is given).
+        K2: (3, 3) intrinsics of image 2, when its camera differs.
         superpoint, deepf: checkpoints overriding the pipeline's (:func:`default_checkpoints`).
     Returns:
         JSON-ready dict: ok, R, t, rotation angles, counts, the resolution used, DeepF weights summary;
@@ -112,8 +123,9 @@ def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img
             raise EstimateError(f"{role} checkpoint {f} of variant {variant} not found: run the pipeline "
                                 f"(snakemake -c2 reports/tables.tex) or pass {flag} PATH")
     src_hw = tuple(int(s) for s in img1.shape[:2])
-    hw = model_resolution(params) if learned else src_hw
+    hw = working_size(src_hw, model_resolution(params)) if learned else src_hw
     K_used = scale_intrinsics(K, src_hw, hw)
+    K2_used = scale_intrinsics(K if K2 is None else K2, src_hw, hw)
     a, b = resize_image(img1, hw), resize_image(img2, hw)
     ex = make_extractor(params, v["features"], ckpt.get("superpoint"))
     k1, k2 = ex.detect(a), ex.detect(b)
@@ -124,20 +136,20 @@ def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img
         from deepfepe.train.deepf import load_deepf
 
         n_max = int(params["features"]["sift"]["max_matches"] if v["features"] == "sift" else params["fe"]["extract"]["max_matches"])
-        p1, p2, _, valid = fixed_size(m, n_max)
+        p1, p2, score, valid = fixed_size(m, n_max)
         k = int(valid.sum())
         est = FAILED
         if k >= 8:
             model, dev = load_deepf(params, ckpt["deepf"])
             t = lambda x: torch.from_numpy(np.ascontiguousarray(x[None, :k])).to(dev)
             with torch.no_grad():
-                out = model(t(p1), t(p2), t(valid), torch.tensor([hw], dtype=torch.float32, device=dev))
+                out = model(t(p1), t(p2), t(valid), torch.tensor([hw], dtype=torch.float32, device=dev), score=t(score))
             F = out["F"][0, -1].double().cpu().numpy()
             weights = out["weights"][0, -1].double().cpu().numpy()
-            est = pose_from_fundamental(F, p1[:k].astype(np.float64), p2[:k].astype(np.float64), K_used, K_used)
+            est = pose_from_fundamental(F, p1[:k].astype(np.float64), p2[:k].astype(np.float64), K_used, K2_used)
         pts1, pts2 = p1[:k], p2[:k]
     else:
-        est = get_estimator(v["pose"])(m.pts1, m.pts2, K_used, K_used, params["estimators"][v["pose"]])
+        est = get_estimator(v["pose"])(m.pts1, m.pts2, K_used, K2_used, params["estimators"][v["pose"]])
         pts1, pts2 = m.pts1, m.pts2
     # Rotation vector (axis times angle, degrees): the angle about each camera axis for small rotations.
     rvec = [float(np.degrees(x)) for x in cv2.Rodrigues(est.R)[0].ravel()] if est.ok else None
@@ -152,8 +164,11 @@ def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img
         "matches": int(len(m.ratio)),
         "correspondences": int(len(pts1)),
         "inliers": int(est.inliers),
-        "resolution": {"input": list(src_hw), "used": list(hw)},
+        "resolution": {"input": list(src_hw), "used": list(hw), "trained": list(model_resolution(params)) if learned else None,
+                       "rule": "same aspect ratio as the input, about the pixel count of the training frames" if learned
+                       else "the input's own"},
         "intrinsics_used": [float(K_used[0, 0]), float(K_used[1, 1]), float(K_used[0, 2]), float(K_used[1, 2])],
+        **({"intrinsics2_used": [float(K2_used[0, 0]), float(K2_used[1, 1]), float(K2_used[0, 2]), float(K2_used[1, 2])]} if K2 is not None else {}),
         "deepf_weights": weight_summary(weights) if weights is not None else None,
         "checkpoints": {k: str(p) for k, p in ckpt.items()},
         "convention": "X2 = R X1 + t: R, t map camera-1 coordinates to camera-2 coordinates; t has unit norm",
@@ -161,7 +176,7 @@ def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img
     if est.ok and F is None:
         from deepfepe.report.figures import fundamental
 
-        F = fundamental(est.R, est.t, K_used, K_used)
+        F = fundamental(est.R, est.t, K_used, K2_used)
     result["_plot"] = {"img1": a, "img2": b, "pts1": pts1, "pts2": pts2, "weights": weights, "F": F}
     return result
 

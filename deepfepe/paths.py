@@ -15,6 +15,7 @@ PATTERNS = {
     "pairs": "{data}/eval/{variant}/{domain}/seed{seed}/pairs.csv",
     "metrics": "{data}/eval/{variant}/{domain}/seed{seed}/metrics.json",
     "vo": "{data}/eval/{variant}/vo/seed{seed}/vo.json",
+    "diagnose": "{data}/eval/{variant}/{domain}/seed{seed}/diagnose.json",
     "correspondences": "{data}/eval/correspondences/{features}/{domain}.json",
     "tables": "reports/tables.tex",
     "report_metrics": "reports/metrics.json",
@@ -52,6 +53,7 @@ LOGS = {
     "correspondences": "{data}/logs/correspondences/{features}/{domain}.log",
     "evaluate": "{data}/logs/evaluate/{variant}/{domain}/seed{seed}.log",
     "vo": "{data}/logs/vo/{variant}/seed{seed}.log",
+    "diagnose": "{data}/logs/diagnose/{variant}/{domain}/seed{seed}.log",
     "figures": "{data}/logs/figures/{domain}.log",
     "keypoint_figure": "{data}/logs/keypoint_figure.log",
     "tables": "{data}/logs/tables.log",
@@ -90,6 +92,13 @@ def variant_seeds(params: Mapping[str, Any], variant: str) -> list[int]:
     SIFT, RANSAC and the frozen SuperPoint are the same for every seed)."""
     seeds = [int(s) for s in params["seeds"]]
     return seeds if params["variants"][variant]["pose"] == "deepf" else seeds[:1]
+
+
+def diagnosed_variants(params: Mapping[str, Any]) -> list[str]:
+    """The variants the diagnose stage runs for: those of ``evaluation.diagnose.variants`` that are
+    configured and estimate with DeepF, in that order."""
+    variants = params["variants"]
+    return [v for v in params["evaluation"]["diagnose"]["variants"] if v in variants and variants[v]["pose"] == "deepf"]
 
 
 def is_end_to_end(params: Mapping[str, Any], variant: str) -> bool:

@@ -39,6 +39,11 @@ def _evaluate(p: Mapping[str, Any], w: Wildcards) -> list[str]:
             "evaluation.rotation_threshold_deg", "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
 
 
+def _diagnose(p: Mapping[str, Any], w: Wildcards) -> list[str]:
+    return [f"variants.{w['variant']}", "pe.model", "evaluation.diagnose.oracle_px", "estimators.ransac", "evaluation.rotation_threshold_deg",
+            "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
+
+
 def _vo(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     dom = p["evaluation"]["vo"]["domain"]
     keys = ["evaluation.vo", f"domains.{dom}.splits.test", f"domains.{dom}.source"]
@@ -92,7 +97,8 @@ def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _e2e_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{p['pe']['domain']}"
-    keys = ["e2e", "fe.extract", "fe.width", "pe.domain", "pe.model", "pe.f_loss", "pe.pose_loss", f"variants.{w['variant']}",
+    keys = ["e2e", "fe.extract", "fe.width", "pe.domain", "pe.model", "pe.f_loss", "pe.pose_loss", "pe.inlier_loss",
+            f"variants.{w['variant']}",
             f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", "evaluation.rotation_threshold_deg",
             "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
     if p["domains"][p["pe"]["domain"]]["source"] == "disk":
@@ -148,6 +154,7 @@ STAGES: dict[str, Callable[[Mapping[str, Any], Wildcards], list[str]]] = {
     "cache": _cache,
     "evaluate": _evaluate,
     "vo": _vo,
+    "diagnose": _diagnose,
     "correspondences": _correspondences,
     "tables": _tables,
 }

@@ -23,7 +23,7 @@ PARAMS = str(REPO / "params.yaml")
 CI = str(REPO / "workflow" / "params" / "ci.yaml")
 SCRIPT = Path(sys.executable).with_name("deepfepe")
 STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "figures", "mlflow-init", "runs",
-          "shapes", "magicpoint", "ha-labels", "superpoint", "keypoint-figure", "pe-train", "e2e-train", "summary",
+          "shapes", "magicpoint", "ha-labels", "superpoint", "keypoint-figure", "pe-train", "e2e-train", "diagnose", "summary",
           "paper-figures", "keypoint-distribution", "benchmarks-report",
           "dvc-yaml", "estimate", "kitti-metric"}
 
@@ -295,10 +295,21 @@ def test_resized_image_content_lands_where_the_scaled_intrinsics_project(src):
     np.testing.assert_allclose(np.diag(K2)[:2], [K[0, 0] * 416 / w, K[1, 1] * 128 / h])
 
 
+def test_working_size_keeps_the_aspect_ratio_and_the_pixel_count():
+    from deepfepe.estimate import working_size
+
+    for src in ((500, 741), (200, 300), (128, 416), (1000, 100)):
+        h, w = working_size(src, (128, 416))
+        assert abs(h * w / (128 * 416) - 1) < 0.02, (src, h, w)
+        assert abs((w / h) / (src[1] / src[0]) - 1) < 0.02, (src, h, w)
+    assert working_size((128, 416), (128, 416)) == (128, 416)
+
+
 @pytest.mark.parametrize("case", ["small", "grey"])
 def test_estimate_learned_variant_at_model_resolution(images, random_checkpoints, case, tmp_path, capsys):
-    """Any size, colour or grey: resized to pe.domain's 128x416, intrinsics scaled, DeepF weights summarised, plot drawn."""
-    from deepfepe.estimate import scale_intrinsics
+    """Any size, colour or grey: resized to the training frames' pixel count with its own aspect ratio
+    (200x300 -> 188x283 for 128x416 training frames), intrinsics scaled, DeepF weights summarised, plot drawn."""
+    from deepfepe.estimate import scale_intrinsics, working_size
 
     im = images[case]
     sp, df = random_checkpoints
@@ -308,10 +319,14 @@ def test_estimate_learned_variant_at_model_resolution(images, random_checkpoints
     assert code in (0, 3), err
     o = json.loads(out)
     h, w = im["shape"][:2]
-    assert o["resolution"] == {"input": [h, w], "used": [128, 416]}
+    used = list(working_size((h, w), (128, 416)))
+    assert o["resolution"]["input"] == [h, w] and o["resolution"]["used"] == used and o["resolution"]["trained"] == [128, 416]
+    if case == "small":
+        assert used == [188, 283]
     fx, fy, cx, cy = map(float, im["K"].split(","))
-    K2 = scale_intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), (h, w), (128, 416))
+    K2 = scale_intrinsics(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), (h, w), tuple(used))
     np.testing.assert_allclose(o["intrinsics_used"], [K2[0, 0], K2[1, 1], K2[0, 2], K2[1, 2]])
+    assert K2[0, 0] / K2[1, 1] == pytest.approx(fx / fy, rel=0.02), "no anisotropic squeeze"
     assert o["checkpoints"] == {"superpoint": sp, "deepf": df}
     assert 8 <= o["correspondences"] <= o["matches"] <= min(o["keypoints"])
     wts = o["deepf_weights"]
@@ -507,3 +522,36 @@ def test_e2e_train_without_a_gradient_path_stops(repo, tmp_path, capsys, monkeyp
     code, _, err = run(["e2e-train", "--configfile", str(repo / "params.yaml"), "frozen.yaml", "--variant", "Sp-Df-fp-end",
                         "--superpoint", "sp.pt", "--init", "df.pt", "--out-dir", "out"], capsys)
     assert code == 2 and "nothing to train" in err and "Softargmax" in err, err
+
+
+def test_aspect_preserving_resize_gives_the_same_pose_at_two_image_sizes(random_checkpoints, monkeypatch):
+    """One scene rendered at 200x300 and at 400x600 (same field of view): the learned path resizes
+    both to the same working size with its scaled intrinsics, so the pose must agree between the
+    sizes and with the truth. SIFT stands in for SuperPoint here (an untrained network has no
+    reliable matches); the resizing, the intrinsics and the pose code are the learned variants'."""
+    from deepfepe import estimate as est
+    from deepfepe.features.sift import Sift
+
+    p = load_params([PARAMS, CI])
+    monkeypatch.setattr("deepfepe.features.correspondences.make_extractor", lambda params, f, m=None: Sift(params["features"]["sift"]))
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.deg2rad(2.0) * np.array([0.1, 1.0, 0.05]) / np.linalg.norm([0.1, 1.0, 0.05]))[0]
+    T[:3, 3] = [0.05, 0.01, 0.9]
+    poses = []
+    for size, f in (([200, 300], 180.0), ([400, 600], 360.0)):
+        dom = copy.deepcopy(p["domains"]["synth-kitti"])
+        dom["render"]["image_size"] = size
+        dom["render"]["intrinsics"] = [f, f, (size[1] - 1) / 2, (size[0] - 1) / 2]
+        renderer, cam_poses, _ = make_renderer(dom, "09")
+        P1 = cam_poses[5]
+        img1, _ = renderer.render(P1)
+        img2, _ = renderer.render(P1 @ T)
+        rel = np.linalg.inv(P1 @ T) @ P1
+        r = est.estimate_pair(p, "Sp-Ran", img1, img2, renderer.camera.K, superpoint=random_checkpoints[0])
+        assert r["ok"] and r["resolution"]["used"] == [188, 283], r["resolution"]
+        R, t = np.array(r["R"]), np.array(r["t"])
+        assert _rotation_error_deg(R, rel[:3, :3]) < 0.3
+        assert np.degrees(np.arccos(np.clip(t @ rel[:3, 3] / np.linalg.norm(rel[:3, 3]), -1, 1))) < 5.0
+        poses.append((R, t))
+    assert _rotation_error_deg(poses[0][0], poses[1][0]) < 0.3
+    assert np.degrees(np.arccos(np.clip(poses[0][1] @ poses[1][1], -1, 1))) < 5.0

@@ -59,7 +59,7 @@ def test_dvc_yaml_names_the_same_jobs_inputs_and_outputs_as_snakemake():
     rules = {r for r, _ in dvc}
     assert rules == {"mlflow_init", "render", "cache", "correspondences", "evaluate", "vo", "figures", "tables",
                      "shapes", "magicpoint", "ha_labels", "superpoint", "keypoint_figure", "pe_train",
-                     "e2e_train", "e2e_cache", "e2e_correspondences", "summary", "paper_figures", "keypoint_distribution"}
+                     "e2e_train", "e2e_cache", "diagnose", "e2e_correspondences", "summary", "paper_figures", "keypoint_distribution"}
 
 
 def test_ci_profile_dvc_yaml_tracks_overlay_params():

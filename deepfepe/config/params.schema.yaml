@@ -146,6 +146,61 @@ $defs:
     threshold: {type: number, minimum: 0, maximum: 1}
     border: {type: integer, minimum: 0, maximum: 64}
     top_k: {type: integer, minimum: 1, maximum: 100000}
+  scale:
+    description: frames are resized by this factor before the network sees them; keypoints stay in frame pixels
+    type: number
+    minimum: 0.25
+    maximum: 8
+  homography_override:
+    description: entries of fe.homography that an FE stage replaces (the driving frames want milder warps than shapes)
+    type: object
+    additionalProperties: false
+    properties:
+      translation: {type: boolean}
+      rotation: {type: boolean}
+      scaling: {type: boolean}
+      perspective: {type: boolean}
+      n_scales: {type: integer, minimum: 1}
+      n_angles: {type: integer, minimum: 1}
+      scaling_amplitude: {type: number, minimum: 0, maximum: 1}
+      perspective_amplitude_x: {type: number, minimum: 0, maximum: 1}
+      perspective_amplitude_y: {type: number, minimum: 0, maximum: 1}
+      patch_ratio: {type: number, exclusiveMinimum: 0, maximum: 1}
+      max_angle: {type: number, minimum: 0, maximum: 3.1416}
+      allow_artifacts: {type: boolean}
+  photometric:
+    type: object
+    additionalProperties: false
+    properties:
+      random_order: {type: boolean}
+      random_brightness:
+        type: object
+        additionalProperties: false
+        properties: {prob: {$ref: "#/$defs/prob"}, max_abs_change: {type: number, minimum: 0, maximum: 1}}
+      random_contrast:
+        type: object
+        additionalProperties: false
+        properties: {prob: {$ref: "#/$defs/prob"}, strength_range: {$ref: "#/$defs/range_pos"}}
+      additive_gaussian_noise:
+        type: object
+        additionalProperties: false
+        properties: {prob: {$ref: "#/$defs/prob"}, stddev_range: {$ref: "#/$defs/range_pos"}}
+      additive_speckle_noise:
+        type: object
+        additionalProperties: false
+        properties: {prob: {$ref: "#/$defs/prob"}, prob_range: {$ref: "#/$defs/range_pos"}}
+      additive_shade:
+        type: object
+        additionalProperties: false
+        properties:
+          prob: {$ref: "#/$defs/prob"}
+          nb_ellipses: {type: integer, minimum: 0}
+          transparency_range: {$ref: "#/$defs/range_any"}
+          kernel_size_range: {$ref: "#/$defs/range_pos"}
+      motion_blur:
+        type: object
+        additionalProperties: false
+        properties: {prob: {$ref: "#/$defs/prob"}, max_kernel_size: {type: integer, minimum: 1}}
   fe:
     type: object
     additionalProperties: false
@@ -168,55 +223,10 @@ $defs:
               val: {type: integer, minimum: 1}
               test: {type: integer, minimum: 1}
       homography:
-        type: object
-        additionalProperties: false
-        required: [translation, rotation, scaling, perspective, n_scales, n_angles, scaling_amplitude, perspective_amplitude_x, perspective_amplitude_y, patch_ratio, max_angle, allow_artifacts]
-        properties:
-          translation: {type: boolean}
-          rotation: {type: boolean}
-          scaling: {type: boolean}
-          perspective: {type: boolean}
-          n_scales: {type: integer, minimum: 1}
-          n_angles: {type: integer, minimum: 1}
-          scaling_amplitude: {type: number, minimum: 0, maximum: 1}
-          perspective_amplitude_x: {type: number, minimum: 0, maximum: 1}
-          perspective_amplitude_y: {type: number, minimum: 0, maximum: 1}
-          patch_ratio: {type: number, exclusiveMinimum: 0, maximum: 1}
-          max_angle: {type: number, minimum: 0, maximum: 3.1416}
-          allow_artifacts: {type: boolean}
-      photometric:
-        type: object
-        additionalProperties: false
-        properties:
-          random_order: {type: boolean}
-          random_brightness:
-            type: object
-            additionalProperties: false
-            properties: {prob: {$ref: "#/$defs/prob"}, max_abs_change: {type: number, minimum: 0, maximum: 1}}
-          random_contrast:
-            type: object
-            additionalProperties: false
-            properties: {prob: {$ref: "#/$defs/prob"}, strength_range: {$ref: "#/$defs/range_pos"}}
-          additive_gaussian_noise:
-            type: object
-            additionalProperties: false
-            properties: {prob: {$ref: "#/$defs/prob"}, stddev_range: {$ref: "#/$defs/range_pos"}}
-          additive_speckle_noise:
-            type: object
-            additionalProperties: false
-            properties: {prob: {$ref: "#/$defs/prob"}, prob_range: {$ref: "#/$defs/range_pos"}}
-          additive_shade:
-            type: object
-            additionalProperties: false
-            properties:
-              prob: {$ref: "#/$defs/prob"}
-              nb_ellipses: {type: integer, minimum: 0}
-              transparency_range: {$ref: "#/$defs/range_any"}
-              kernel_size_range: {$ref: "#/$defs/range_pos"}
-          motion_blur:
-            type: object
-            additionalProperties: false
-            properties: {prob: {$ref: "#/$defs/prob"}, max_kernel_size: {type: integer, minimum: 1}}
+        allOf:
+          - {$ref: "#/$defs/homography_override"}
+          - required: [translation, rotation, scaling, perspective, n_scales, n_angles, scaling_amplitude, perspective_amplitude_x, perspective_amplitude_y, patch_ratio, max_angle, allow_artifacts]
+      photometric: {$ref: "#/$defs/photometric"}
       magicpoint:
         type: object
         additionalProperties: false
@@ -239,8 +249,9 @@ $defs:
       adaptation:
         type: object
         additionalProperties: false
-        required: [domain, splits, frame_step, n_homographies, batch_size, nms_radius, threshold, top_k, border]
+        required: [domain, splits, frame_step, n_homographies, batch_size, scale, nms_radius, threshold, top_k, border]
         properties:
+          scale: {$ref: "#/$defs/scale"}
           domain: {type: string}
           splits: {type: array, items: {type: string, enum: [train, val]}, minItems: 1, uniqueItems: true}
           frame_step: {type: integer, minimum: 1}
@@ -250,11 +261,13 @@ $defs:
           threshold: {$ref: "#/$defs/detect/threshold"}
           top_k: {$ref: "#/$defs/detect/top_k"}
           border: {$ref: "#/$defs/detect/border"}
+          homography: {$ref: "#/$defs/homography_override"}
       superpoint:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, val_frames, photometric_probability, max_grad_norm, sigma_fe, lambda_desc, n_pos, n_neg, pos_margin, neg_margin, nms_radius, threshold, border, top_k, match_px, max_distance]
+        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, val_frames, photometric_probability, max_grad_norm, sigma_fe, lambda_desc, n_pos, n_neg, pos_margin, neg_margin, nms_radius, threshold, border, top_k, match_px, max_distance, scale]
         properties:
+          scale: {$ref: "#/$defs/scale"}
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
           lr: {type: number, exclusiveMinimum: 0, maximum: 1}
@@ -276,11 +289,20 @@ $defs:
           top_k: {$ref: "#/$defs/detect/top_k"}
           match_px: {type: number, exclusiveMinimum: 0}
           max_distance: {type: number, exclusiveMinimum: 0, maximum: 2}
+          crop:
+            description: training window (h, w) in pixels of the frame resized by fe.superpoint.scale; [] for the whole frame
+            type: array
+            items: {type: integer, minimum: 8, multipleOf: 8}
+            anyOf: [{maxItems: 0}, {minItems: 2, maxItems: 2}]
+          joint_batchnorm: {type: boolean, description: frames and warps in one forward pass (BatchNorm statistics over both)}
+          homography: {$ref: "#/$defs/homography_override"}
+          photometric: {$ref: "#/$defs/photometric"}
       extract:
         type: object
         additionalProperties: false
-        required: [nms_radius, threshold, border, top_k, max_distance, softargmax, max_matches]
+        required: [nms_radius, threshold, border, top_k, max_distance, softargmax, max_matches, scale]
         properties:
+          scale: {$ref: "#/$defs/scale"}
           nms_radius: {$ref: "#/$defs/detect/nms_radius"}
           threshold: {$ref: "#/$defs/detect/threshold"}
           border: {$ref: "#/$defs/detect/border"}
@@ -288,6 +310,14 @@ $defs:
           max_distance: {type: number, exclusiveMinimum: 0, maximum: 2}
           softargmax: {type: boolean}
           max_matches: {type: integer, minimum: 8, maximum: 100000}
+  lr_schedule:
+    description: constant, or cosine decay from lr to final_fraction * lr over the iterations
+    type: object
+    additionalProperties: false
+    required: [kind, final_fraction]
+    properties:
+      kind: {type: string, enum: [constant, cosine]}
+      final_fraction: {type: number, minimum: 0, maximum: 1}
   variant_list:
     type: array
     items: {type: string}
@@ -309,29 +339,41 @@ properties:
   pe:
     type: object
     additionalProperties: false
-    required: [domain, model, train, f_loss, pose_loss]
+    required: [domain, model, train, f_loss, pose_loss, inlier_loss]
     properties:
       domain: {type: string}
       model:
         type: object
         additionalProperties: false
-        required: [width, passes, residual_clamp]
+        required: [width, passes, residual_clamp, score_input, residual_features, detach_passes]
         properties:
           width: {type: number, exclusiveMinimum: 0, maximum: 4}
           passes: {type: integer, minimum: 1, maximum: 20}
           residual_clamp: {type: number, exclusiveMinimum: 0}
+          score_input: {type: boolean, description: feed each match's score to every pass}
+          residual_features: {type: string, enum: [clamped, log], description: how passes 2..D see the residuals of the previous estimate}
+          detach_passes: {type: boolean, description: each pass takes the previous estimate without a gradient through it}
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, max_grad_norm]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
           lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          lr_schedule: {$ref: "#/$defs/lr_schedule"}
           seed: {type: integer, minimum: 0}
           val_every: {type: integer, minimum: 1}
           checkpoint_every: {type: integer, minimum: 1}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
+      inlier_loss:
+        description: binary cross-entropy of every pass's logits against true inliers, added to the variant's loss (0 = the paper)
+        type: object
+        additionalProperties: false
+        required: [weight, threshold_px]
+        properties:
+          weight: {type: number, minimum: 0}
+          threshold_px: {type: number, exclusiveMinimum: 0}
       f_loss:
         type: object
         additionalProperties: false
@@ -372,15 +414,17 @@ properties:
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, max_grad_norm]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
           lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          lr_schedule: {$ref: "#/$defs/lr_schedule"}
           seed: {type: integer, minimum: 0}
           val_every: {type: integer, minimum: 1}
           checkpoint_every: {type: integer, minimum: 1}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
+          validate_start: {type: boolean}
   features:
     type: object
     additionalProperties: false
@@ -412,7 +456,7 @@ properties:
   evaluation:
     type: object
     additionalProperties: false
-    required: [domains, thresholds_deg, rotation_threshold_deg, translation_threshold_deg, failure_error_deg, epipolar_thresholds_px, vo]
+    required: [domains, thresholds_deg, rotation_threshold_deg, translation_threshold_deg, failure_error_deg, epipolar_thresholds_px, vo, diagnose]
     properties:
       domains: {type: array, items: {type: string}, minItems: 1, uniqueItems: true}
       thresholds_deg: {type: array, items: {type: number, exclusiveMinimum: 0, maximum: 180}, minItems: 1, uniqueItems: true}
@@ -429,6 +473,14 @@ properties:
           lengths_m: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 1, uniqueItems: true}
           step_frames: {type: integer, minimum: 1}
           align: {type: boolean}
+      diagnose:
+        description: the diagnose stage (does DeepF learn?)
+        type: object
+        additionalProperties: false
+        required: [oracle_px, variants]
+        properties:
+          oracle_px: {type: number, exclusiveMinimum: 0, description: true inliers of the oracle weights, symmetric epipolar distance in pixels}
+          variants: {type: array, items: {type: string}, uniqueItems: true, description: the DeepF variants diagnosed (those not in `variants` or not DeepF are left out)}
   report:
     type: object
     additionalProperties: false

@@ -56,8 +56,8 @@ def deepf_batch_estimator(params: Mapping[str, Any], model_path: str | Path) -> 
         ok = np.flatnonzero(n >= MIN_MATCHES)
         if len(ok):
             n = trimmed_length(b["valid"][ok])
-            t = lambda k: torch.from_numpy(np.ascontiguousarray(b[k][ok][:, :n] if k in ("pts1", "pts2", "valid") else b[k][ok])).to(dev)
-            F = model(t("pts1").float(), t("pts2").float(), t("valid").bool(), t("image_size").float())["F"][:, -1]
+            t = lambda k: torch.from_numpy(np.ascontiguousarray(b[k][ok][:, :n] if k in ("pts1", "pts2", "score", "valid") else b[k][ok])).to(dev)
+            F = model(t("pts1").float(), t("pts2").float(), t("valid").bool(), t("image_size").float(), score=t("score").float())["F"][:, -1]
             for j, i in enumerate(ok):
                 m = b["valid"][i]
                 out[i] = pose_from_fundamental(F[j].double().cpu().numpy(), b["pts1"][i][m].astype(np.float64),

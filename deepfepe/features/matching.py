@@ -16,8 +16,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
+from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
 from deepfepe.features.sift import Keypoints, Matches, to_gray
-from deepfepe.features.superpoint import CELL, heatmap_from_logits
+from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint, heatmap_from_logits
 
 
 def descriptor_distance(desc1: torch.Tensor, desc2: torch.Tensor) -> torch.Tensor:
@@ -61,18 +62,22 @@ def mutual_nn_match(
 class SuperPointExtractor:
     """Keypoints and mutual-NN matches from a SuperPoint model (same interface as ``Sift``).
 
-    Images whose H or W is not divisible by 8 are padded at the bottom/right by edge replication
-    up to the next multiple of 8 before the forward pass; the heatmap is cropped back to H x W
-    before keypoint extraction, so coordinates are those of the input image and ``border`` is
-    measured from its sides. Descriptors are sampled from the coarse map of the padded image
-    (the padding is bottom/right only, so the pixel-to-cell mapping is unchanged).
+    The network sees the image resized by ``scale`` (:mod:`deepfepe.features.scaling`; NMS radius
+    and border, given in the image's own pixels, are scaled with it) and the keypoints are mapped
+    back, so coordinates are always those of the input image. A resized image whose H or W is not
+    divisible by 8 is padded at the bottom/right by edge replication up to the next multiple of 8
+    before the forward pass; the heatmap is cropped back before keypoint extraction, so ``border``
+    is measured from the image's sides. Descriptors are sampled from the coarse map of the padded
+    image (the padding is bottom/right only, so the pixel-to-cell mapping is unchanged).
 
     Args:
-        model: a :class:`~deepfepe.features.superpoint.SuperPoint` (or any module returning
+        model: a :class:`~deepfepe.features.superpoint.SuperPoint`, run as its
+            :class:`~deepfepe.features.superpoint.InferenceSuperPoint` copy (or any module returning
             ``logits`` (B, 65, Hc, Wc) and ``desc_coarse`` (B, D, Hc, Wc)); it is put in eval mode.
         params: nms_radius (int), threshold (float), border (int), top_k (int, <= 0 for all),
             max_distance (float, descriptor distance bound of the matcher), softargmax (bool,
-            refine keypoints with a 5x5 soft-argmax), device (optional, default "cpu").
+            refine keypoints with a 5x5 soft-argmax), scale (float, optional, default 1: the
+            extraction scale), device (optional, default "cpu").
     """
 
     def __init__(self, model: nn.Module, params: Mapping[str, Any]):
@@ -82,26 +87,33 @@ class SuperPointExtractor:
         self.top_k = int(params["top_k"])
         self.max_distance = float(params["max_distance"])
         self.softargmax = bool(params["softargmax"])
+        self.scale = float(params.get("scale", 1.0))
         self.device = torch.device(params.get("device", "cpu"))
+        # A SuperPoint is run as its BatchNorm-folded, channels-last copy (same outputs, faster).
+        model = InferenceSuperPoint(model) if isinstance(model, SuperPoint) else model
         self.model = model.to(self.device).eval()
 
     @torch.no_grad()
     def detect(self, image: np.ndarray) -> Keypoints:
         """(H, W) or (H, W, 3) uint8 RGB image -> Keypoints(xy (K, 2) float32, desc (K, D) float32)."""
         grey = to_gray(image)
-        h, w = grey.shape
-        ph, pw = -h % CELL, -w % CELL
-        if ph or pw:
-            grey = np.pad(grey, ((0, ph), (0, pw)), mode="edge")
+        frame_hw = grey.shape
         x = torch.from_numpy(np.ascontiguousarray(grey)).to(self.device, torch.float32).div_(255.0)[None, None]
+        hw = scaled_size(*frame_hw, self.scale)
+        x = resize_images(x, hw)
+        ph, pw = -hw[0] % CELL, -hw[1] % CELL
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
         out = self.model(x)
-        heat = heatmap_from_logits(out["logits"])[..., :h, :w]  # (1, 1, H, W)
-        kps, _ = extract_keypoints(heat, self.nms_radius, self.threshold, self.border, self.top_k)
+        heat = heatmap_from_logits(out["logits"])[..., :hw[0], :hw[1]]  # (1, 1, H', W')
+        kps, _ = extract_keypoints(heat, scaled_pixels(self.nms_radius, self.scale), self.threshold,
+                                   scaled_pixels(self.border, self.scale), self.top_k)
         if self.softargmax:
             kps = softargmax_refine(heat, kps, patch=5)
         desc = sample_descriptors(out["desc_coarse"], kps, stride=CELL)[0]
+        xy = to_frame(kps[0], frame_hw, hw)
         return Keypoints(
-            kps[0].cpu().numpy().astype(np.float32).reshape(-1, 2),
+            xy.cpu().numpy().astype(np.float32).reshape(-1, 2),
             desc.cpu().numpy().astype(np.float32).reshape(len(kps[0]), -1),
         )
 

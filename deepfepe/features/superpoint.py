@@ -5,9 +5,12 @@ Images are float32 (B, 1, H, W) grey in [0, 1].
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 CELL = 8  # stride of the coarse grid; one cell covers CELL x CELL pixels
 N_CELL = CELL * CELL  # 64 position channels, plus one "no keypoint" dustbin = 65 logits
@@ -83,6 +86,37 @@ class SuperPoint(nn.Module):
         logits = self.detector(feat)
         desc = F.normalize(self.descriptor(feat), p=2, dim=1)
         return {"logits": logits, "desc_coarse": desc}
+
+
+class InferenceSuperPoint(nn.Module):
+    """A frozen, faster copy of a SuperPoint for extraction (same outputs up to float rounding).
+
+    Every ``Conv2d - BatchNorm2d`` pair is folded into one convolution with the BatchNorm's running
+    statistics (``torch.nn.utils.fusion.fuse_conv_bn_eval``: eval-mode BatchNorm is an affine map),
+    and weights and activations are channels-last, the layout oneDNN's CPU convolutions are fastest
+    in. ``benchmarks/bench_features.py`` measures both.
+    """
+
+    def __init__(self, model: SuperPoint) -> None:
+        super().__init__()
+        net = copy.deepcopy(model).eval()
+        for mod in net.modules():
+            if isinstance(mod, nn.Sequential):
+                for i in range(len(mod) - 1):
+                    if isinstance(mod[i], nn.Conv2d) and isinstance(mod[i + 1], nn.BatchNorm2d):
+                        mod[i] = fuse_conv_bn_eval(mod[i], mod[i + 1])
+                        mod[i + 1] = nn.Identity()
+        self.net = net.to(memory_format=torch.channels_last).requires_grad_(False)
+
+    def train(self, mode: bool = True) -> "InferenceSuperPoint":
+        if mode:
+            raise RuntimeError("InferenceSuperPoint is for extraction only: BatchNorm is folded into the convolutions")
+        return super().train(False)
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """As :meth:`SuperPoint.forward`; outputs are contiguous (channels-first)."""
+        out = self.net(x.contiguous(memory_format=torch.channels_last))
+        return {k: v.contiguous() for k, v in out.items()}
 
 
 def heatmap_from_logits(logits: torch.Tensor) -> torch.Tensor:

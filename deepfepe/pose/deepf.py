@@ -5,7 +5,7 @@ logit per correspondence; a softmax over the *valid* correspondences turns the l
 and :func:`deepfepe.geometry.weighted_eight_point` solves the weighted least-squares problem for
 ``F``. This is repeated ``D = iterations`` times; every pass after the first also sees the current
 weights and the residuals of the current estimate, so the network can refine its weights (paper
-Sec. "Pose Estimation", REFERENCE.md item 6). All ``D`` estimates are returned for the losses.
+Sec. "Pose Estimation"). All ``D`` estimates are returned for the losses.
 
 Coordinates
     Pixels ``(x, y)`` with ``x`` the column. The network inputs and the residuals use coordinates
@@ -32,18 +32,33 @@ Network (one per role, as in the reference: ``net_init`` for pass 1, ``net_iter`
     rows (whatever their coordinates, NaN included) never change the valid outputs.
 
 Input channels
-    * pass 1 (``C = 4``): ``x1_n, y1_n, x2_n, y2_n``;
-    * passes 2..D (``C = 7``): the 4 coordinates, the current weight divided by its largest value
-      over the sample's valid points (in ``[0, 1]``, see below), the symmetric
-      epipolar distance of the current estimate (sum of both point-to-line distances,
-      :func:`deepfepe.geometry.symmetric_epipolar_distance`) clamped at ``residual_clamp``, and the
-      absolute algebraic residual :math:`|\hat x_{2}^\top F_n \hat x_{1}|`. Both residuals are
-      computed in the ``[-1, 1]`` coordinates, with :math:`F_n` rescaled to unit Frobenius norm (the
-      algebraic residual depends on the scale of ``F``), as the reference computes its
-      ``epi_res`` on ``[-1, 1]`` points. (The reference's second residual is the weighted,
-      row-normalised design-matrix residual in Hartley coordinates; we use the unweighted algebraic
-      residual because the weight is already a separate channel.) Gradients flow through the
-      residual features, as in the reference.
+    * pass 1 (``C = 4``, or 5 with ``score_input``): ``x1_n, y1_n, x2_n, y2_n`` and, with
+      ``score_input``, the match score of the correspondence (the cache's ``score``, higher is
+      better; DFE feeds such side information too, the paper does not);
+    * passes 2..D (``C + 3``): the pass-1 channels, the current weight divided by its largest value
+      over the sample's valid points (in ``[0, 1]``, see below), the symmetric epipolar distance of
+      the current estimate (sum of both point-to-line distances,
+      :func:`deepfepe.geometry.symmetric_epipolar_distance`) and the absolute algebraic residual
+      :math:`|\hat x_{2}^\top F_n \hat x_{1}|`. Both residuals are computed in the ``[-1, 1]``
+      coordinates, with :math:`F_n` rescaled to unit Frobenius norm (the algebraic residual depends
+      on the scale of ``F``), as the reference computes its ``epi_res`` on ``[-1, 1]`` points.
+      (The reference's second residual is the weighted, row-normalised design-matrix residual in
+      Hartley coordinates; we use the unweighted algebraic residual because the weight is already a
+      separate channel.)
+
+    ``residual_features`` picks how the residuals are fed. ``"clamped"`` (the reference): the
+    symmetric distance clamped at ``residual_clamp`` and the raw algebraic residual. ``"log"``: the
+    logarithm of both, clamped at ``residual_clamp`` and floored at :data:`LOG_EPS`. Inliers sit at
+    1e-3..1e-2 normalised units and outliers up to the clamp, so after the instance norm a linear
+    feature separates a 0.3 px inlier from a 3 px outlier by hundredths of a standard deviation; the
+    log separates them by about one.
+
+    ``detach_passes`` decides where gradients flow. ``False`` (the reference): through the residual
+    features and the weights into every earlier solve, a chain of ``D`` SVDs. ``True``: each pass
+    takes the previous estimate as a constant and is trained to improve on it. On the default
+    profile the full chain made the loss curve chaotic (a weight change in pass 1 moves the inputs
+    of every later pass), and detaching made training converge within the step budget
+    (``docs/learned-pipeline.md`` has the measurements).
 
     Why ``w / max(w)``: the softmax runs over the valid points only, so the raw weight scales like
     ``1 / N_valid``. Fed raw (the reference feeds it raw, but over a fixed N), a model trained on
@@ -237,6 +252,10 @@ class PointwiseWeightNet(nn.Module):
         return self.head(h)[:, 0, :]
 
 
+RESIDUAL_FEATURES = ("clamped", "log")
+LOG_EPS = 1.0e-4  # floor of the log residual features, in [-1, 1] units (~0.02 px at 416 px width)
+
+
 class DeepF(nn.Module):
     """DeepF fundamental-matrix estimator (see the module docstring for every design choice).
 
@@ -245,41 +264,72 @@ class DeepF(nn.Module):
         iterations: number ``D`` of weight/solve passes (reference: 5).
         residual_clamp: clamp of the symmetric epipolar distance feature, in ``[-1, 1]``
             coordinates (reference: 0.5).
+        score_input: also feed each correspondence's match score (higher is better; the cache's
+            ``score``) to every pass, as DFE feeds its side information.
+        residual_features: how passes 2..D see the residuals of the previous estimate:
+            ``"clamped"`` (the reference: the symmetric distance clamped at ``residual_clamp`` and
+            the raw algebraic residual) or ``"log"`` (the logarithm of both, each clamped at
+            ``residual_clamp`` and floored at :data:`LOG_EPS`).
+        detach_passes: passes 2..D take the previous estimate and weights as constants, so no
+            gradient flows back through the earlier solves (each pass is trained to improve on its
+            input; the reference backpropagates through the whole chain).
     """
 
-    def __init__(self, width: float = 1.0, iterations: int = 5, residual_clamp: float = 0.5) -> None:
+    def __init__(self, width: float = 1.0, iterations: int = 5, residual_clamp: float = 0.5, score_input: bool = False,
+                 residual_features: str = "clamped", detach_passes: bool = False) -> None:
         super().__init__()
         if int(iterations) < 1:
             raise ValueError(f"iterations must be >= 1, got {iterations}")
         if not residual_clamp > 0:
             raise ValueError(f"residual_clamp must be positive, got {residual_clamp}")
+        if residual_features not in RESIDUAL_FEATURES:
+            raise ValueError(f"residual_features must be one of {RESIDUAL_FEATURES}, got {residual_features!r}")
         self.width = float(width)
         self.iterations = int(iterations)
         self.residual_clamp = float(residual_clamp)
+        self.score_input = bool(score_input)
+        self.residual_features = residual_features
+        self.detach_passes = bool(detach_passes)
         widths = scaled_widths(width)
-        self.net_init = PointwiseWeightNet(4, widths)
+        c = 4 + int(self.score_input)
+        self.net_init = PointwiseWeightNet(c, widths)
         # Passes 2..D share one network (the reference's ``update_weights``); absent when D = 1.
-        self.net_iter = PointwiseWeightNet(7, widths) if self.iterations > 1 else None
+        self.net_iter = PointwiseWeightNet(c + 3, widths) if self.iterations > 1 else None
 
-    def forward(self, pts1: Tensor, pts2: Tensor, valid: Tensor, image_size: Tensor) -> dict[str, Tensor]:
+    def _residuals(self, F_prev: Tensor, image_size: Tensor, x1n: Tensor, x2n: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, N) symmetric and algebraic residual features of the previous pixel estimate ``F_prev``
+        (B, 3, 3) at the normalised points ``x1n, x2n`` (B, N, 2)."""
+        Fn = fundamental_to_normalized(F_prev, image_size)
+        sym = symmetric_epipolar_distance(Fn, x1n, x2n).clamp(max=self.residual_clamp)
+        alg = algebraic_residual(Fn, x1n, x2n)
+        if self.residual_features == "log":
+            # Inliers sit at 1e-3..1e-2, outliers up to the clamp: a log spreads them apart where the
+            # instance norm of a linear feature squeezed them into a few hundredths of a deviation.
+            return torch.log(sym + LOG_EPS), torch.log(alg.clamp(max=self.residual_clamp) + LOG_EPS)
+        return sym, alg
+
+    def forward(self, pts1: Tensor, pts2: Tensor, valid: Tensor, image_size: Tensor, score: Tensor | None = None) -> dict[str, Tensor]:
         """Estimate ``F`` from correspondences.
 
         Args:
             pts1, pts2: ``(B, N, 2)`` pixel coordinates in images 1 and 2 (floating point).
             valid: ``(B, N)`` bool, False for padding (any coordinates there, even non-finite).
             image_size: ``(B, 2)`` image ``(h, w)``, float or int.
+            score: ``(B, N)`` match scores, required when the model was built with ``score_input``
+                (ignored otherwise).
 
         Returns:
-            ``{"F": (B, D, 3, 3), "weights": (B, D, N)}``: the pixel fundamental of each pass (unit
-            Frobenius norm, largest-magnitude entry positive, :math:`x_2^\\top F x_1 = 0`) and the
-            weights it was solved with (0 at invalid points, summing to 1 over the valid ones), both
-            in the dtype of ``pts1``.
+            ``{"F": (B, D, 3, 3), "weights": (B, D, N), "logits": (B, D, N)}``: the pixel fundamental
+            of each pass (unit Frobenius norm, largest-magnitude entry positive,
+            :math:`x_2^\\top F x_1 = 0`), the weights it was solved with (0 at invalid points, summing
+            to 1 over the valid ones), both in the dtype of ``pts1``, and the network's logits
+            (meaningless at invalid points; for the weight loss).
 
         Raises:
-            ValueError: bad shapes, or a sample with fewer than 8 valid correspondences;
-                :class:`deepfepe.geometry.GeometryError` (a ``ValueError``) from the solver only
-                for exactly degenerate input (e.g. all valid points identical); near-degenerate
-                weightings return a poor but finite ``F``.
+            ValueError: bad shapes, a missing ``score``, or a sample with fewer than 8 valid
+                correspondences; :class:`deepfepe.geometry.GeometryError` (a ``ValueError``) from the
+                solver only for exactly degenerate input (e.g. all valid points identical);
+                near-degenerate weightings return a poor but finite ``F``.
         """
         if pts1.dim() != 3 or pts1.shape[-1] != 2 or pts1.shape != pts2.shape:
             raise ValueError(f"pts1, pts2 must both be (B, N, 2), got {tuple(pts1.shape)}, {tuple(pts2.shape)}")
@@ -288,6 +338,9 @@ class DeepF(nn.Module):
             raise ValueError(f"valid must be a (B, N) = ({B}, {N}) bool tensor, got {tuple(valid.shape)} {valid.dtype}")
         if tuple(image_size.shape) != (B, 2):
             raise ValueError(f"image_size must be (B, 2) = ({B}, 2), got {tuple(image_size.shape)}")
+        if self.score_input and (score is None or tuple(score.shape) != (B, N)):
+            got = "none" if score is None else tuple(score.shape)
+            raise ValueError(f"this DeepF takes match scores (score_input): pass score of shape ({B}, {N}), got {got}")
         n_valid = valid.sum(-1)
         if bool((n_valid < MIN_POINTS).any()):
             bad = torch.nonzero(n_valid < MIN_POINTS).reshape(-1).tolist()
@@ -302,19 +355,22 @@ class DeepF(nn.Module):
         p2 = torch.where(vmask, pts2, centre)
         x1n = torch.where(vmask, normalize_points(p1, image_size), torch.zeros_like(p1))
         x2n = torch.where(vmask, normalize_points(p2, image_size), torch.zeros_like(p2))
-        coords = torch.cat([x1n, x2n], -1).transpose(1, 2)  # (B, 4, N)
+        inputs = [x1n, x2n]
+        if self.score_input:
+            inputs.append(torch.where(valid, score.to(dtype), torch.zeros_like(score, dtype=dtype))[..., None])
+        coords = torch.cat(inputs, -1).transpose(1, 2)  # (B, 4 [+1], N)
 
         Fs: list[Tensor] = []
         Ws: list[Tensor] = []
+        Ls: list[Tensor] = []
         logits = self.net_init(coords, valid)
         for d in range(self.iterations):
             if d > 0:
-                F_prev = fundamental_to_normalized(Fs[-1], image_size)
-                sym = symmetric_epipolar_distance(F_prev, x1n, x2n).clamp(max=self.residual_clamp)
-                alg = algebraic_residual(F_prev, x1n, x2n)
+                F_prev, w_prev = (Fs[-1].detach(), Ws[-1].detach()) if self.detach_passes else (Fs[-1], Ws[-1])
+                sym, alg = self._residuals(F_prev, image_size, x1n, x2n)
                 # Weight relative to the sample's largest: free of N_valid (see the module docstring).
-                w_rel = Ws[-1] / Ws[-1].amax(-1, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
-                feats = torch.cat([coords, torch.stack([w_rel, sym, alg], 1)], 1)  # (B, 7, N)
+                w_rel = w_prev / w_prev.amax(-1, keepdim=True).clamp_min(torch.finfo(dtype).tiny)
+                feats = torch.cat([coords, torch.stack([w_rel, sym, alg], 1)], 1)  # (B, 7 [+1], N)
                 feats = torch.where(valid[:, None, :], feats, torch.zeros_like(feats))
                 logits = self.net_iter(feats, valid)
             weights = masked_softmax(logits, valid)  # float64, exact zeros at padding
@@ -322,4 +378,5 @@ class DeepF(nn.Module):
             F = weighted_eight_point(p1, p2, weights, eps=0.0, rank_tol=0.0)  # pixels, dtype of p1
             Fs.append(F)
             Ws.append(weights.to(dtype))
-        return {"F": torch.stack(Fs, 1), "weights": torch.stack(Ws, 1)}
+            Ls.append(logits)
+        return {"F": torch.stack(Fs, 1), "weights": torch.stack(Ws, 1), "logits": torch.stack(Ls, 1)}

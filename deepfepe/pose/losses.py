@@ -67,6 +67,8 @@ from .deepf import fundamental_to_normalized, normalize_points
 
 __all__ = [
     "REFERENCE_CLAMP_SCHEDULE",
+    "inlier_labels",
+    "inlier_loss",
     "SELECTION_RULES",
     "clamp_schedule",
     "f_loss",
@@ -197,6 +199,52 @@ def f_loss(F: Tensor, pts1: Tensor, pts2: Tensor, valid: Tensor, image_size: Ten
     if not bool(has.any()):
         return F.sum() * 0.0
     return per[has].mean()
+
+
+# ----------------------------------------------------------------------------- inlier loss
+
+
+@torch.no_grad()
+def inlier_labels(pts1: Tensor, pts2: Tensor, valid: Tensor, K1: Tensor, K2: Tensor, R: Tensor, t: Tensor,
+                  threshold_px: float) -> Tensor:
+    """Ground-truth inlier labels of correspondences: symmetric epipolar distance (pixels, against
+    ``F(R, t, K1, K2)``) below ``threshold_px``, False at invalid entries.
+
+    Args:
+        pts1, pts2: ``(B, N, 2)`` pixels; valid ``(B, N)`` bool; K1, K2, R ``(B, 3, 3)``; t ``(B, 3)``.
+    Returns:
+        ``(B, N)`` bool. Not differentiable (ground truth).
+    """
+    dt = torch.float64
+    F = fundamental_from_pose(R.to(dt), t.to(dt), K1.to(dt), K2.to(dt))
+    centre = torch.zeros((), dtype=dt, device=pts1.device)
+    x1 = torch.where(valid[..., None], pts1.detach().to(dt), centre)
+    x2 = torch.where(valid[..., None], pts2.detach().to(dt), centre)
+    d = symmetric_epipolar_distance(F, x1, x2)
+    return valid & (d < threshold_px)
+
+
+def inlier_loss(logits: Tensor, labels: Tensor, valid: Tensor) -> Tensor:
+    """Binary cross-entropy of DeepF's per-pass logits against ground-truth inlier labels.
+
+    The paper trains DeepF only through the solver (F- or pose-loss), which reached its accuracy
+    after about 20k steps; this term supervises every correspondence's weight directly, as the
+    classification loss of Yi et al. (CVPR 2018) does, so that a few hundred steps already separate
+    inliers from outliers (see ``pe.inlier_loss`` in params.yaml).
+
+    Args:
+        logits: ``(B, D, N)`` DeepF logits (``DeepF.forward()["logits"]``).
+        labels: ``(B, N)`` bool (:func:`inlier_labels`); valid: ``(B, N)`` bool.
+    Returns:
+        scalar: mean over passes and valid correspondences.
+    """
+    if logits.dim() != 3 or logits.shape[0] != labels.shape[0] or logits.shape[-1] != labels.shape[-1]:
+        raise ValueError(f"logits must be (B, D, N) matching labels (B, N), got {tuple(logits.shape)} and {tuple(labels.shape)}")
+    target = labels[:, None].expand_as(logits).to(logits.dtype)
+    v = valid[:, None].expand_as(logits)
+    lg = torch.where(v, logits, torch.zeros_like(logits))  # padding logits may be anything
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(lg, target, reduction="none")
+    return (bce * v).sum() / v.sum().clamp_min(1)
 
 
 # ----------------------------------------------------------------------------- decomposition

@@ -59,11 +59,11 @@ def pick_pairs(seqs: Mapping[str, Any]) -> dict[str, tuple[str, int]]:
 
 def _cache_row(path: str | Path, seq: str, frame1: int) -> dict[str, np.ndarray]:
     with CorrespondenceCache(path) as c:
-        d = c.read(fields=("seq", "frame1", "pts1", "pts2", "valid", "image_size"))
+        d = c.read(fields=("seq", "frame1", "pts1", "pts2", "score", "valid", "image_size"))
     seqs = np.array([s.decode() if isinstance(s, bytes) else str(s) for s in d["seq"]])
     (i,) = np.flatnonzero((seqs == seq) & (d["frame1"] == frame1))[:1]
     v = d["valid"][i].astype(bool)
-    return {"pts1": d["pts1"][i][v], "pts2": d["pts2"][i][v], "image_size": d["image_size"][i]}
+    return {"pts1": d["pts1"][i][v], "pts2": d["pts2"][i][v], "score": d["score"][i][v], "image_size": d["image_size"][i]}
 
 
 def _deepf_weights(params: Mapping[str, Any], model: str | Path, row: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -76,7 +76,7 @@ def _deepf_weights(params: Mapping[str, Any], model: str | Path, row: Mapping[st
     t = lambda a, dt: torch.as_tensor(np.ascontiguousarray(a), dtype=dt, device=dev)[None]
     with torch.no_grad():
         out = net(t(row["pts1"], torch.float32), t(row["pts2"], torch.float32), torch.ones(1, len(row["pts1"]), dtype=torch.bool, device=dev),
-                  t(row["image_size"], torch.float32))
+                  t(row["image_size"], torch.float32), score=t(row["score"], torch.float32))
     return out["weights"][0, -1].double().cpu().numpy()
 
 

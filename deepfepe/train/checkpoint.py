@@ -178,6 +178,25 @@ def end_of_step(state: TrainState, cfg: Mapping[str, Any], model: torch.nn.Modul
         os.replace(tmp, out_dir / "best.pt")
 
 
+def validate_start(state: TrainState, model: torch.nn.Module, out_dir: Path, cfg_hash: str, validate, metric: str,
+                   log=None) -> None:
+    """Validate the starting weights (step 0) so that they compete for ``best.pt``.
+
+    For fine-tuning: a run whose steps only make the validation score worse publishes its
+    starting point rather than a degraded model. Does nothing on a resumed run (step > 0), whose
+    step-0 entry is already in ``state.history``.
+    """
+    if state.step != 0 or any(e["step"] == 0.0 for e in state.history):
+        return
+    m = validate()
+    state.history.append({"step": 0.0, **m})
+    if log:
+        log({f"val_{k}": v for k, v in m.items()}, 0)
+    if m[metric] > state.best_metric:
+        state.best_metric, state.best_step = m[metric], 0
+        save_checkpoint(out_dir / RUNNING_BEST, model, None, state, cfg_hash)
+
+
 def summary(state: TrainState) -> dict[str, Any]:
     """Best validation metrics, best step, steps and skipped (non-finite) steps of a finished run."""
     best = next((e for e in state.history if e["step"] == state.best_step), {})

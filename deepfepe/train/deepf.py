@@ -10,6 +10,7 @@ mean of the rotation and translation inlier ratios.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -22,22 +23,24 @@ from deepfepe.data.cache import CorrespondenceCache
 from deepfepe.geometry import GeometryError
 from deepfepe.pose.deepf import DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
-from deepfepe.pose.losses import clamp_schedule, f_loss, pose_loss, virtual_correspondences
-from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step,
+from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_loss, pose_loss, virtual_correspondences
+from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, validate_start,
                                        load_checkpoint, start_or_resume, step_generators, summary)
 from deepfepe.evaluate.pose_eval import pose_errors
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
-FIELDS = ("pts1", "pts2", "valid", "K1", "K2", "R", "t", "image_size")
+FIELDS = ("pts1", "pts2", "score", "valid", "K1", "K2", "R", "t", "image_size")
 
 
 @dataclass
 class PairSet:
-    """All pairs of one cache file as tensors: pts1, pts2 (P, N, 2) float32 pixels; valid (P, N) bool;
-    K1, K2 (P, 3, 3), R (P, 3, 3), t (P, 3) float64; image_size (P, 2) float32 (h, w)."""
+    """All pairs of one cache file as tensors: pts1, pts2 (P, N, 2) float32 pixels; score (P, N)
+    float32 match scores (higher is better); valid (P, N) bool; K1, K2 (P, 3, 3), R (P, 3, 3),
+    t (P, 3) float64; image_size (P, 2) float32 (h, w)."""
 
     pts1: torch.Tensor
     pts2: torch.Tensor
+    score: torch.Tensor
     valid: torch.Tensor
     K1: torch.Tensor
     K2: torch.Tensor
@@ -54,7 +57,7 @@ class PairSet:
         idx = torch.as_tensor(idx, dtype=torch.long)
         b = {k: getattr(self, k)[idx] for k in FIELDS}
         n = trimmed_length(b["valid"])
-        for k in ("pts1", "pts2", "valid"):
+        for k in ("pts1", "pts2", "score", "valid"):
             b[k] = b[k][:, :n]
         return {k: v.to(dev) for k, v in b.items()}
 
@@ -79,30 +82,41 @@ def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8) -> P
         raise ValueError(f"{path}: no pair has {min_valid} or more valid matches to train on")
     f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))
     f64 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float64))
-    return PairSet(f32(arrays["pts1"]), f32(arrays["pts2"]), torch.from_numpy(arrays["valid"].astype(bool)),
+    return PairSet(f32(arrays["pts1"]), f32(arrays["pts2"]), f32(arrays["score"]), torch.from_numpy(arrays["valid"].astype(bool)),
                    f64(arrays["K1"]), f64(arrays["K2"]), f64(arrays["R"]), f64(arrays["t"]), f32(arrays["image_size"]))
 
 
 def make_model(cfg: Mapping[str, Any]) -> DeepF:
-    """DeepF with the ``pe.model`` settings (width, passes, residual_clamp)."""
+    """DeepF with the ``pe.model`` settings (width, passes, residual_clamp, score_input, residual_features)."""
     m = cfg["model"]
-    return DeepF(width=float(m["width"]), iterations=int(m["passes"]), residual_clamp=float(m["residual_clamp"]))
+    return DeepF(width=float(m["width"]), iterations=int(m["passes"]), residual_clamp=float(m["residual_clamp"]),
+                 score_input=bool(m["score_input"]), residual_features=str(m["residual_features"]),
+                 detach_passes=bool(m["detach_passes"]))
 
 
 def batch_loss(model: DeepF, b: Mapping[str, torch.Tensor], cfg: Mapping[str, Any], step: int) -> tuple[torch.Tensor, dict[str, float]]:
-    """Loss of one batch: the F-loss on virtual correspondences or the pose-loss, by ``cfg['loss']``."""
-    out = model(b["pts1"], b["pts2"], b["valid"], b["image_size"])
+    """Loss of one batch: the F-loss on virtual correspondences or the pose-loss, by ``cfg['loss']``,
+    plus ``inlier_loss.weight`` times the inlier loss (:func:`deepfepe.pose.losses.inlier_loss`)."""
+    out = model(b["pts1"], b["pts2"], b["valid"], b["image_size"], score=b["score"])
     F = out["F"]  # (B, D, 3, 3)
     if cfg["loss"] == "f":
         fl = cfg["f_loss"]
         v1, v2, vv = virtual_correspondences(b["K1"], b["K2"], b["R"], b["t"], b["image_size"], grid=int(fl["grid"]))
         loss = f_loss(F, v1, v2, vv, b["image_size"], clamp=float(fl["clamp"]), coords=str(fl["coords"]))
-        return loss, {"f_loss": float(loss.detach())}
-    pl = cfg["pose_loss"]
-    c_r, c_t = clamp_schedule(step, [{"from_step": 0, "c_r": pl["c_r"], "c_t": pl["c_t"]}, *pl["schedule"]])
-    loss, stats = pose_loss(F, b["K1"], b["K2"], b["R"], b["t"], c_r=c_r, c_t=c_t, lambda_rt=float(pl["lambda_rt"]),
-                            rule=str(pl["selection"]), pts1=b["pts1"], pts2=b["pts2"], valid=b["valid"])
-    return loss, {"pose_loss": float(loss.detach()), "c_r": c_r, "c_t": c_t, **{k: float(v) for k, v in stats.items()}}
+        parts = {"f_loss": float(loss.detach())}
+    else:
+        pl = cfg["pose_loss"]
+        c_r, c_t = clamp_schedule(step, [{"from_step": 0, "c_r": pl["c_r"], "c_t": pl["c_t"]}, *pl["schedule"]])
+        loss, stats = pose_loss(F, b["K1"], b["K2"], b["R"], b["t"], c_r=c_r, c_t=c_t, lambda_rt=float(pl["lambda_rt"]),
+                                rule=str(pl["selection"]), pts1=b["pts1"], pts2=b["pts2"], valid=b["valid"])
+        parts = {"pose_loss": float(loss.detach()), "c_r": c_r, "c_t": c_t, **{k: float(v) for k, v in stats.items()}}
+    il = cfg["inlier_loss"]
+    if float(il["weight"]) > 0:
+        labels = inlier_labels(b["pts1"], b["pts2"], b["valid"], b["K1"], b["K2"], b["R"], b["t"], float(il["threshold_px"]))
+        aux = inlier_loss(out["logits"], labels, b["valid"])
+        loss = loss + float(il["weight"]) * aux
+        parts["inlier_loss"] = float(aux.detach())
+    return loss, parts
 
 
 @torch.no_grad()
@@ -113,7 +127,7 @@ def predict_fundamentals(model: DeepF, pairs: PairSet, dev: torch.device, batch_
     out = []
     for s in range(0, len(pairs), batch_size):
         b = pairs.take(torch.arange(s, min(len(pairs), s + batch_size)), dev)
-        out.append(model(b["pts1"], b["pts2"], b["valid"], b["image_size"])["F"][:, -1].double().cpu().numpy())
+        out.append(model(b["pts1"], b["pts2"], b["valid"], b["image_size"], score=b["score"])["F"][:, -1].double().cpu().numpy())
     model.train(was)
     return np.concatenate(out)
 
@@ -163,6 +177,19 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
                          lambda: validate(model, val, cfg, ev, dev), out_dir, h, f"deepf ({cfg['loss']}-loss)", log, progress)
 
 
+def learning_rate(cfg: Mapping[str, Any], step: int) -> float:
+    """The learning rate of step ``step`` (0-based): ``lr``, or with ``lr_schedule.kind: cosine`` a cosine
+    decay from ``lr`` at step 0 to ``final_fraction * lr`` at the last step. A function of the step
+    alone, so a resumed run takes the same steps."""
+    lr = float(cfg["lr"])
+    sch = cfg.get("lr_schedule") or {"kind": "constant"}
+    if sch["kind"] == "constant":
+        return lr
+    n = max(1, int(cfg["iterations"]) - 1)
+    f = float(sch["final_fraction"])
+    return lr * (f + (1.0 - f) * 0.5 * (1.0 + math.cos(math.pi * min(step, n) / n)))
+
+
 def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any, cfg: Mapping[str, Any], n_train: int,
                   step_loss: Callable[[np.ndarray, int], tuple[torch.Tensor, dict[str, float]]],
                   validate_fn: Callable[[], dict[str, float]], out_dir: Path, cfg_hash: str, desc: str,
@@ -172,14 +199,21 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     Step k draws ``batch_size`` of the ``n_train`` training items from the (seed, k) generator,
     ``step_loss(idx, k)`` gives (loss, logged parts), the step is taken only when loss and gradients
     are finite (a degenerate weighted design counts as non-finite), then validation and checkpoints
-    (:func:`deepfepe.train.checkpoint.end_of_step`, best by ``score``). Returns :func:`summary`.
+    (:func:`deepfepe.train.checkpoint.end_of_step`, best by ``score``). With ``cfg['validate_start']``
+    the starting weights are validated first and compete for the best checkpoint
+    (:func:`deepfepe.train.checkpoint.validate_start`). Returns :func:`summary`.
     """
+    if cfg.get("validate_start"):
+        validate_start(state, model, out_dir, cfg_hash, validate_fn, "score", log)
     model.train()
     bs = min(int(cfg["batch_size"]), n_train)
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=desc, disable=not progress, mininterval=5.0)
     while state.step < int(cfg["iterations"]):
         rng, _ = step_generators(int(cfg["seed"]), state.step)
         idx = rng.choice(n_train, size=bs, replace=False)
+        lr = learning_rate(cfg, state.step)
+        for group in opt.param_groups:
+            group["lr"] = lr
         try:
             loss, parts = step_loss(idx, state.step)
             ok, gnorm = finite_step(loss, model, opt, cfg.get("max_grad_norm"))
@@ -189,7 +223,7 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
         state.step += 1
         bar.update(1)
         if log:
-            log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]), "skipped_steps": float(state.skipped_steps),
+            log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": lr, "skipped_steps": float(state.skipped_steps),
                  **parts}, state.step)
         end_of_step(state, cfg, model, opt, out_dir, cfg_hash, validate_fn, "score", log)
     bar.close()
@@ -201,7 +235,7 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
     ``run_seed`` (one of ``seeds``) trains with seed ``pe.train.seed + run_seed``."""
     pe = params["pe"]
     return {**pe["train"], "seed": int(pe["train"]["seed"]) + int(run_seed), "model": pe["model"], "f_loss": pe["f_loss"],
-            "pose_loss": pe["pose_loss"], "loss": params["variants"][variant]["loss"]}
+            "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": params["variants"][variant]["loss"]}
 
 
 def load_deepf(params: Mapping[str, Any], path: str | Path) -> tuple[DeepF, torch.device]:

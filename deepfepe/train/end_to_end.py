@@ -30,8 +30,9 @@ from deepfepe.data.kitti import load_sequence
 from deepfepe.data.kitti_poses import relative_poses
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
 from deepfepe.features.matching import mutual_nn_match
+from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
 from deepfepe.features.sift import to_gray
-from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
+from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint, heatmap_from_logits
 from deepfepe.paths import domain_root
 from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
@@ -120,7 +121,8 @@ class EndToEnd(nn.Module):
     Args:
         superpoint: the feature network (``logits`` (B, 65, Hc, Wc), ``desc_coarse`` (B, D, Hc, Wc)).
         deepf: the pose network.
-        extract: ``fe.extract`` settings: nms_radius, threshold, border, top_k, max_distance, max_matches.
+        extract: ``fe.extract`` settings: nms_radius, threshold, border, top_k, max_distance, max_matches,
+            scale (the extraction scale, :mod:`deepfepe.features.scaling`, as the cache's extractor).
         softargmax: refine keypoints with the differentiable 5x5 Softargmax (False: integer NMS
             keypoints, no gradient reaches SuperPoint).
     """
@@ -135,6 +137,7 @@ class EndToEnd(nn.Module):
         self.top_k = int(extract["top_k"])
         self.max_distance = float(extract["max_distance"])
         self.max_matches = int(extract["max_matches"])
+        self.scale = float(extract.get("scale", 1.0))
         self.softargmax = bool(softargmax)
 
     def train(self, mode: bool = True) -> "EndToEnd":
@@ -145,17 +148,26 @@ class EndToEnd(nn.Module):
                 m.eval()
         return self
 
-    def keypoints(self, images: Tensor) -> tuple[list[Tensor], list[Tensor]]:
-        """images (B, 1, H, W) in [0, 1] -> per image keypoints (K_b, 2) (x, y) pixels (differentiable
-        w.r.t. SuperPoint when ``softargmax``) and unit descriptors (K_b, D) (no gradient)."""
-        out = self.superpoint(images)
-        heat = heatmap_from_logits(out["logits"])  # (B, 1, H, W)
-        kps, _ = extract_keypoints(heat, self.nms_radius, self.threshold, self.border, self.top_k)
+    def keypoints(self, images: Tensor, network: nn.Module | None = None) -> tuple[list[Tensor], list[Tensor]]:
+        """images (B, 1, H, W) in [0, 1] -> per image keypoints (K_b, 2) (x, y) pixels of the images
+        (differentiable w.r.t. SuperPoint when ``softargmax``) and unit descriptors (K_b, D) (no
+        gradient). SuperPoint runs at the extraction scale, exactly as the cache's extractor;
+        ``network`` replaces it (validation passes an :class:`InferenceSuperPoint` copy)."""
+        frame_hw = tuple(images.shape[-2:])
+        hw = scaled_size(*frame_hw, self.scale)
+        x = resize_images(images, hw)
+        ph, pw = -hw[0] % CELL, -hw[1] % CELL
+        if ph or pw:
+            x = nn.functional.pad(x, (0, pw, 0, ph), mode="replicate")
+        out = (self.superpoint if network is None else network)(x)
+        heat = heatmap_from_logits(out["logits"])[..., :hw[0], :hw[1]]  # (B, 1, H', W')
+        kps, _ = extract_keypoints(heat, scaled_pixels(self.nms_radius, self.scale), self.threshold,
+                                   scaled_pixels(self.border, self.scale), self.top_k)
         if self.softargmax:
             kps = softargmax_refine(heat, kps, patch=5)
         with torch.no_grad():
             desc = sample_descriptors(out["desc_coarse"], [k.detach() for k in kps], stride=CELL)
-        return kps, desc
+        return [to_frame(k, frame_hw, hw) for k in kps], desc
 
     def correspondences(self, img1: Tensor, img2: Tensor) -> dict[str, Tensor]:
         """Matches of each pair, padded to the batch's largest count N.
@@ -169,23 +181,24 @@ class EndToEnd(nn.Module):
         kps, desc = self.keypoints(torch.cat([img1, img2]))
         return self.pad_matches([self.match(kps[b], desc[b], kps[B + b], desc[B + b]) for b in range(B)], img1.device)
 
-    def match(self, kps1: Tensor, desc1: Tensor, kps2: Tensor, desc2: Tensor) -> tuple[Tensor, Tensor]:
+    def match(self, kps1: Tensor, desc1: Tensor, kps2: Tensor, desc2: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Mutual-NN matches of two images' keypoints (K_i, 2) / descriptors (K_i, D): the matched
-        points (M, 2) of each, closest first and at most ``max_matches``, as the cache keeps them."""
+        points (M, 2) of each, closest first and at most ``max_matches``, as the cache keeps them,
+        and their scores (M,) ``1 - distance / 2`` (the cache's score)."""
         i1, i2, dist = mutual_nn_match(desc1, desc2, self.max_distance)
         order = torch.argsort(dist, stable=True)[: self.max_matches]
-        return kps1[i1[order]], kps2[i2[order]]
+        return kps1[i1[order]], kps2[i2[order]], 1.0 - dist[order].detach() / 2.0
 
     @staticmethod
-    def pad_matches(matches: list[tuple[Tensor, Tensor]], dev: torch.device) -> dict[str, Tensor]:
-        """Per-pair matches (M_b, 2) x 2 -> pts1, pts2 (B, N, 2) zero-padded to the largest M_b,
-        valid (B, N) bool, n_matches (B,) long."""
-        n = torch.tensor([len(p1) for p1, _ in matches], dtype=torch.long)
+    def pad_matches(matches: list[tuple[Tensor, Tensor, Tensor]], dev: torch.device) -> dict[str, Tensor]:
+        """Per-pair matches (M_b, 2) x 2 and scores (M_b,) -> pts1, pts2 (B, N, 2) and score (B, N)
+        zero-padded to the largest M_b, valid (B, N) bool, n_matches (B,) long."""
+        n = torch.tensor([len(m[0]) for m in matches], dtype=torch.long)
         N = max(1, int(n.max()))
-        pad = lambda p: torch.cat([p, p.new_zeros((N - len(p), 2))])
+        pad = lambda p: torch.cat([p, p.new_zeros((N - len(p),) + tuple(p.shape[1:]))])
         valid = torch.arange(N)[None, :] < n[:, None]
-        return {"pts1": torch.stack([pad(p1) for p1, _ in matches]), "pts2": torch.stack([pad(p2) for _, p2 in matches]),
-                "valid": valid.to(dev), "n_matches": n}
+        return {"pts1": torch.stack([pad(m[0]) for m in matches]), "pts2": torch.stack([pad(m[1]) for m in matches]),
+                "score": torch.stack([pad(m[2]) for m in matches]), "valid": valid.to(dev), "n_matches": n}
 
 
 def build_model(cfg: Mapping[str, Any], superpoint_init: str | Path, deepf_init: str | Path) -> EndToEnd:
@@ -235,9 +248,10 @@ def validate_e2e(model: EndToEnd, pairs: ImagePairs, ev: Mapping[str, Any], dev:
     # A frame is in two pairs; describe each frame once (half of the SuperPoint passes).
     frames = torch.unique(torch.cat([pairs.first, pairs.second]))
     feats: dict[int, tuple[Tensor, Tensor]] = {}
+    fast = InferenceSuperPoint(model.superpoint)  # the current weights, BatchNorm folded: what the cache stage will run
     for s in range(0, len(frames), 2 * batch_size):
         f = frames[s:s + 2 * batch_size]
-        kps, desc = model.keypoints((pairs.images[f].to(dev, torch.float32) / 255.0)[:, None])
+        kps, desc = model.keypoints((pairs.images[f].to(dev, torch.float32) / 255.0)[:, None], network=fast)
         feats.update(zip(f.tolist(), zip(kps, desc)))
     for s in range(0, P, batch_size):
         idx = torch.arange(s, min(P, s + batch_size))
@@ -245,7 +259,7 @@ def validate_e2e(model: EndToEnd, pairs: ImagePairs, ev: Mapping[str, Any], dev:
         c, keep = with_correspondences(model, pairs.take(idx, dev, images=False), model.pad_matches(m, dev))
         if not bool(keep.any()):
             continue
-        F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"])["F"][:, -1].double().cpu().numpy()
+        F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"], score=c["score"])["F"][:, -1].double().cpu().numpy()
         Rb, tb, okb = poses_from_fundamentals(F, c["pts1"].cpu().numpy(), c["pts2"].cpu().numpy(), c["valid"].cpu().numpy(),
                                               c["K1"].cpu().numpy(), c["K2"].cpu().numpy())
         where = idx[keep.cpu()].numpy()
@@ -262,8 +276,9 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
     and the variant's loss ('f' or 'pose'); run ``run_seed`` trains with ``e2e.train.seed + run_seed``."""
     e2e, pe = params["e2e"], params["pe"]
     return {**e2e["train"], "seed": int(e2e["train"]["seed"]) + int(run_seed), "train_fe": e2e["train_fe"], "train_pe": e2e["train_pe"], "softargmax": e2e["softargmax"],
-            "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "extract": params["fe"]["extract"],
-            "width": params["fe"]["width"], "loss": params["variants"][variant]["loss"]}
+            "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"],
+            "extract": params["fe"]["extract"], "width": params["fe"]["width"],
+            "loss": params["variants"][variant]["loss"]}
 
 
 def check_gradient_path(cfg: Mapping[str, Any]) -> None:

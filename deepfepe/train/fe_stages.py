@@ -21,17 +21,27 @@ from deepfepe.data.kitti import load_sequence
 from deepfepe.data.shapes import generate_split, read_shapes_h5, write_shapes_h5
 from deepfepe.errors import LabelsFileError  # noqa: F401  (raised here; defined apart for the CLI)
 from deepfepe.features.adaptation import homography_adaptation, pseudo_labels
+from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
 from deepfepe.features.sift import to_gray
-from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
+from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import device, load_checkpoint
 
 LABELS_FORMAT_VERSION = 1
 
 
+def stage_augmentation(fe: Mapping[str, Any], stage: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The homography sampler and photometric settings of an FE stage: ``fe.homography`` and
+    ``fe.photometric``, with the entries the stage overrides (``fe.<stage>.homography``,
+    ``fe.<stage>.photometric``: the driving frames want milder warps than synthetic shapes)."""
+    st = fe[stage]
+    return {**fe["homography"], **st.get("homography", {})}, {**fe["photometric"], **st.get("photometric", {})}
+
+
 def trainer_config(params: Mapping[str, Any], stage: str) -> dict[str, Any]:
-    """``fe.<stage>`` plus the shared width, homography and photometric settings."""
+    """``fe.<stage>`` plus the shared width and the stage's homography and photometric settings."""
     fe = params["fe"]
-    return {**fe[stage], "width": fe["width"], "homography": fe["homography"], "photometric": fe["photometric"]}
+    homography, photometric = stage_augmentation(fe, stage)
+    return {**fe[stage], "width": fe["width"], "homography": homography, "photometric": photometric}
 
 
 def run_shapes(params: Mapping[str, Any], split: str, out: str | Path) -> int:
@@ -47,6 +57,16 @@ def load_model(path: str | Path, width: float) -> SuperPoint:
     m = SuperPoint(width=width)
     load_checkpoint(path, m)
     return m.to(device()).eval()
+
+
+def padded_heatmap(model: SuperPoint, x: torch.Tensor) -> torch.Tensor:
+    """Heatmap (B, 1, H, W) of images (B, 1, H, W) of any size: edge-padded at the bottom/right to a
+    multiple of the network's cell for the forward pass, cropped back after it."""
+    h, w = x.shape[-2:]
+    ph, pw = -h % CELL, -w % CELL
+    if ph or pw:
+        x = torch.nn.functional.pad(x, (0, pw, 0, ph), mode="replicate")
+    return heatmap_from_logits(model(x)["logits"])[..., :h, :w]
 
 
 def run_magicpoint(params: Mapping[str, Any], train_h5: str | Path, val_h5: str | Path, out_dir: str | Path,
@@ -66,14 +86,20 @@ def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path
     """Homography-adaptation pseudo-labels for every ``fe.adaptation.frame_step``-th frame of each
     sequence of a split (consecutive frames are nearly duplicates); returns the frame count.
 
-    HDF5 layout: ``keypoints`` (M, 2) float32 of all frames, ``offsets`` (F + 1,) int64 (frame f
-    owns rows offsets[f]:offsets[f+1]), ``seq`` (F,) bytes, ``frame`` (F,) int32; attrs
-    format_version, domain, split, n_homographies.
+    MagicPoint sees each frame resized by ``fe.adaptation.scale``; NMS radius and border are given
+    in frame pixels and scaled with it, and the keypoints are stored in frame pixels (so SuperPoint
+    may train at another scale).
+
+    HDF5 layout: ``keypoints`` (M, 2) float32 of all frames (frame pixels), ``offsets`` (F + 1,)
+    int64 (frame f owns rows offsets[f]:offsets[f+1]), ``seq`` (F,) bytes, ``frame`` (F,) int32;
+    attrs format_version, domain, split, n_homographies, scale.
     """
     ha = params["fe"]["adaptation"]
+    scale = float(ha["scale"])
+    homography, _ = stage_augmentation(params["fe"], "adaptation")
     model = load_model(model_path, float(params["fe"]["width"]))
     dev = device()
-    detector = lambda x: heatmap_from_logits(model(x)["logits"])
+    detector = lambda x: padded_heatmap(model, x)
     root = paths.domain_root(params, domain)
     seqs = [load_sequence(root, s, check_images=False) for s in params["domains"][domain]["splits"][split]]
     all_kp, offsets, seq_ids, frames = [], [0], [], []
@@ -83,13 +109,16 @@ def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path
     bar = tqdm(total=total, desc=f"ha_labels {domain}/{split}", disable=not progress, mininterval=5.0)
     with torch.no_grad():
         for s in seqs:
-            h, w = s.image_size
+            frame_hw = s.image_size
+            h, w = scaled_size(*frame_hw, scale)
             for i in range(0, len(s), step):
                 img = torch.from_numpy(to_gray(s.image(i)).astype(np.float32) / 255.0)[None, None].to(dev)
-                Hs = sample_homographies(rng, int(ha["n_homographies"]), h, w, identity_first=True, **params["fe"]["homography"])
+                img = resize_images(img, (h, w))
+                Hs = sample_homographies(rng, int(ha["n_homographies"]), h, w, identity_first=True, **homography)
                 heat, _ = homography_adaptation(detector, img, torch.from_numpy(Hs).float().to(dev), batch_size=int(ha["batch_size"]))
-                kp = pseudo_labels(heat, ha["nms_radius"], ha["threshold"], ha["top_k"], ha["border"])
-                kp = kp.cpu().numpy() if torch.is_tensor(kp) else np.asarray(kp)
+                kp = pseudo_labels(heat, scaled_pixels(int(ha["nms_radius"]), scale), ha["threshold"], ha["top_k"],
+                                   scaled_pixels(int(ha["border"]), scale))
+                kp = to_frame(kp, frame_hw, (h, w)).cpu().numpy()
                 all_kp.append(kp.astype(np.float32).reshape(-1, 2))
                 offsets.append(offsets[-1] + len(kp))
                 seq_ids.append(s.seq)
@@ -104,7 +133,8 @@ def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path
         f.create_dataset("offsets", data=np.array(offsets, np.int64))
         f.create_dataset("seq", data=np.array(seq_ids, dtype="S16"))
         f.create_dataset("frame", data=np.array(frames, np.int32))
-        f.attrs.update(format_version=LABELS_FORMAT_VERSION, domain=domain, split=split, n_homographies=int(ha["n_homographies"]))
+        f.attrs.update(format_version=LABELS_FORMAT_VERSION, domain=domain, split=split, n_homographies=int(ha["n_homographies"]),
+                       scale=scale)
     os.replace(tmp, out)
     return len(frames)
 

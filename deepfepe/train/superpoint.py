@@ -1,6 +1,13 @@
 """SuperPoint: joint detector + descriptor training on (frame, homography-warped frame) pairs
 with homography-adaptation pseudo-labels.
 
+Frames are resized by ``scale`` (``fe.superpoint.scale``; the labels are in frame pixels and
+resized with them) and, when ``crop`` is set, a random ``crop`` window of the resized frame is
+taken per sample (the network is fully convolutional, so training on windows of an upscaled frame
+costs what training at the frame's own size did). With
+``joint_batchnorm`` the frames and their warps go through one forward pass, so BatchNorm's
+statistics come from 2 x batch_size images instead of batch_size (the reference runs two passes).
+
 Loss per pair: detector cross-entropy on the frame and on the warped frame (labels blurred with
 ``sigma_fe``, masked by the warp's valid region) plus ``lambda_desc`` times the sparse descriptor
 loss. Validation on held-out frames warped by random homographies: repeatability of detections
@@ -22,25 +29,48 @@ from deepfepe.data.homography import sample_homography, valid_mask, warp_images,
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors
 from deepfepe.features.losses import keypoint_label_map, superpoint_loss
 from deepfepe.features.matching import mutual_nn_match
+from deepfepe.features.scaling import resize_images, scaled_size, to_scaled
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import (config_hash, device, finite_step, start_or_resume,
                                        end_of_step, step_generators, summary)
 from deepfepe.train.magicpoint import MetricsLogger, _to_tensor, inside_image
 
 
+def training_size(frame_hw: tuple[int, int], cfg: Mapping[str, Any]) -> tuple[tuple[int, int], tuple[int, int]]:
+    """(resized frame (h, w), training window (h, w)) of ``scale`` and ``crop``.
+
+    Raises:
+        ValueError: a crop larger than the resized frame or not divisible by 8.
+    """
+    hw = scaled_size(*frame_hw, float(cfg.get("scale", 1.0)))
+    crop = tuple(int(c) for c in cfg.get("crop") or hw)
+    if crop[0] > hw[0] or crop[1] > hw[1] or crop[0] % 8 or crop[1] % 8:
+        raise ValueError(f"fe.superpoint.crop {list(crop)} must be divisible by 8 and fit the resized frame {list(hw)} "
+                         f"(frames {list(frame_hw)} times fe.superpoint.scale {cfg.get('scale', 1.0)})")
+    return hw, crop  # type: ignore[return-value]
+
+
 def make_pair_batch(images: np.ndarray, keypoints: list[np.ndarray], cfg: Mapping[str, Any], step: int, dev: torch.device):
-    """Frames, their warped copies, blurred labels of both, valid masks, homographies, and the step's torch generator."""
+    """Frames (resized, cropped), their warped copies, blurred labels of both, valid masks, homographies,
+    and the step's torch generator."""
     rng, g = step_generators(int(cfg["seed"]), step)
     idx = rng.integers(0, len(images), int(cfg["batch_size"]))
-    h, w = images.shape[1:]
-    xa = _to_tensor(images[idx], dev)
+    frame_hw = images.shape[1:]
+    hw, (h, w) = training_size(frame_hw, cfg)
+    full = resize_images(_to_tensor(images[idx], dev), hw)
+    oy = rng.integers(0, hw[0] - h + 1, len(idx))
+    ox = rng.integers(0, hw[1] - w + 1, len(idx))
+    xa = torch.stack([full[j, :, oy[j]:oy[j] + h, ox[j]:ox[j] + w] for j in range(len(idx))])
     Hs = torch.from_numpy(np.stack([sample_homography(rng, h, w, **cfg["homography"]) for _ in idx]).astype(np.float32)).to(dev)
     xb = warp_images(xa, Hs)
     valid_a = torch.ones_like(xa)
     valid_b = valid_mask(Hs, h, w)
     ka, kb = [], []
-    for i, H in zip(idx, Hs):
+    for j, (i, H) in enumerate(zip(idx, Hs)):
         k = torch.from_numpy(keypoints[i].astype(np.float32)).to(dev)
+        if len(k):
+            k = to_scaled(k, frame_hw, hw) - torch.tensor([ox[j], oy[j]], dtype=k.dtype, device=dev)
+            k = k[inside_image(k, h, w)]
         ka.append(k)
         p = warp_points(k, H) if len(k) else k
         kb.append(p[inside_image(p, h, w)] if len(p) else p)
@@ -57,10 +87,10 @@ def validate(model: SuperPoint, images: np.ndarray, cfg: Mapping[str, Any], dev:
     """Repeatability and matching accuracy on held-out frames under random homographies."""
     model.eval()
     rng = np.random.default_rng(int(cfg["seed"]) + 20_011)
-    h, w = images.shape[1:]
+    (h, w), _ = training_size(images.shape[1:], cfg)
     rep_hit = rep_n = match_ok = match_n = 0
     for s in range(len(images)):
-        xa = _to_tensor(images[s : s + 1], dev)
+        xa = resize_images(_to_tensor(images[s : s + 1], dev), (h, w))
         H = torch.from_numpy(sample_homography(rng, h, w, **cfg["homography"]).astype(np.float32)).to(dev)[None]
         xb = warp_images(xa, H)
         outs = [model(x) for x in (xa, xb)]
@@ -96,7 +126,12 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="superpoint", disable=not progress, mininterval=5.0)
     while state.step < int(cfg["iterations"]):
         xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(train[0], train[1], cfg, state.step, dev)
-        total, parts = superpoint_loss(model(xa), model(xb), la, lb, va, vb, Hs, g, lambda_desc=float(cfg["lambda_desc"]), **desc_kw)
+        if cfg.get("joint_batchnorm", False):
+            both = model(torch.cat([xa, xb]))
+            oa, ob = ({k: v[sl] for k, v in both.items()} for sl in (slice(0, len(xa)), slice(len(xa), None)))
+        else:
+            oa, ob = model(xa), model(xb)
+        total, parts = superpoint_loss(oa, ob, la, lb, va, vb, Hs, g, lambda_desc=float(cfg["lambda_desc"]), **desc_kw)
         ok, gnorm = finite_step(total, model, opt, cfg.get("max_grad_norm"))
         state.skipped_steps += int(not ok)
         state.step += 1

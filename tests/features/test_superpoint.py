@@ -98,3 +98,35 @@ def test_flops_per_image_matches_closed_form() -> None:
     assert model.training  # mode restored
     full = flops_per_image(SuperPoint(), 128, 416)
     assert full == expected_flops(1.0, 256, 128, 416)
+
+
+def test_inference_copy_folds_batchnorm_without_changing_outputs():
+    """BatchNorm folded into the convolutions and channels-last: the same logits and descriptors as
+    the eval-mode network with non-trivial statistics, on an input size not seen before; the copy
+    refuses training and leaves the original untouched."""
+    from deepfepe.features.superpoint import InferenceSuperPoint
+
+    torch.manual_seed(0)
+    net = SuperPoint(width=0.25)
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    net.eval()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    fast = InferenceSuperPoint(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+    x = torch.rand(2, 1, 48, 72)
+    with torch.no_grad():
+        ref, got = net(x), fast(x)
+    for k in ("logits", "desc_coarse"):
+        assert got[k].is_contiguous()
+        torch.testing.assert_close(got[k], ref[k], atol=1e-5, rtol=1e-4)
+    assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())
+    # A BatchNorm left in train mode would normalise by batch statistics: clearly different outputs.
+    with torch.no_grad():
+        assert (net.train()(x)["logits"] - ref["logits"]).abs().max() > 1e-2
+    with pytest.raises(RuntimeError, match="extraction only"):
+        fast.train()

@@ -190,3 +190,59 @@ def test_rerun_of_a_finished_job_trains_again(caches, ci_params, tmp_path):
     assert again == first and (tmp_path / "best.pt").is_file()
     for a, b in zip(before, _weights(tmp_path / "best.pt", cfg)):
         assert torch.equal(a, b)
+
+
+def test_learning_rate_schedules():
+    from deepfepe.train.deepf import learning_rate
+
+    const = {"lr": 1e-3, "iterations": 101, "lr_schedule": {"kind": "constant", "final_fraction": 0.5}}
+    assert [learning_rate(const, k) for k in (0, 50, 100)] == [1e-3] * 3
+    cos = {"lr": 1e-3, "iterations": 101, "lr_schedule": {"kind": "cosine", "final_fraction": 0.05}}
+    assert learning_rate(cos, 0) == pytest.approx(1e-3)
+    assert learning_rate(cos, 50) == pytest.approx(1e-3 * (0.05 + 0.95 * 0.5))  # half way: cos(pi/2) = 0
+    assert learning_rate(cos, 100) == pytest.approx(5e-5)
+    assert learning_rate(cos, 25) == pytest.approx(1e-3 * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi / 4))))
+    lrs = [learning_rate(cos, k) for k in range(101)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:])), "monotone decay"
+
+
+def test_training_steps_use_the_scheduled_rate(caches, ci_params, tmp_path):
+    """The optimiser takes each step with the schedule's rate (logged per step as `lr`)."""
+    from deepfepe.train.deepf import learning_rate
+
+    p = _params(ci_params, iterations=10, val_every=10)
+    p["pe"]["train"]["lr_schedule"] = {"kind": "cosine", "final_fraction": 0.1}
+    cfg = trainer_config(p, "Si-Df-f")
+    rates = {}
+    train_deepf(cfg, read_pairs(caches[0]), read_pairs(caches[1]), p["evaluation"], None, tmp_path,
+                lambda m, step: rates.update({step: m["lr"]}) if "lr" in m else None, progress=False)
+    assert rates == {k + 1: pytest.approx(learning_rate(cfg, k)) for k in range(10)}
+    assert rates[10] == pytest.approx(0.1 * cfg["lr"])
+
+
+@pytest.mark.parametrize("validate_start", [False, True])
+def test_validate_start_lets_the_starting_weights_win(tmp_path, validate_start):
+    """A fine-tuning run whose every step lowers the validation score publishes its starting
+    weights as best.pt when validate_start is on, and its best step otherwise."""
+    from deepfepe.train.checkpoint import TrainState
+    from deepfepe.train.deepf import training_loop
+
+    torch.manual_seed(0)
+    model = torch.nn.Linear(3, 1)
+    start = {k: v.clone() for k, v in model.state_dict().items()}
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    x = torch.randn(4, 3)
+    cfg = {"iterations": 4, "batch_size": 2, "lr": 0.1, "seed": 0, "val_every": 2, "checkpoint_every": 2,
+           "validate_start": validate_start}
+    # The score falls as the weights move away from the start, so step 0 is the true best.
+    score = lambda: {"score": -float(sum((model.state_dict()[k] - start[k]).abs().sum() for k in start))}
+    out = training_loop(model, opt, TrainState(), cfg, 4, lambda idx, k: (model(x[idx]).sum(), {}), score, tmp_path, "h",
+                        "test", None, progress=False)
+    best = torch.nn.Linear(3, 1)
+    load_checkpoint(tmp_path / "best.pt", best)
+    if validate_start:
+        assert out["best_step"] == 0 and out["best"]["step"] == 0.0
+        assert all(torch.equal(best.state_dict()[k], start[k]) for k in start)
+    else:
+        assert out["best_step"] == 2
+        assert not torch.equal(best.state_dict()["weight"], start["weight"])

@@ -70,10 +70,11 @@ def pairs():
 
 
 @pytest.fixture
-def inits(tmp_path):
-    """Random SuperPoint and DeepF checkpoints (width 0.25), as the superpoint / pe_train stages write them."""
+def inits(tmp_path, ci_params):
+    """Random SuperPoint and DeepF checkpoints (width 0.25; DeepF with the profile's input options),
+    as the superpoint / pe_train stages write them."""
     torch.manual_seed(0)
-    sp, df = SuperPoint(width=0.25), DeepF(width=0.25, iterations=2)
+    sp, df = SuperPoint(width=0.25), make_model({"model": {**ci_params["pe"]["model"], "width": 0.25, "passes": 2}})
     save_checkpoint(tmp_path / "sp.pt", sp, None, TrainState(), "x")
     save_checkpoint(tmp_path / "df.pt", df, None, TrainState(), "x")
     return tmp_path / "sp.pt", tmp_path / "df.pt"
@@ -194,10 +195,13 @@ def test_resume_equals_uninterrupted(pairs, inits, ci_params, tmp_path):
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_exported_networks_extract_what_training_saw(pairs, inits, ci_params, tmp_path):
-    """superpoint.pt in the cache stage's extractor gives the keypoints the end-to-end model used,
-    and deepf.pt loads as a pe_train checkpoint with the trained weights."""
+@pytest.mark.parametrize("scale", [1.0, 2.0])
+def test_exported_networks_extract_what_training_saw(pairs, inits, ci_params, tmp_path, scale):
+    """superpoint.pt in the cache stage's extractor gives the keypoints the end-to-end model used
+    (at the extraction scale, in frame pixels), and deepf.pt loads as a pe_train checkpoint with the
+    trained weights."""
     cfg = _cfg(ci_params, iterations=3)
+    cfg["extract"] = {**cfg["extract"], "scale": scale}
     train, val = pairs
     train_end_to_end(cfg, train, val, ci_params["evaluation"], *inits, tmp_path, progress=False)
     model = EndToEnd(SuperPoint(width=0.25), make_model(cfg), cfg["extract"])
@@ -212,6 +216,7 @@ def test_exported_networks_extract_what_training_saw(pairs, inits, ci_params, tm
     with torch.no_grad():
         kp = model.eval().keypoints(torch.from_numpy(frame).float()[None, None] / 255.0)[0][0]
     np.testing.assert_allclose(ex.detect(frame).xy, kp.numpy(), atol=1e-5)
+    assert kp[:, 0].max() < W and kp[:, 1].max() < H
 
 
 def test_batches_without_eight_matches_are_skipped_not_stepped(inits, ci_params, tmp_path):
@@ -259,7 +264,7 @@ def test_validation_describes_each_frame_once_and_scores_like_per_pair_matching(
         for i in range(n):
             c, keep = with_correspondences(model, seq.take(torch.tensor([i]), torch.device("cpu")))
             if keep.any():
-                F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"])["F"][:, -1].double().numpy()
+                F = model.deepf(c["pts1"], c["pts2"], c["valid"], c["image_size"], score=c["score"])["F"][:, -1].double().numpy()
                 Rb, tb, okb = poses_from_fundamentals(F, c["pts1"].numpy(), c["pts2"].numpy(), c["valid"].numpy(),
                                                       c["K1"].numpy(), c["K2"].numpy())
                 R[i], t[i], ok[i] = Rb[0], tb[0], okb[0]

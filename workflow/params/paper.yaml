@@ -40,6 +40,7 @@ fe:
     n_homographies: 100
     batch_size: 25
     threshold: 0.015
+    homography: {max_angle: 1.5707963}   # the reference sampler's full range
   superpoint:
     iterations: 50000
     batch_size: 4
@@ -48,17 +49,30 @@ fe:
     checkpoint_every: 1000
     val_frames: 100
     threshold: 0.015
+    joint_batchnorm: false              # frames and warps in separate forward passes, as the reference
+    homography: {max_angle: 1.5707963}
   extract:
     threshold: 0.015
-# DeepF at the reference's widths and schedule (Adam 1e-4, clamps tightened at 3k and 6k steps).
+    scale: 1.0                          # KITTI's own resolution (3x the default profile's frames)
+# DeepF at the reference's widths and schedule (Adam 1e-4, clamps tightened at 3k and 6k steps),
+# with the reference's inputs (coordinates only, clamped residuals), a gradient through all passes
+# and no inlier loss. params.yaml says why the default profile departs from each.
 pe:
   model:
     width: 1.0
+    score_input: false
+    residual_features: clamped
+    detach_passes: false
+  inlier_loss: {weight: 0.0, threshold_px: 1.0}
   train:
     iterations: 10000
     batch_size: 8
     lr: 1.0e-4
+    lr_schedule: {kind: constant, final_fraction: 1.0}
     val_every: 200
     checkpoint_every: 200
   pose_loss:
     schedule: [{from_step: 3000, c_r: 0.01, c_t: 0.3}, {from_step: 6000, c_r: 0.001, c_t: 0.1}]
+e2e:
+  train:
+    validate_start: false               # the paper keeps the fine-tuned model

@@ -23,6 +23,25 @@ rule evaluate:
         "{params.model_flag} > {log} 2>&1"
 
 
+rule diagnose:
+    input:
+        cache=variant_cache,
+        model=variant_model,
+        tracking=P("mlflow_init"),
+    output:
+        P("diagnose"),
+    params:
+        reads=reads("diagnose"),
+    log:
+        LOG("diagnose"),
+    benchmark:
+        BENCHMARK("diagnose")
+    threads: 1
+    shell:
+        "deepfepe diagnose --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
+        "--domain {wildcards.domain} --cache {input.cache} --model {input.model} --out {output} > {log} 2>&1"
+
+
 rule vo:
     input:
         pairs=lambda w: P("pairs", variant=w.variant, domain=config["evaluation"]["vo"]["domain"], seed=w.seed),

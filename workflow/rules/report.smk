@@ -23,6 +23,9 @@ def table_inputs(wildcards):
 
 
 COMPARED = [v for v in ("Si-Ran", "Si-Df-fp", "Sp-Df-fp-end") if v in config["variants"]]
+# The "does it learn?" diagnostic on the source domain (deepfepe/evaluate/diagnose.py) for the DeepF
+# variants that evaluation.diagnose.variants names.
+DIAGNOSED = paths.diagnosed_variants(config)
 FIRST_SEED = int(config["seeds"][0])  # figures show the first run seed
 E2E_SHOWN = ["Sp-Df-fp-end"] if "Sp-Df-fp-end" in E2E_VARIANTS else E2E_VARIANTS[:1]
 
@@ -55,6 +58,7 @@ rule summary:
         metrics=[P("metrics", variant=v, domain=d, seed=s) for v in VARIANTS for d in EVAL_DOMAINS for s in seeds_of(v)],
         # tables.collect reads the VO and correspondence files too
         tables=lambda w: [f for f in table_inputs(w) if f.endswith(".json")],
+        diagnose=[P("diagnose", variant=v, domain=config["report"]["source_domain"], seed=s) for v in DIAGNOSED for s in seeds_of(v)],
         tracking=P("mlflow_init"),
     output:
         summary=report(P("summary"), category="Tables", caption="../report/summary.rst"),

@@ -1,0 +1,161 @@
+"""Does DeepF learn? The weighted eight-point solver under reference weightings and the trained network.
+
+For every test pair of a correspondence cache, the same solver DeepF uses
+(:func:`deepfepe.geometry.weighted_eight_point`, then E = K2^T F K1 and cv2.recoverPose on all
+valid matches, as the evaluation scores every DeepF variant) is run with:
+
+1. ``uniform``: every valid match weighted equally (the plain normalised eight-point);
+2. ``oracle``: weight 1 on the matches whose true symmetric epipolar distance (sum of both
+   point-to-line distances, in pixels, against the ground-truth F) is below
+   ``evaluation.diagnose.oracle_px``, 0 elsewhere; what a perfect inlier classifier would reach
+   with this solver;
+3. ``ransac_inliers``: weight 1 on the inlier set of the RANSAC baseline
+   (``cv2.findFundamentalMat`` with ``estimators.ransac``), 0 elsewhere;
+4. ``pass_1`` .. ``pass_D``: the trained network's own weights after each of its D passes.
+
+Each row gives the pose errors (medians, means, headline inlier ratios) and the weight mass on
+true inliers: the mean over pairs of the summed weight of the matches under ``oracle_px`` (1 for
+the oracle, the true-inlier fraction for uniform weights). The gap between the oracle and the
+last pass is what training has to close; a mass that rises pass by pass shows the iterations
+re-weighting towards the inliers.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from deepfepe.data.cache import CorrespondenceCache
+from deepfepe.geometry import fundamental_from_pose, symmetric_epipolar_distance, weighted_eight_point
+from deepfepe.pose.classical import MIN_MATCHES
+from deepfepe.pose.deepf_pose import poses_from_fundamentals
+
+FIELDS = ("pts1", "pts2", "score", "valid", "K1", "K2", "R", "t", "image_size")
+
+
+def true_distance(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Symmetric epipolar distance (pixels) of matches against the ground-truth F.
+
+    Args:
+        pts1, pts2: (P, N, 2) pixels; K1, K2, R: (P, 3, 3); t: (P, 3) (X2 = R X1 + t).
+    Returns:
+        (P, N) float64 distances.
+    """
+    f = lambda a: torch.from_numpy(np.asarray(a, np.float64))
+    F = fundamental_from_pose(f(R), f(t), f(K1), f(K2))
+    return symmetric_epipolar_distance(F, f(pts1), f(pts2)).numpy()
+
+
+def ransac_inliers(pts1: np.ndarray, pts2: np.ndarray, valid: np.ndarray, p: Mapping[str, Any]) -> np.ndarray:
+    """(P, N) bool: the inlier mask of ``cv2.findFundamentalMat(FM_RANSAC)`` on each pair's valid matches
+    (``estimators.ransac`` settings; all False where it fails)."""
+    out = np.zeros(valid.shape, bool)
+    for i in range(len(valid)):
+        m = np.flatnonzero(valid[i])
+        if len(m) < MIN_MATCHES:
+            continue
+        F, mask = cv2.findFundamentalMat(pts1[i, m].astype(np.float64), pts2[i, m].astype(np.float64), cv2.FM_RANSAC,
+                                         float(p["threshold_px"]), float(p["confidence"]), int(p["max_iters"]))
+        if F is not None and F.shape == (3, 3) and mask is not None:
+            out[i, m] = mask.ravel().astype(bool)
+    return out
+
+
+def solve(pts1: np.ndarray, pts2: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted eight-point of every pair: pts (P, N, 2) pixels, weights (P, N) >= 0 -> F (P, 3, 3) and
+    ok (P,) (False where fewer than 8 matches have a positive weight)."""
+    ok = (weights > 0).sum(1) >= MIN_MATCHES
+    F = np.full((len(weights), 3, 3), np.nan)
+    if ok.any():
+        w = torch.from_numpy(np.where(ok[:, None], weights, 1.0)[ok])
+        f = lambda a: torch.from_numpy(np.ascontiguousarray(a[ok], np.float64))
+        F[ok] = weighted_eight_point(f(pts1), f(pts2), w, eps=0.0, rank_tol=0.0).numpy()
+    return F, ok
+
+
+def _errors(F: np.ndarray, ok: np.ndarray, d: Mapping[str, np.ndarray], fail: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation errors (deg) of F (P, 3, 3) as the evaluation scores DeepF; ``fail`` where not ok."""
+    from deepfepe.evaluate.pose_eval import pose_errors
+
+    Fs = np.where(ok[:, None, None], F, np.eye(3))
+    R, t, rec = poses_from_fundamentals(Fs, d["pts1"], d["pts2"], d["valid"], d["K1"], d["K2"])
+    r, tr = pose_errors(R, t, d["R"], d["t"])
+    good = ok & rec
+    return np.where(good, r, fail), np.where(good, tr, fail)
+
+
+def row(name: str, r: np.ndarray, tr: np.ndarray, mass: np.ndarray, ev: Mapping[str, Any]) -> dict[str, Any]:
+    """One diagnostic row: error medians / means, headline inlier ratios, mean weight mass on true inliers."""
+    return {"weights": name, "rot_median": float(np.median(r)), "trans_median": float(np.median(tr)),
+            "rot_mean": float(np.mean(r)), "trans_mean": float(np.mean(tr)),
+            "rot_inlier": float(np.mean(r < float(ev["rotation_threshold_deg"]))),
+            "trans_inlier": float(np.mean(tr < float(ev["translation_threshold_deg"]))),
+            "inlier_mass": float(np.mean(mass))}
+
+
+def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str | Path, progress: bool = True) -> dict[str, Any]:
+    """The diagnostic rows (module docstring) of one trained DeepF on one test cache.
+
+    Returns:
+        {"n_pairs", "oracle_px", "true_inlier_fraction" (mean over pairs), "rows": [row, ...]} with
+        rows uniform, oracle, ransac_inliers, pass_1 .. pass_D.
+    """
+    from deepfepe.train.deepf import load_deepf
+
+    ev = params["evaluation"]
+    thr = float(ev["diagnose"]["oracle_px"])
+    fail = float(ev["failure_error_deg"])
+    with CorrespondenceCache(cache_path) as c:
+        d = c.read(fields=FIELDS)
+    keep = d["valid"].sum(1) >= MIN_MATCHES
+    d = {k: v[keep] for k, v in d.items()}
+    if not len(d["valid"]):
+        raise ValueError(f"{cache_path}: no pair has {MIN_MATCHES} or more valid matches")
+    valid = d["valid"].astype(bool)
+    d["valid"] = valid
+    dist = true_distance(d["pts1"], d["pts2"], d["K1"], d["K2"], d["R"], d["t"])
+    true_in = valid & (dist < thr)
+    n_valid = valid.sum(1)
+    # Padding rows may hold anything: the solver sees the image centre there, with weight 0.
+    centre = (d["image_size"][:, ::-1].astype(np.float64) / 2.0)[:, None, :]
+    p1 = np.where(valid[..., None], d["pts1"].astype(np.float64), centre)
+    p2 = np.where(valid[..., None], d["pts2"].astype(np.float64), centre)
+    d["pts1"], d["pts2"] = p1, p2
+
+    def reference(name: str, w: np.ndarray) -> dict[str, Any]:
+        F, ok = solve(p1, p2, w)
+        r, tr = _errors(F, ok, d, fail)
+        wn = w / np.maximum(w.sum(1, keepdims=True), 1e-300)
+        return row(name, r, tr, (wn * true_in).sum(1), ev)
+
+    rows = [reference("uniform", valid.astype(np.float64)),
+            reference(f"oracle (< {thr:g} px)", true_in.astype(np.float64)),
+            reference("ransac_inliers", ransac_inliers(p1, p2, valid, params["estimators"]["ransac"]).astype(np.float64))]
+
+    model, dev = load_deepf(params, model_path)
+    Fs, Ws = [], []
+    with torch.no_grad():
+        bar = tqdm(total=len(valid), desc="diagnose", disable=not progress, mininterval=2.0)
+        for s in range(0, len(valid), 64):
+            sl = slice(s, s + 64)
+            n = int(np.flatnonzero(valid[sl].any(0)).max()) + 1
+            f = lambda a, dt=torch.float32: torch.from_numpy(np.ascontiguousarray(a[sl][:, :n])).to(dev, dt)
+            out = model(f(p1), f(p2), torch.from_numpy(valid[sl][:, :n]).to(dev), torch.from_numpy(d["image_size"][sl]).to(dev, torch.float32),
+                        score=f(d["score"]))
+            Fs.append(out["F"].double().cpu().numpy())
+            w = np.zeros((out["weights"].shape[0], out["weights"].shape[1], valid.shape[1]))
+            w[..., :n] = out["weights"].double().cpu().numpy()
+            Ws.append(w)
+            bar.update(len(out["F"]))
+        bar.close()
+    F_all, W_all = np.concatenate(Fs), np.concatenate(Ws)  # (P, D, 3, 3), (P, D, N)
+    ok = np.ones(len(valid), bool)
+    for k in range(F_all.shape[1]):
+        r, tr = _errors(F_all[:, k], ok, d, fail)
+        rows.append(row(f"pass_{k + 1}", r, tr, (W_all[:, k] * true_in).sum(1), ev))
+    return {"n_pairs": int(len(valid)), "oracle_px": thr, "mean_matches": float(n_valid.mean()),
+            "true_inlier_fraction": float(np.mean(true_in.sum(1) / np.maximum(n_valid, 1))), "rows": rows}

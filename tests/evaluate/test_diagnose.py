@@ -1,0 +1,68 @@
+"""The diagnose stage (deepfepe.evaluate.diagnose): the weighted eight-point under uniform, oracle and
+RANSAC-inlier weights and under a DeepF's own passes, on a cache of synthetic pairs with gross outliers."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from deepfepe.config import load_params
+from deepfepe.data.cache import CacheWriter, PairRecord
+from deepfepe.evaluate.diagnose import diagnose, true_distance
+from deepfepe.train.checkpoint import TrainState, save_checkpoint
+from deepfepe.train.deepf import make_model
+from tests.pose import synthetic_two_view as S
+
+PARAMS = load_params([Path(__file__).resolve().parents[2] / "params.yaml"])
+N_MAX = 300
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("diag")
+    scenes = [S.make_scene(300 + i, n=250, noise_px=0.2, outlier_frac=0.35) for i in range(12)]
+    with CacheWriter(d / "test.h5", len(scenes), N_MAX, {"features": "sift", "feature_params": {}, "domain": "synth", "split": "test"}) as w:
+        for i, sc in enumerate(scenes):
+            p1 = np.zeros((N_MAX, 2), np.float32)
+            p2 = np.zeros((N_MAX, 2), np.float32)
+            p1[:250], p2[:250] = sc.x1, sc.x2
+            p1[250:], p2[250:] = 1e4, -1e4  # padding garbage
+            valid = np.arange(N_MAX) < 250
+            w.add(PairRecord(p1, p2, valid * 0.5, valid, 250, sc.K1, sc.K2, sc.R, sc.t, "09", i, i + 1, (128, 416)))
+    torch.manual_seed(0)
+    save_checkpoint(d / "df.pt", make_model(PARAMS["pe"]), None, TrainState(), "x")
+    return d, scenes
+
+
+def test_true_distance_is_zero_for_clean_matches_and_large_for_outliers(setup):
+    _, scenes = setup
+    sc = scenes[0]
+    f = lambda a: np.asarray(a)[None]
+    clean = true_distance(f(sc.x1_clean), f(sc.x2_clean), f(sc.K1), f(sc.K2), f(sc.R), f(sc.t))[0]
+    assert clean.max() < 1e-6
+    noisy = true_distance(f(sc.x1), f(sc.x2), f(sc.K1), f(sc.K2), f(sc.R), f(sc.t))[0]
+    out = np.zeros(len(sc.x1), bool)
+    out[sc.outliers] = True
+    assert np.median(noisy[~out]) < 0.6 and np.median(noisy[out]) > 5.0
+
+
+def test_rows_order_the_weightings_as_expected(setup):
+    d, scenes = setup
+    res = diagnose(PARAMS, d / "test.h5", d / "df.pt", progress=False)
+    rows = {r["weights"].split(" ")[0]: r for r in res["rows"]}
+    D = int(PARAMS["pe"]["model"]["passes"])
+    assert [r["weights"] for r in res["rows"]][3:] == [f"pass_{k}" for k in range(1, D + 1)]
+    assert res["n_pairs"] == 12 and res["mean_matches"] == 250
+    # 35 % gross outliers (and noisy inliers beyond 1 px): the true-inlier fraction is below 0.65.
+    assert 0.5 < res["true_inlier_fraction"] < 0.65
+    assert rows["oracle"]["inlier_mass"] == pytest.approx(1.0)
+    assert rows["uniform"]["inlier_mass"] == pytest.approx(res["true_inlier_fraction"], abs=1e-9)
+    # Uniform weights are wrecked by the outliers; the oracle and RANSAC's inliers are not.
+    assert rows["uniform"]["rot_median"] > 5 * rows["oracle"]["rot_median"]
+    assert rows["oracle"]["rot_median"] < 0.2 and rows["oracle"]["trans_median"] < 2.0
+    assert rows["ransac_inliers"]["rot_median"] < 0.3 and rows["ransac_inliers"]["inlier_mass"] > 0.95
+    # An untrained network: its passes score close to uniform weights, far from the oracle.
+    assert all(rows[f"pass_{k}"]["inlier_mass"] < 0.9 for k in range(1, D + 1))
+    assert rows[f"pass_{D}"]["rot_median"] > 3 * rows["oracle"]["rot_median"]
