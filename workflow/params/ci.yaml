@@ -42,3 +42,4 @@ e2e:
     batch_size: 2
     val_every: 3
     checkpoint_every: 3
+    validate_start: false          # 6 steps rarely beat the start; the tests check the fine-tuned export
