@@ -138,6 +138,12 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     print(f"{args.variant} on {args.domain}: " + ", ".join(f"{k}={v:.3f}" for k, v in h.items()))
 
 
+def _variant_cache_args(sp: argparse.ArgumentParser) -> None:
+    """--variant, --domain and --cache: what the evaluate and diagnose stages score."""
+    for flag in ("--variant", "--domain", "--cache"):
+        sp.add_argument(flag, required=True)
+
+
 def cmd_diagnose(args: argparse.Namespace) -> None:
     from deepfepe.evaluate.diagnose import diagnose
     from deepfepe.io import write_json
@@ -563,9 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Reads: --cache (test split of --domain), params variants.<variant>, estimators, evaluation.\n"
                "Writes: --pairs (CSV: per-pair estimates and errors) and --metrics (JSON: inlier ratios at\n"
                "evaluation.thresholds_deg, mean, median, headline numbers).")
-    sp.add_argument("--variant", required=True)
-    sp.add_argument("--domain", required=True)
-    sp.add_argument("--cache", required=True)
+    _variant_cache_args(sp)
     sp.add_argument("--pairs", required=True)
     sp.add_argument("--metrics", required=True)
     sp.add_argument("--model", help="the trained DeepF checkpoint (deepf variants)")
@@ -575,9 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Reads: --cache (test split of --domain) and --model (a trained DeepF), params evaluation.diagnose,\n"
                "estimators.ransac. Writes: --out (JSON: pose errors and weight mass on true inliers of uniform,\n"
                "oracle and RANSAC-inlier weights and of each of the network's passes).")
-    sp.add_argument("--variant", required=True)
-    sp.add_argument("--domain", required=True)
-    sp.add_argument("--cache", required=True)
+    _variant_cache_args(sp)
     sp.add_argument("--model", required=True, help="the trained DeepF checkpoint")
     sp.add_argument("--seed", type=int, help="the run seed the model belongs to (MLflow tag)")
     sp.add_argument("--out", required=True)
