@@ -254,6 +254,11 @@ class PointwiseWeightNet(nn.Module):
 
 RESIDUAL_FEATURES = ("clamped", "log")
 LOG_EPS = 1.0e-4  # floor of the log residual features, in [-1, 1] units (~0.02 px at 416 px width)
+# Share of each sample's weight spread uniformly over its valid points. A softmax that puts all its
+# mass on one point makes the weighted Hartley spread ~0 and its scale overflow (F comes back 0);
+# 1e-6 of the mass keeps the spread of all the points in the statistics and moves a typical
+# weighting (~1/300 per point) by a relative 1e-4.
+UNIFORM_WEIGHT_SHARE = 1.0e-6
 
 
 class DeepF(nn.Module):
@@ -374,6 +379,7 @@ class DeepF(nn.Module):
                 feats = torch.where(valid[:, None, :], feats, torch.zeros_like(feats))
                 logits = self.net_iter(feats, valid)
             weights = masked_softmax(logits, valid)  # float64, exact zeros at padding
+            weights = (1.0 - UNIFORM_WEIGHT_SHARE) * weights + UNIFORM_WEIGHT_SHARE * valid / n_valid[:, None]
             # eps=0, rank_tol=0: a peaky (near-degenerate) weighting gives a poor F, not an exception.
             F = weighted_eight_point(p1, p2, weights, eps=0.0, rank_tol=0.0)  # pixels, dtype of p1
             Fs.append(F)

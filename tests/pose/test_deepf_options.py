@@ -70,8 +70,12 @@ def test_log_residual_features_are_the_log_of_the_clamped_residuals(batch):
         Fn /= np.linalg.norm(Fn)
         sym = np.minimum(np_sym_epipolar(Fn, x1n, x2n), 0.05)
         alg = np.minimum(np.abs((np.c_[x2n, np.ones(n)] @ Fn * np.c_[x1n, np.ones(n)]).sum(1)), 0.05)
-        np.testing.assert_allclose(x[i, 5, :n].numpy(), np.log(sym + LOG_EPS), atol=2e-3)
-        np.testing.assert_allclose(x[i, 6, :n].numpy(), np.log(alg + LOG_EPS), atol=2e-3)
+        # Compared back in residual units: float32 F puts ~1e-6 on a residual, which the log
+        # magnifies near the LOG_EPS floor (a 1e-4 inlier residual).
+        feats = x[i, 5:7, :n].double().numpy()
+        assert np.all(feats <= np.log(0.05 + LOG_EPS) + 1e-6), "clamped before the log"
+        np.testing.assert_allclose(np.exp(feats[0]), sym + LOG_EPS, rtol=1e-3, atol=2e-6)
+        np.testing.assert_allclose(np.exp(feats[1]), alg + LOG_EPS, rtol=1e-3, atol=2e-6)
         assert (x[i, :, n:] == 0).all()
     with pytest.raises(ValueError, match="residual_features"):
         DeepF(residual_features="linear")

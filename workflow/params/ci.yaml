@@ -15,10 +15,16 @@ evaluation:
   vo:
     lengths_m: [10.0, 20.0, 30.0]
     step_frames: 5
+  diagnose:
+    variants: [Sp-Df-fp-end]       # one diagnosed variant exercises the stage and its summary section
 fe:
   shapes:
     n_per_primitive: {train: 12, val: 2, test: 2}
-  magicpoint:                      # enough training for the pipeline test's matching check (about a minute)
+  # MagicPoint and SuperPoint are the run's critical path (one after the other; every later job
+  # waits on them). MagicPoint still detects nothing at its validation threshold after 300 steps,
+  # and its labels then starve SuperPoint: 600 steps is what the pipeline test's matching check
+  # (test_fe_pipeline.py) needs. SuperPoint clears that check after 80.
+  magicpoint:
     iterations: 600
     batch_size: 8
     val_every: 300
@@ -26,10 +32,12 @@ fe:
   adaptation:
     n_homographies: 3
   superpoint:
-    iterations: 150
-    val_every: 75
-    checkpoint_every: 75
+    iterations: 80
+    val_every: 40
+    checkpoint_every: 40
     val_frames: 4
+  extract:
+    scale: 1.0                     # the default 2x costs ~3x per SuperPoint pass (caches, fine-tuning)
 pe:
   train:
     iterations: 20
