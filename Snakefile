@@ -32,3 +32,4 @@ rule all:
 onsuccess:
     write_benchmarks_report()
     record_in_dvc()
+    print_mlflow_hint()

@@ -8,7 +8,37 @@ stages:
     - data/default/scenes/synth-apollo/poses/01.txt
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -24,7 +54,37 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -44,7 +104,37 @@ stages:
     - data/default/scenes/synth-kitti/sequences/01
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -58,7 +148,37 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/04.txt
     - data/default/scenes/synth-kitti/sequences/04
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -75,7 +195,37 @@ stages:
     - data/default/scenes/synth-apollo/poses/01.txt
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -93,7 +243,37 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -115,7 +295,37 @@ stages:
     - data/default/scenes/synth-kitti/sequences/01
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -131,7 +341,37 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/04.txt
     - data/default/scenes/synth-kitti/sequences/04
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -145,7 +385,27 @@ stages:
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/correspondences.smk
     params:
     - evaluation.epipolar_thresholds_px
@@ -156,7 +416,27 @@ stages:
     deps:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/correspondences.smk
     params:
     - evaluation.epipolar_thresholds_px
@@ -168,7 +448,37 @@ stages:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-fp/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/diagnose.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-fp
@@ -186,7 +496,37 @@ stages:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/diagnose.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f
@@ -204,7 +544,37 @@ stages:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/diagnose.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-fp-end
@@ -225,7 +595,37 @@ stages:
     - data/default/scenes/synth-apollo/poses/01.txt
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -243,7 +643,37 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -261,7 +691,37 @@ stages:
     - data/default/scenes/synth-apollo/poses/01.txt
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -279,7 +739,37 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -297,7 +787,37 @@ stages:
     - data/default/scenes/synth-apollo/poses/01.txt
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -315,7 +835,37 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -329,7 +879,27 @@ stages:
     deps:
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/end_to_end.smk
     params:
     - evaluation.epipolar_thresholds_px
@@ -340,7 +910,27 @@ stages:
     deps:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/end_to_end.smk
     params:
     - evaluation.epipolar_thresholds_px
@@ -351,7 +941,27 @@ stages:
     deps:
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/end_to_end.smk
     params:
     - evaluation.epipolar_thresholds_px
@@ -373,7 +983,44 @@ stages:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/sequences/04
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
+    - deepfepe/train/end_to_end.py
     - workflow/rules/end_to_end.smk
     params:
     - e2e
@@ -411,7 +1058,44 @@ stages:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/sequences/04
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
+    - deepfepe/train/end_to_end.py
     - workflow/rules/end_to_end.smk
     params:
     - e2e
@@ -449,7 +1133,44 @@ stages:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/sequences/04
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
+    - deepfepe/train/end_to_end.py
     - workflow/rules/end_to_end.smk
     params:
     - e2e
@@ -477,7 +1198,36 @@ stages:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-f/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-f
@@ -495,7 +1245,36 @@ stages:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-f/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-f
@@ -513,7 +1292,36 @@ stages:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-fp/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-fp
@@ -531,7 +1339,36 @@ stages:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-fp/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-fp
@@ -549,7 +1386,36 @@ stages:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-p/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-p
@@ -567,7 +1433,36 @@ stages:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-p/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-p
@@ -584,7 +1479,36 @@ stages:
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-MAGSAC
@@ -601,7 +1525,36 @@ stages:
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-MAGSAC
@@ -618,7 +1571,36 @@ stages:
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Ran
@@ -635,7 +1617,36 @@ stages:
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Ran
@@ -653,7 +1664,36 @@ stages:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f
@@ -671,7 +1711,36 @@ stages:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f
@@ -689,7 +1758,36 @@ stages:
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f-end
@@ -707,7 +1805,36 @@ stages:
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f-end
@@ -725,7 +1852,36 @@ stages:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-fp-end
@@ -743,7 +1899,36 @@ stages:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-fp-end
@@ -761,7 +1946,36 @@ stages:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-p/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p
@@ -779,7 +1993,36 @@ stages:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-p/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p
@@ -797,7 +2040,36 @@ stages:
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p-end
@@ -815,7 +2087,36 @@ stages:
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p-end
@@ -832,7 +2133,36 @@ stages:
     deps:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Ran
@@ -849,7 +2179,36 @@ stages:
     deps:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Ran
@@ -862,7 +2221,7 @@ stages:
     - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Ran/synth-kitti/seed0/metrics.json
   figures_synth-apollo:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-apollo.png reports/figures/pair_synth-apollo.png
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-apollo.png reports/figures/pair_synth-apollo.png reports/plots/cdf_rotation_synth-apollo.csv reports/plots/cdf_translation_synth-apollo.csv
     deps:
     - data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv
     - data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv
@@ -880,7 +2239,39 @@ stages:
     - data/default/scenes/synth-apollo/poses/01.txt
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/report/__init__.py
+    - deepfepe/report/figures.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
     - variants
@@ -891,8 +2282,12 @@ stages:
         cache: false
     - reports/figures/pair_synth-apollo.png:
         cache: false
+    - reports/plots/cdf_rotation_synth-apollo.csv:
+        cache: false
+    - reports/plots/cdf_translation_synth-apollo.csv:
+        cache: false
   figures_synth-kitti:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-kitti.png reports/figures/pair_synth-kitti.png
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules figures -- reports/figures/cdf_synth-kitti.png reports/figures/pair_synth-kitti.png reports/plots/cdf_rotation_synth-kitti.csv reports/plots/cdf_translation_synth-kitti.csv
     deps:
     - data/default/eval/Si-Df-f/synth-kitti/seed0/pairs.csv
     - data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv
@@ -910,7 +2305,39 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/report/__init__.py
+    - deepfepe/report/figures.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
     - variants
@@ -920,6 +2347,10 @@ stages:
     - reports/figures/cdf_synth-kitti.png:
         cache: false
     - reports/figures/pair_synth-kitti.png:
+        cache: false
+    - reports/plots/cdf_rotation_synth-kitti.csv:
+        cache: false
+    - reports/plots/cdf_translation_synth-kitti.csv:
         cache: false
   ha_labels_synth-kitti_train:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules ha_labels -- data/default/fe/labels/synth-kitti/train.h5
@@ -934,7 +2365,36 @@ stages:
     - data/default/scenes/synth-kitti/sequences/01
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/features.smk
     params:
     - fe.width
@@ -952,7 +2412,36 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/04.txt
     - data/default/scenes/synth-kitti/sequences/04
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/features.smk
     params:
     - fe.width
@@ -971,7 +2460,41 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/odometry.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/report/__init__.py
+    - deepfepe/report/figures.py
+    - deepfepe/report/paper_figures.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
     - report.source_domain
@@ -991,7 +2514,54 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/correspondences.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/report/__init__.py
+    - deepfepe/report/figures.py
+    - deepfepe/report/keypoints_figure.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/report.smk
     params:
     - report.source_domain
@@ -1009,7 +2579,36 @@ stages:
     - data/default/fe/shapes/train.h5
     - data/default/fe/shapes/val.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/features.smk
     params:
     - fe.width
@@ -1022,12 +2621,23 @@ stages:
   mlflow_init:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules mlflow_init -- data/default/mlflow/init.json
     deps:
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/io.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     outs:
     - data/default/mlflow/init.json
   paper_figures:
-    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules paper_figures -- reports/figures/comparison.png reports/figures/vo_trajectories.png reports/figures/training_curves.png
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules paper_figures -- reports/figures/comparison.png reports/figures/vo_trajectories.png reports/figures/training_curves.png reports/plots/training_loss_pe.csv reports/plots/training_loss_e2e.csv reports/plots/training_validation_pe.csv reports/plots/training_validation_e2e.csv
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
@@ -1060,7 +2670,41 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/odometry.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/report/__init__.py
+    - deepfepe/report/figures.py
+    - deepfepe/report/paper_figures.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
     - profile
@@ -1077,13 +2721,51 @@ stages:
     - reports/figures/comparison.png
     - reports/figures/vo_trajectories.png
     - reports/figures/training_curves.png
+    plots:
+    - reports/plots/training_loss_pe.csv:
+        cache: false
+    - reports/plots/training_loss_e2e.csv:
+        cache: false
+    - reports/plots/training_validation_pe.csv:
+        cache: false
+    - reports/plots/training_validation_e2e.csv:
+        cache: false
   pe_train_Si-Df-f_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Si-Df-f/seed0/best.pt data/default/pe/Si-Df-f/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/train.h5
     - data/default/cache/sift/synth-kitti/val.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -1101,7 +2783,36 @@ stages:
     - data/default/cache/sift/synth-kitti/val.h5
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-f/seed0/best.pt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -1118,7 +2829,36 @@ stages:
     - data/default/cache/sift/synth-kitti/train.h5
     - data/default/cache/sift/synth-kitti/val.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -1135,7 +2875,36 @@ stages:
     - data/default/cache/superpoint/synth-kitti/train.h5
     - data/default/cache/superpoint/synth-kitti/val.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -1152,7 +2921,36 @@ stages:
     - data/default/cache/superpoint/synth-kitti/train.h5
     - data/default/cache/superpoint/synth-kitti/val.h5
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -1167,7 +2965,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-apollo/sequences/00 data/default/scenes/synth-apollo/poses/00.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-apollo.source
@@ -1190,7 +3006,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-apollo/sequences/01 data/default/scenes/synth-apollo/poses/01.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-apollo.source
@@ -1213,7 +3047,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/00 data/default/scenes/synth-kitti/poses/00.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
@@ -1236,7 +3088,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/01 data/default/scenes/synth-kitti/poses/01.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
@@ -1259,7 +3129,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/02 data/default/scenes/synth-kitti/poses/02.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
@@ -1282,7 +3170,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/03 data/default/scenes/synth-kitti/poses/03.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
@@ -1305,7 +3211,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/04 data/default/scenes/synth-kitti/poses/04.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
@@ -1328,7 +3252,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/09 data/default/scenes/synth-kitti/poses/09.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
@@ -1351,7 +3293,25 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules render -- data/default/scenes/synth-kitti/sequences/10 data/default/scenes/synth-kitti/poses/10.txt
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/render.py
+    - deepfepe/data/scene.py
+    - deepfepe/data/shapes.py
+    - deepfepe/data/synth.py
+    - deepfepe/data/textures.py
+    - deepfepe/data/trajectory.py
+    - deepfepe/errors.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/data.smk
     params:
     - domains.synth-kitti.source
@@ -1374,7 +3334,36 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules shapes -- data/default/fe/shapes/test.h5
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/features.smk
     params:
     - fe.shapes
@@ -1384,7 +3373,36 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules shapes -- data/default/fe/shapes/train.h5
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/features.smk
     params:
     - fe.shapes
@@ -1394,7 +3412,36 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules shapes -- data/default/fe/shapes/val.h5
     deps:
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/features.smk
     params:
     - fe.shapes
@@ -1461,7 +3508,24 @@ stages:
     - data/default/eval/correspondences/sift/synth-kitti.json
     - data/default/eval/correspondences/superpoint/synth-kitti.json
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/report/__init__.py
+    - deepfepe/report/claims.py
+    - deepfepe/report/diagnostics.py
+    - deepfepe/report/tables.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - workflow/rules/report.smk
     params:
     - profile
@@ -1479,7 +3543,36 @@ stages:
     - data/default/fe/labels/synth-kitti/val.h5
     - data/default/fe/magicpoint/best.pt
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/augment.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/homography.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/adaptation.py
+    - deepfepe/features/keypoints.py
+    - deepfepe/features/losses.py
+    - deepfepe/features/matching.py
+    - deepfepe/features/scaling.py
+    - deepfepe/features/sift.py
+    - deepfepe/features/superpoint.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/fe_stages.py
+    - deepfepe/train/magicpoint.py
+    - deepfepe/train/superpoint.py
     - workflow/rules/features.smk
     params:
     - fe.width
@@ -1525,7 +3618,23 @@ stages:
     - data/default/eval/correspondences/sift/synth-kitti.json
     - data/default/eval/correspondences/superpoint/synth-kitti.json
     - data/default/mlflow/init.json
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/report/__init__.py
+    - deepfepe/report/latex.py
+    - deepfepe/report/tables.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
     - reports/bootstrap.tex
     - reports/figures/cdf_synth-apollo.png
     - reports/figures/cdf_synth-kitti.png
@@ -1557,7 +3666,39 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/odometry.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/vo.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -1572,7 +3713,39 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/odometry.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/vo.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -1587,7 +3760,39 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/odometry.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/vo.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -1602,7 +3807,39 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/odometry.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/vo.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -1617,7 +3854,39 @@ stages:
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
-    - deepfepe
+    - deepfepe/__init__.py
+    - deepfepe/cli.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/data/__init__.py
+    - deepfepe/data/cache.py
+    - deepfepe/data/kitti.py
+    - deepfepe/data/kitti_poses.py
+    - deepfepe/data/shapes.py
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/odometry.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/vo.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -1625,3 +3894,124 @@ stages:
     - domains.synth-kitti.source
     outs:
     - data/default/eval/Sp-Ran/vo/seed0/vo.json
+plots:
+- cdf_rotation_synth-kitti:
+    template: linear
+    x: threshold_deg
+    y:
+      reports/plots/cdf_rotation_synth-kitti.csv:
+      - Si-Ran
+      - Si-MAGSAC
+      - Sp-Ran
+      - Si-Df-f
+      - Si-Df-p
+      - Si-Df-fp
+      - Sp-Df-f
+      - Sp-Df-p
+      - Sp-Df-f-end
+      - Sp-Df-p-end
+      - Sp-Df-fp-end
+    x_label: rotation error (deg)
+    y_label: fraction of pairs
+    title: 'synth-kitti: rotation error CDF'
+- cdf_translation_synth-kitti:
+    template: linear
+    x: threshold_deg
+    y:
+      reports/plots/cdf_translation_synth-kitti.csv:
+      - Si-Ran
+      - Si-MAGSAC
+      - Sp-Ran
+      - Si-Df-f
+      - Si-Df-p
+      - Si-Df-fp
+      - Sp-Df-f
+      - Sp-Df-p
+      - Sp-Df-f-end
+      - Sp-Df-p-end
+      - Sp-Df-fp-end
+    x_label: translation error (deg)
+    y_label: fraction of pairs
+    title: 'synth-kitti: translation error CDF'
+- cdf_rotation_synth-apollo:
+    template: linear
+    x: threshold_deg
+    y:
+      reports/plots/cdf_rotation_synth-apollo.csv:
+      - Si-Ran
+      - Si-MAGSAC
+      - Sp-Ran
+      - Si-Df-f
+      - Si-Df-p
+      - Si-Df-fp
+      - Sp-Df-f
+      - Sp-Df-p
+      - Sp-Df-f-end
+      - Sp-Df-p-end
+      - Sp-Df-fp-end
+    x_label: rotation error (deg)
+    y_label: fraction of pairs
+    title: 'synth-apollo: rotation error CDF'
+- cdf_translation_synth-apollo:
+    template: linear
+    x: threshold_deg
+    y:
+      reports/plots/cdf_translation_synth-apollo.csv:
+      - Si-Ran
+      - Si-MAGSAC
+      - Sp-Ran
+      - Si-Df-f
+      - Si-Df-p
+      - Si-Df-fp
+      - Sp-Df-f
+      - Sp-Df-p
+      - Sp-Df-f-end
+      - Sp-Df-p-end
+      - Sp-Df-fp-end
+    x_label: translation error (deg)
+    y_label: fraction of pairs
+    title: 'synth-apollo: translation error CDF'
+- training_loss_pe:
+    template: linear
+    x: step
+    y:
+      reports/plots/training_loss_pe.csv:
+      - Si-Df-f
+      - Si-Df-p
+      - Si-Df-fp
+      - Sp-Df-f
+      - Sp-Df-p
+    y_label: training loss
+    title: DeepF loss
+- training_loss_e2e:
+    template: linear
+    x: step
+    y:
+      reports/plots/training_loss_e2e.csv:
+      - Sp-Df-f-end
+      - Sp-Df-p-end
+      - Sp-Df-fp-end
+    y_label: training loss
+    title: end-to-end loss
+- training_validation_pe:
+    template: linear
+    x: step
+    y:
+      reports/plots/training_validation_pe.csv:
+      - Si-Df-f
+      - Si-Df-p
+      - Si-Df-fp
+      - Sp-Df-f
+      - Sp-Df-p
+    y_label: validation score
+    title: DeepF validation
+- training_validation_e2e:
+    template: linear
+    x: step
+    y:
+      reports/plots/training_validation_e2e.csv:
+      - Sp-Df-f-end
+      - Sp-Df-p-end
+      - Sp-Df-fp-end
+    y_label: validation score
+    title: end-to-end validation

@@ -6,12 +6,14 @@ outputs atomically. Snakemake rules call exactly these commands.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import os
 import signal
 import sys
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 CONFIG_HELP = ("parameter files merged in order (default: params.yaml); the same files Snakemake takes "
                "with --configfile, e.g. params.yaml workflow/params/ci.yaml")
@@ -233,15 +235,21 @@ def cmd_summary(args: argparse.Namespace) -> None:
 
 
 def cmd_paper_figures(args: argparse.Namespace) -> None:
-    from deepfepe.report.paper_figures import comparison_figure, training_curves_figure, vo_trajectories_figure
+    from deepfepe.paths import PATTERNS
+    from deepfepe.report.paper_figures import (TRAINING_CURVES, comparison_figure, training_curves_figure,
+                                               vo_trajectories_figure, write_training_curve_tables)
 
     p = _params(args)
     with _run(p, "paper_figures", "all", p["report"]["source_domain"]) as run:
         picks = comparison_figure(p, args.comparison)
         vo_trajectories_figure(p, args.vo)
         drawn = training_curves_figure(p, args.curves)
+        data = {c: Path(args.plots_dir) / Path(PATTERNS["plot_training"].format(curve=c)).name for c in TRAINING_CURVES}
+        write_training_curve_tables(p, data)
         for f in (args.comparison, args.vo, args.curves):
             run.log_artifact(f, "figures")
+        for f in data.values():
+            run.log_artifact(f, "plots")
     print(f"wrote {args.comparison} (pairs {picks}), {args.vo}, {args.curves} (variants {', '.join(drawn)})")
 
 
@@ -273,16 +281,21 @@ def cmd_benchmarks_report(args: argparse.Namespace) -> None:
 
 
 def cmd_figures(args: argparse.Namespace) -> None:
-    from deepfepe.report.figures import error_cdf_figure, example_pair_figure, load_pairs
+    from deepfepe.paths import PATTERNS
+    from deepfepe.report.figures import CDF_ERRORS, error_cdf_figure, example_pair_figure, load_pairs, write_cdf_tables
 
     p = _params(args)
     _check_choice(args.domain, list(p["evaluation"]["domains"]), "evaluation domain")
     with _run(p, "figures", "all", args.domain, domain=args.domain) as run:
         pairs = load_pairs(p, args.domain)
         error_cdf_figure(pairs, args.domain, args.cdf)
+        data = {e: Path(args.plots_dir) / Path(PATTERNS["plot_cdf"].format(error=e, domain=args.domain)).name for e in CDF_ERRORS}
+        write_cdf_tables(pairs, data)
         shown = example_pair_figure(p, args.domain, pairs, args.pair)
         run.log_artifact(args.cdf, "figures")
         run.log_artifact(args.pair, "figures")
+        for f in data.values():
+            run.log_artifact(f, "plots")
     print(f"wrote {args.cdf} and {args.pair} (pair {shown})")
 
 
@@ -302,10 +315,11 @@ def cmd_keypoint_figure(args: argparse.Namespace) -> None:
 
 def cmd_mlflow_init(args: argparse.Namespace) -> None:
     from deepfepe.io import write_json
-    from deepfepe.tracking import EXPERIMENT, init_store, tracking_uri
+    from deepfepe.tracking import EXPERIMENT, init_store, store_description, tracking_uri
 
     exp_id = init_store()
-    write_json(args.out, {"tracking_uri": tracking_uri(), "experiment": EXPERIMENT, "experiment_id": exp_id})
+    # Every stage depends on this file: no absolute path in it, so clones elsewhere hash the same.
+    write_json(args.out, {"store": store_description(), "experiment": EXPERIMENT, "experiment_id": exp_id})
     print(f"MLflow store {tracking_uri()}, experiment {EXPERIMENT!r} ({exp_id})")
 
 
@@ -351,10 +365,6 @@ def cmd_shapes(args: argparse.Namespace) -> None:
         n = run_shapes(p, args.split, args.out)
         run.log_metrics({"images": n})
     print(f"wrote {n} shapes images to {args.out}")
-
-
-def _training_logger(run):
-    return lambda metrics, step: run.log_metrics(metrics, step=step)
 
 
 def _record_training(run, out_dir: Path, summary: dict[str, Any], n_train: int, n_val: int, checkpoints: Sequence[str]) -> None:
@@ -428,7 +438,9 @@ def cmd_magicpoint(args: argparse.Namespace) -> None:
 
     p = _params(args)
     with _run(p, "magicpoint", "magicpoint", "shapes") as run:
-        summary = run_magicpoint(p, args.train, args.val, args.out_dir, _training_logger(run), progress=not args.quiet)
+        log = run.step_logger()  # per-step metrics in batches: one SQLite transaction per 50 steps, not per step
+        summary = run_magicpoint(p, args.train, args.val, args.out_dir, log, progress=not args.quiet)
+        log.flush()
         run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
         run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
         run.log_artifact(Path(args.out_dir) / "metrics.json")
@@ -451,7 +463,9 @@ def cmd_superpoint(args: argparse.Namespace) -> None:
 
     p = _params(args)
     with _run(p, "superpoint", "superpoint", p["fe"]["adaptation"]["domain"]) as run:
-        summary = run_superpoint(p, args.train, args.val, args.init, args.out_dir, _training_logger(run), progress=not args.quiet)
+        log = run.step_logger()
+        summary = run_superpoint(p, args.train, args.val, args.init, args.out_dir, log, progress=not args.quiet)
+        log.flush()
         run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
         run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
         run.log_artifact(Path(args.out_dir) / "metrics.json")
@@ -471,19 +485,56 @@ def _parse_intrinsics(text: str) -> "Any":
     return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
 
 
+# The checkout this package runs from (an editable install): its params.yaml names the pipeline's
+# data folders relative to it.
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+@contextlib.contextmanager
+def _in_folder(folder: Path) -> Iterator[None]:
+    """The current folder set to ``folder`` for the block (contextlib.chdir needs Python 3.11)."""
+    before = Path.cwd()
+    os.chdir(folder)
+    try:
+        yield
+    finally:
+        os.chdir(before)
+
+
+def _project_folder(args: argparse.Namespace, path_args: Sequence[str]) -> Path:
+    """Let a user tool run from any folder: the path arguments ``path_args`` and the parameter
+    files become absolute (against the current folder), and the folder of the first parameter file
+    is returned: the relative data paths in the parameters point there. Without ``--configfile``
+    and without a params.yaml here, the parameters are the project's own (``PROJECT_ROOT``)."""
+    for name in path_args:
+        if getattr(args, name, None):
+            setattr(args, name, str(Path(getattr(args, name)).resolve()))
+    files = [Path(f) for f in args.configfile]
+    if args.configfile == ["params.yaml"] and not files[0].is_file():
+        if not (PROJECT_ROOT / "params.yaml").is_file():
+            raise UserError(f"no params.yaml in {Path.cwd()} nor in the project folder {PROJECT_ROOT}; "
+                            "pass --configfile with the pipeline's parameter files")
+        files = [PROJECT_ROOT / "params.yaml"]
+    files = [f.resolve() for f in files]
+    args.configfile = [str(f) for f in files]
+    return files[0].parent
+
+
 def cmd_estimate(args: argparse.Namespace) -> None:
     from deepfepe.data.kitti import KittiLayoutError, read_image
     from deepfepe.estimate import EstimateError, estimate_pair, plot_estimate
 
-    p = _params(args)
-    _check_choice(args.variant, list(p["variants"]), "variant")
+    project = _project_folder(args, ("image1", "image2", "plot", "checkpoint", "superpoint"))
     K = _parse_intrinsics(args.intrinsics)
     K2 = _parse_intrinsics(args.intrinsics2) if args.intrinsics2 else None
-    try:
-        img1, img2 = read_image(Path(args.image1)), read_image(Path(args.image2))
-        result = estimate_pair(p, args.variant, img1, img2, K, superpoint=args.superpoint, deepf=args.checkpoint, K2=K2)
-    except (KittiLayoutError, EstimateError) as exc:
-        raise UserError(str(exc)) from None
+    with _in_folder(project):  # the checkpoints and training frames the parameters name
+        p = _params(args)
+        _check_choice(args.variant, list(p["variants"]), "variant")
+        try:
+            img1, img2 = read_image(Path(args.image1)), read_image(Path(args.image2))
+            result = estimate_pair(p, args.variant, img1, img2, K, superpoint=args.superpoint, deepf=args.checkpoint, K2=K2)
+        except (KittiLayoutError, EstimateError) as exc:
+            raise UserError(str(exc)) from None
     if args.plot:
         plot_estimate(result, args.plot)
     print(json.dumps({k: v for k, v in result.items() if not k.startswith("_")}, indent=2))
@@ -492,11 +543,22 @@ def cmd_estimate(args: argparse.Namespace) -> None:
         sys.exit(3)
 
 
+def _parse_lengths(text: str) -> list[float]:
+    """``--lengths`` "100,200" -> [100.0, 200.0]: positive numbers of metres."""
+    try:
+        lengths = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise UserError(f"--lengths must be comma-separated numbers of metres, e.g. 100,200,400; got {text!r}") from None
+    if not all(math.isfinite(v) and v > 0 for v in lengths):
+        raise UserError(f"--lengths must be positive (metres); got {text!r}")
+    return lengths
+
+
 def cmd_kitti_metric(args: argparse.Namespace) -> None:
     from deepfepe.data.kitti_poses import KittiFormatError
     from deepfepe.evaluate.odometry import kitti_metric_files
 
-    lengths = [float(x) for x in args.lengths.split(",")] if args.lengths else None
+    lengths = _parse_lengths(args.lengths) if args.lengths else None
     kw = {"lengths": lengths} if lengths else {}
     try:
         m = kitti_metric_files(args.gt_poses, args.est_poses, step=args.step, align=not args.no_align, **kw)
@@ -507,9 +569,46 @@ def cmd_kitti_metric(args: argparse.Namespace) -> None:
 
 
 # --- parser ---------------------------------------------------------------------------------
+# Commands a user runs by hand; every other one is a pipeline stage that Snakemake runs.
+USER_TOOLS = ("estimate", "kitti-metric", "runs", "dvc-yaml")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("deepfepe")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def _grouped_help(summaries: dict[str, str]) -> str:
+    """The top-level help's command list: pipeline stages first, then the user tools."""
+    width = max(map(len, summaries)) + 2
+    stages = [n for n in summaries if n not in USER_TOOLS]
+    tools = [n for n in summaries if n in USER_TOOLS]
+    lines = ["pipeline stages (Snakemake and `dvc repro` run these):"]
+    lines += [f"  {n:<{width}}{summaries[n]}" for n in stages]
+    lines += ["", "user tools:"]
+    lines += [f"  {n:<{width}}{summaries[n]}" for n in tools]
+    lines += ["", "`deepfepe <command> --help` says what a command reads and writes."]
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="deepfepe", description="DeepFEPE ablation pipeline: stage commands.")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="<stage>")
+    ap = argparse.ArgumentParser(prog="deepfepe", description="DeepFEPE ablation pipeline: stage commands and user tools.",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="<command>")
+    summaries: dict[str, str] = {}
+    add_parser = sub.add_parser
+
+    def add_command(name: str, help: str, **kw: Any) -> argparse.ArgumentParser:
+        # No help= to argparse: its flat list would repeat the grouped one in the epilog.
+        summaries[name] = help
+        return add_parser(name, **kw)
+
+    sub.add_parser = add_command  # type: ignore[method-assign]
 
     def stage(name: str, func: Callable, help_: str, description: str) -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help=help_, description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -639,10 +738,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = stage("paper-figures", cmd_paper_figures, "the paper's Fig. 3 comparison, VO trajectories and training curves",
                "Reads: per-pair files, caches and DeepF checkpoints of Si-Ran / Si-Df-fp / Sp-Df-fp-end, the VO\n"
-               "trajectories, the MLflow training runs. Writes: the three PNGs.")
+               "trajectories, the MLflow training runs. Writes: the three PNGs, and the training curves as data\n"
+               "(--plots-dir/training_{loss,validation}_{pe,e2e}.csv: step and one column per variant).")
     sp.add_argument("--comparison", required=True)
     sp.add_argument("--vo", required=True)
     sp.add_argument("--curves", required=True)
+    sp.add_argument("--plots-dir", default="reports/plots", help="where the curves' CSV files go (default: %(default)s)")
 
     sp = stage("keypoint-distribution", cmd_keypoint_distribution, "the paper's Fig. 5: keypoints before / after end-to-end training",
                "Reads: the frozen-SuperPoint and --variant's test caches of report.source_domain. Writes: --out (PNG).")
@@ -656,10 +757,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp = stage("figures", cmd_figures, "error CDFs and an example pair with epipolar lines, for one domain",
                "Reads: every variant's per-pair CSV on --domain and the domain's test images and poses.\n"
                "Writes: --cdf (PNG: rotation / translation error CDF per variant) and --pair (PNG: the test pair\n"
-               "with the largest rotation, ground-truth and estimated epipolar lines). Logged to MLflow.")
+               "with the largest rotation, ground-truth and estimated epipolar lines), and the CDFs as data\n"
+               "(--plots-dir/cdf_{rotation,translation}_<domain>.csv: threshold_deg and one column per variant).\n"
+               "Logged to MLflow.")
     sp.add_argument("--domain", required=True)
     sp.add_argument("--cdf", required=True)
     sp.add_argument("--pair", required=True)
+    sp.add_argument("--plots-dir", default="reports/plots", help="where the CDFs' CSV files go (default: %(default)s)")
 
     sp = stage("keypoint-figure", cmd_keypoint_figure, "detected keypoints: SIFT and SuperPoint on a test frame, MagicPoint on shapes",
                "Reads: --superpoint and --magicpoint checkpoints, --shapes (the shapes test split) and the middle\n"
@@ -714,6 +818,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--step", type=int, default=10, help="frames between segment starts")
     sp.add_argument("--no-align", action="store_true", help="skip the Sim(3) Umeyama alignment")
     sp.set_defaults(func=cmd_kitti_metric, threads=1)
+    ap.epilog = _grouped_help(summaries)
     return ap
 
 

@@ -5,7 +5,8 @@ build the DAG of ``rule all`` (every job, as if nothing existed) and writes one 
 
 - ``cmd``: Snakemake itself, forced to run exactly that job (``--force --allowed-rules <rule>``),
   with ``DEEPFEPE_FROM_DVC=1`` so the Snakefile's ``onsuccess`` does not call DVC back;
-- ``deps``: the job's inputs, the rule's file and the ``deepfepe`` package;
+- ``deps``: the job's inputs (among them the source files its command runs, which the rules take
+  as their ``code`` input from :mod:`deepfepe.code_deps`) and the rule's file;
 - ``params``: the dotted keys the stage command reads (deepfepe/stages.py), per parameter file;
 - ``outs`` (and ``metrics`` / ``plots`` for reports/metrics.json and the figures).
 
@@ -61,6 +62,18 @@ def snakemake_jobs(configfiles: Sequence[str], cwd: str | Path = ".") -> list[Jo
     return sorted(jobs, key=lambda j: (j.rule, list(j.wildcards.values())))
 
 
+SNAKEMAKE_MAJOR = 9  # the release line whose private DAG calls _print_jobs uses
+
+
+def _check_snakemake_version() -> None:
+    from importlib.metadata import version
+
+    got = version("snakemake")
+    if int(got.split(".")[0]) != SNAKEMAKE_MAJOR:
+        raise RuntimeError(f"deepfepe dvc-yaml reads the DAG through Snakemake {SNAKEMAKE_MAJOR}.x internals; "
+                           f"snakemake {got} is installed (install with -c constraints.txt)")
+
+
 def _print_jobs() -> None:
     """Subprocess entry: build the DAG with Snakemake's API and print its jobs as one JSON line."""
     from snakemake.api import SnakemakeApi
@@ -72,7 +85,10 @@ def _print_jobs() -> None:
                               snakefile=Path("Snakefile"), workdir=Path("."))
         dag_api = wf_api.dag(dag_settings=DAGSettings(targets={"all"}, forceall=True))
         # Snakemake's public API prints DAGs but does not return them; these two calls are what
-        # its own printd3dag does before printing.
+        # its own printd3dag does before printing. They are private, so the range is pinned
+        # (pyproject: snakemake>=9,<10; constraints.txt: the exact release the tests ran with)
+        # and checked here rather than failing somewhere inside Snakemake.
+        _check_snakemake_version()
         wf = dag_api.workflow_api._workflow
         wf._prepare_dag(forceall=True, ignore_incomplete=True, lock_warn_only=True)
         wf._build_dag()
@@ -119,13 +135,41 @@ def _params_by_file(keys: Sequence[str], configfiles: Sequence[str]) -> list[Any
     return out
 
 
+def plot_definitions(params: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Top-level DVC plots over the figures' data files (``dvc plots show``, ``dvc plots diff``
+    between commits or experiments): the error CDFs of every variant per error and domain, and
+    the training loss and validation score of every trained variant, pre-training and end-to-end
+    apart."""
+    variants = list(params["variants"])
+    out: list[dict[str, Any]] = []
+    for domain in params["evaluation"]["domains"]:
+        for error in paths.CDF_ERRORS:
+            f = paths.PATTERNS["plot_cdf"].format(error=error, domain=domain)
+            out.append({f"cdf_{error}_{domain}": {"template": "linear", "x": "threshold_deg", "y": {f: list(variants)},
+                                                    "x_label": f"{error} error (deg)", "y_label": "fraction of pairs",
+                                                    "title": f"{domain}: {error} error CDF"}})
+    trained = {kind: [v for v, d in params["variants"].items() if d["pose"] == "deepf" and bool(d["end_to_end"]) == (kind == "e2e")]
+               for kind in ("pe", "e2e")}
+    for curve in paths.TRAINING_CURVES:
+        what, kind = curve.split("_")
+        if not trained[kind]:
+            continue
+        f = paths.PATTERNS["plot_training"].format(curve=curve)
+        out.append({f"training_{curve}": {"template": "linear", "x": "step", "y": {f: list(trained[kind])},
+                                           "y_label": "training loss" if what == "loss" else "validation score",
+                                           "title": f"{'end-to-end' if kind == 'e2e' else 'DeepF'} {what}"}})
+    return out
+
+
 def build(configfiles: Sequence[str], root: str | Path = ".") -> str:
     """The dvc.yaml text for the DAG under ``configfiles`` (params.yaml first)."""
     root = Path(root)
     params = load_params([root / f for f in configfiles])
     files = rule_files(root)
     metrics_file = paths.PATTERNS["report_metrics"]
+    definitions = plot_definitions(params)
     plot_files = {paths.PATTERNS[k].format(domain=d) for k in PLOTS for d in params["evaluation"]["domains"]}
+    plot_files |= {f for d in definitions for spec in d.values() for f in spec["y"]}
     overlay_args = " ".join(f for f in configfiles if f != "params.yaml")
     cfg_flag = f" --configfile {overlay_args}" if overlay_args else ""
     stages: dict[str, Any] = {}
@@ -142,7 +186,7 @@ def build(configfiles: Sequence[str], root: str | Path = ".") -> str:
         targets = " ".join(job.outputs)
         stage: dict[str, Any] = {
             "cmd": f"DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules {job.rule}{cfg_flag} -- {targets}",
-            "deps": sorted(set(job.inputs) | {files[job.rule], "deepfepe"}),
+            "deps": sorted(set(job.inputs) | {files[job.rule]}),
         }
         keys = stage_keys(params, job.rule, w)
         if keys:
@@ -155,7 +199,7 @@ def build(configfiles: Sequence[str], root: str | Path = ".") -> str:
             stage["plots"] = plots
         stages[stage_name(job, w)] = stage
     args = f" --configfile {' '.join(configfiles)}" if list(configfiles) != ["params.yaml"] else ""
-    body = yaml.safe_dump({"stages": stages}, sort_keys=False, width=1000, default_flow_style=False)
+    body = yaml.safe_dump({"stages": stages, "plots": definitions}, sort_keys=False, width=1000, default_flow_style=False)
     return HEADER.format(args=args) + body
 
 

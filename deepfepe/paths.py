@@ -26,6 +26,9 @@ PATTERNS = {
     "figure_vo": "reports/figures/vo_trajectories.png",
     "figure_curves": "reports/figures/training_curves.png",
     "figure_keypoint_distribution": "reports/figures/keypoint_distribution_{variant}.png",
+    # The data behind the figures, for `dvc plots show / diff` (plot definitions in dvc.yaml).
+    "plot_cdf": "reports/plots/cdf_{error}_{domain}.csv",
+    "plot_training": "reports/plots/training_{curve}.csv",
     "summary": "reports/summary.md",
     "bootstrap": "reports/bootstrap.tex",
     "benchmarks_report": "reports/benchmarks.md",
@@ -44,6 +47,11 @@ PATTERNS = {
     "e2e_cache": "{data}/e2e/{variant}/seed{seed}/cache/{domain}/{split}.h5",
     "e2e_correspondences": "{data}/e2e/{variant}/seed{seed}/correspondences/{domain}.json",
 }
+
+# The figures' data files: one CDF table per error and domain, one training-curve table per kind
+# (DeepF pre-training and end-to-end apart: their step counts differ).
+CDF_ERRORS = ("rotation", "translation")
+TRAINING_CURVES = ("loss_pe", "loss_e2e", "validation_pe", "validation_e2e")
 
 # Per-rule log files; the dvc.yaml generator reads a job's wildcards back from its log path.
 LOGS = {

@@ -40,6 +40,32 @@ def tracking_uri() -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
 
 
+def store_description() -> str:
+    """The store as written into tracked files: ``mlflow.db`` (relative to the project root) for the
+    default SQLite store, so a clone at another path records the same text; otherwise the URI."""
+    uri = tracking_uri()
+    return "mlflow.db" if uri == f"sqlite:///{repo_root() / 'mlflow.db'}" else uri
+
+
+def runs_page(experiment_id: str, port: int = 5000) -> str:
+    """The URL of the experiment's runs table in a local ``mlflow ui`` (MLflow 3 otherwise opens
+    an experiment on its GenAI traces page)."""
+    return f"http://127.0.0.1:{port}/#/experiments/{experiment_id}/runs"
+
+
+def ui_hint(init_file: str | Path) -> str:
+    """Two lines for the end of a pipeline run: how to start the UI and where its runs are.
+    Reads the ``mlflow_init`` marker (no MLflow import: it runs in Snakemake's process)."""
+    import json
+
+    exp_id = json.loads(Path(init_file).read_text())["experiment_id"]
+    uri = tracking_uri()
+    if uri.startswith("sqlite:///"):
+        start = f"mlflow ui --backend-store-uri {uri} --port 5000"
+        return f"MLflow runs: {start}\n  then open {runs_page(exp_id)}"
+    return f"MLflow runs: {uri.rstrip('/')}/#/experiments/{exp_id}/runs"
+
+
 def _retry(fn: Callable[[], T], attempts: int = 30) -> T:
     """Run ``fn``, retrying while SQLite reports a lock held by a concurrent job."""
     for k in range(attempts):
@@ -85,6 +111,31 @@ def git_commit(root: Path | None = None) -> str:
         return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def environment() -> dict[str, str]:
+    """What a run ran in, as MLflow tags: ``env.python``, ``env.platform`` and ``env.<package>`` for
+    deepfepe and every package it declares (its test extra excepted), with the installed versions
+    (those the lock file pins when installed from it)."""
+    import platform
+    import re
+    from importlib.metadata import PackageNotFoundError, requires, version
+
+    out = {"env.python": platform.python_version(), "env.platform": platform.platform()}
+    try:
+        declared = requires("deepfepe") or []
+        out["env.deepfepe"] = version("deepfepe")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return out
+    for req in declared:
+        if "extra ==" in req:
+            continue
+        name = re.match(r"[A-Za-z0-9_.\-]+", req).group(0)
+        try:
+            out[f"env.{name.lower()}"] = version(name)
+        except PackageNotFoundError:
+            out[f"env.{name.lower()}"] = "missing"
+    return out
 
 
 def flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
@@ -164,11 +215,14 @@ def _is_number(v: str) -> bool:
 @contextmanager
 def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, logged_params: Mapping[str, Any],
               extra_tags: Mapping[str, str] | None = None) -> Iterator[StageRun]:
-    """Open a new run tagged variant / stage / domain / profile / git_commit.
+    """Open a new run tagged variant / stage / domain / profile, with MLflow's standard source tags
+    (``mlflow.source.git.commit``, ``mlflow.source.name``) and the environment (:func:`environment`).
 
     Args:
         params: the validated parameters (for the profile tag).
         logged_params: the stage's parameters ({dotted key: value}), flattened into MLflow params.
+        extra_tags: the job's other wildcards (seed, sequence, split, features); a seed also goes
+            into the run name, ``<stage>/<variant>/<domain>[/seed<s>]``.
     The run ends FINISHED when the block succeeds and FAILED when it raises, so a crashed job
     never leaves a run that looks complete. Every call makes a new run (reruns never overwrite).
     """
@@ -176,8 +230,11 @@ def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, 
 
     client = _client()
     exp_id = init_store()
+    extra = dict(extra_tags or {})
+    name = f"{stage}/{variant}/{domain}" + (f"/seed{extra['seed']}" if extra.get("seed") not in (None, "") else "")
     tags = {"variant": variant, "stage": stage, "domain": domain, "profile": str(params["profile"]),
-            "git_commit": git_commit(), "mlflow.runName": f"{stage}/{variant}/{domain}", **(extra_tags or {})}
+            "mlflow.source.git.commit": git_commit(), "mlflow.source.name": f"deepfepe {stage.replace('_', '-')}",
+            "mlflow.source.type": "LOCAL", "mlflow.runName": name, **environment(), **extra}
     run = _retry(lambda: client.create_run(exp_id, tags=tags))
     run_id = run.info.run_id
     flat = flatten(logged_params)

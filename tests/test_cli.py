@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -108,6 +109,32 @@ def test_top_level_help_lists_stages(capsys):
     assert code == 0
     for s in STAGES:
         assert s in out
+
+
+def test_top_level_help_groups_stages_apart_from_user_tools(capsys):
+    from deepfepe.cli import USER_TOOLS
+
+    code, out, _ = run(["--help"], capsys)
+    assert code == 0
+    stages_at, tools_at = out.index("pipeline stages"), out.index("user tools:")
+    assert stages_at < tools_at
+    listed = {line.split()[0]: i for i, line in enumerate(out.splitlines()) if line.startswith("  ") and line.split()}
+    body = out.splitlines()
+    tools_line = next(i for i, line in enumerate(body) if line.startswith("user tools:"))
+    assert set(USER_TOOLS) == {"estimate", "kitti-metric", "runs", "dvc-yaml"}
+    for name in STAGES:
+        assert name in listed, name
+        assert (listed[name] > tools_line) == (name in USER_TOOLS), name
+    assert sum(line.split()[0] == "estimate" for line in body if line.startswith("  ") and line.split()) == 1, "listed twice"
+
+
+def test_version_is_the_installed_package_version(capsys):
+    from importlib.metadata import version
+
+    code, out, _ = run(["--version"], capsys)
+    assert code == 0 and out.strip() == f"deepfepe {version('deepfepe')}"
+    r = subprocess.run([str(SCRIPT), "--version"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == out.strip()
 
 
 def test_no_subcommand_is_a_usage_error(capsys):
@@ -254,6 +281,31 @@ def test_estimate_recovers_known_pose(images, case, variant, capsys):
     assert all(k >= o["matches"] for k in o["keypoints"])
 
 
+def test_estimate_runs_from_any_folder(images, tmp_path):
+    """The console script from a folder without params.yaml, with relative image paths: it takes
+    the project's parameters and finds the images where the user is."""
+    im = images["kitti"]
+    here = tmp_path / "elsewhere"
+    here.mkdir()
+    for f in im["files"]:
+        shutil.copy(f, here / Path(f).name)
+    names = [Path(f).name for f in im["files"]]
+    r = subprocess.run([str(SCRIPT), "estimate", *names, "--intrinsics", im["K"], "--variant", "Si-MAGSAC",
+                        "--plot", "pair.png"], cwd=here, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    o = json.loads(r.stdout)
+    assert _rotation_error_deg(np.array(o["R"]), im["R"]) < 0.5
+    assert (here / "pair.png").is_file(), "--plot is relative to where the user runs it"
+    assert not (REPO / "pair.png").exists()
+
+
+def test_estimate_restores_the_current_folder(images, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _estimate(images["kitti"]["files"], images["kitti"]["K"], capsys, "--variant", "Si-Ran")
+    assert code == 0, err
+    assert Path.cwd() == tmp_path
+
+
 # --- estimate: learned variants -------------------------------------------------------------
 @pytest.fixture(scope="module")
 def random_checkpoints(tmp_path_factory) -> tuple[str, str]:
@@ -397,6 +449,13 @@ def test_kitti_metric_identical_files_without_alignment(pose_files, capsys):
     code, out, _ = run(["kitti-metric", gt, gt, "--lengths", "10", "--no-align"], capsys)
     assert code == 0
     assert json.loads(out)["t_err_percent"] == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("text", ["100,abc", "100,,200", "-10", "0", "nan"])
+def test_kitti_metric_bad_lengths_are_a_one_line_error(pose_files, text, capsys):
+    code, out, err = run(["kitti-metric", *pose_files, "--lengths", text], capsys)
+    assert code == 2 and out == ""
+    assert err.startswith("deepfepe kitti-metric: error: --lengths") and repr(text) in err and "Traceback" not in err
 
 
 def test_kitti_metric_mismatched_lengths(tmp_path, pose_files, capsys):

@@ -72,6 +72,57 @@ def test_second_repro_runs_nothing_and_snakemake_agrees(repo):
     assert json.loads((repo / "reports/metrics.json").read_text())["Si-MAGSAC"]["synth-kitti"]["n_pairs"] > 0
 
 
+def test_dvc_plots_show_draws_the_cdfs_and_training_curves_as_data(repo):
+    r = subprocess.run(["dvc", "plots", "show", "--json"], cwd=repo, env=git_env(), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    shown = json.loads(r.stdout)
+    for name in ("cdf_rotation_synth-kitti", "cdf_translation_synth-apollo", "training_loss_pe", "training_validation_e2e"):
+        assert name in json.dumps(shown), name
+    text = json.dumps(shown)
+    assert "threshold_deg" in text and "Si-MAGSAC" in text and "Sp-Df-fp-end" in text
+
+
+def _stage_rule(name: str, dvc_yaml: dict) -> str:
+    return re.search(r"--allowed-rules (\w+)", dvc_yaml["stages"][name]["cmd"]).group(1)
+
+
+@pytest.mark.parametrize("source, touched", [
+    ("deepfepe/report/tables.py", {"tables", "summary"}),
+    ("deepfepe/pose/deepf.py", {"pe_train", "e2e_train", "evaluate", "diagnose", "vo"}),
+])
+def test_a_code_edit_reruns_the_stages_that_run_it_in_both_tools(repo, source, touched):
+    """An edit of one source file: `dvc status` names exactly the stages whose command runs it
+    (deepfepe.code_deps), `snakemake -n` plans those jobs and what reads their outputs, and
+    neither tool touches the rest (no rendering, no feature training for these two files)."""
+    from deepfepe.code_deps import rule_sources
+
+    f = repo / source
+    before, stat = f.read_bytes(), f.stat()
+    runs_it = {rule for rule, files in rule_sources(repo).items() if source in files}
+    assert touched <= runs_it
+    dvc_yaml = yaml.safe_load((repo / "dvc.yaml").read_text())
+    try:
+        f.write_bytes(before + b"\n# an edit\n")
+        status = sh(repo, "dvc", "status")
+        dvc_rules = {_stage_rule(n, dvc_yaml) for n in re.findall(r"^(\S+):$", status, flags=re.M) if n in dvc_yaml["stages"]}
+        assert dvc_rules == runs_it, status[-3000:]
+        assert source in status
+        plan = sh(repo, sys.executable, "-m", "snakemake", "-n", "-c1", *CI)
+        snake_rules = set(re.findall(r"^(?:local)?rule (\w+):", plan, flags=re.M)) - {"all"}
+        assert runs_it <= snake_rules, plan[-3000:]
+        untouched = {"render", "shapes", "magicpoint", "ha_labels", "superpoint", "mlflow_init"} - runs_it
+        assert not snake_rules & untouched and not dvc_rules & untouched, (snake_rules, dvc_rules)
+        if source.endswith("tables.py"):
+            assert snake_rules == runs_it, "nothing but the tables and the summary read the tables' code"
+    finally:
+        f.write_bytes(before)
+        import os
+
+        os.utime(f, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert "up to date" in sh(repo, "dvc", "status")
+    assert "Nothing to be done" in sh(repo, sys.executable, "-m", "snakemake", "-n", "-c1", *CI)
+
+
 def test_evaluation_parameter_reruns_evaluation_only(repo):
     before = lock_hashes(repo)
     edit(repo / "params.yaml", "    threshold_px: 0.3\n", "    threshold_px: 0.45\n")

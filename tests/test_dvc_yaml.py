@@ -11,12 +11,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from deepfepe.config import load_params
+
 from deepfepe.dvc_yaml import build, configfiles_of, generated_for
 from deepfepe.stages import STAGES, stage_keys
 from tests.conftest import REPO
-
-CODE_DEPS = {"deepfepe"}
-
 
 def _dry_run_jobs(cwd: Path, *args: str) -> dict[tuple[str, frozenset], set[str]]:
     """{(rule, outputs): inputs} parsed from `snakemake -n --forceall` (an independent reading)."""
@@ -41,7 +40,7 @@ def _dvc_jobs(text: str) -> dict[tuple[str, frozenset], set[str]]:
         outs = set()
         for kind in ("outs", "metrics", "plots"):
             outs |= {next(iter(o)) if isinstance(o, dict) else o for o in st.get(kind, [])}
-        deps = {d for d in st["deps"] if d not in CODE_DEPS and not d.startswith("workflow/rules/")}
+        deps = {d for d in st["deps"] if not d.startswith("workflow/rules/")}
         out[(rule, frozenset(outs))] = deps
         assert st["cmd"].endswith("-- " + " ".join(sorted(outs, key=st["cmd"].index)))
     return out
@@ -110,3 +109,23 @@ def test_several_seeds_train_and_evaluate_each_deepf_variant_once_per_seed(tmp_p
     (tables,) = [ins for _, ins in by_rule["tables"]]
     assert {"data/ci/eval/Si-Df-p/synth-kitti/seed0/metrics.json", "data/ci/eval/Si-Df-p/synth-kitti/seed2/metrics.json",
             "data/ci/e2e/Sp-Df-p-end/seed2/correspondences/synth-kitti.json"} <= tables
+
+
+def test_plot_definitions_draw_stage_outputs_per_variant():
+    """Top-level `plots:` for `dvc plots show / diff`: each reads a CSV some stage writes (as an
+    uncached plot output), with one line per variant."""
+    doc = yaml.safe_load((REPO / "dvc.yaml").read_text())
+    params = load_params([REPO / "params.yaml"])
+    written = {next(iter(o)) for st in doc["stages"].values() for o in st.get("plots", []) if isinstance(o, dict)}
+    names = [next(iter(d)) for d in doc["plots"]]
+    assert {f"cdf_{e}_{d}" for e in ("rotation", "translation") for d in params["evaluation"]["domains"]} <= set(names)
+    assert {"training_loss_pe", "training_validation_pe", "training_loss_e2e", "training_validation_e2e"} <= set(names)
+    for d in doc["plots"]:
+        (name, spec), = d.items()
+        (f, fields), = spec["y"].items()
+        assert f in written, f"{name}: {f} is no stage's plot output"
+        assert set(fields) <= set(params["variants"]) and fields, name
+        if name.startswith("cdf_"):
+            assert spec["x"] == "threshold_deg" and fields == list(params["variants"])
+        else:
+            assert spec["x"] == "step" and all(params["variants"][v]["pose"] == "deepf" for v in fields)

@@ -100,7 +100,8 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
     # Rendered: synth-kitti train 00, 01, val 04, test 09, 10 (FE and DeepF train on them) and synth-apollo test 00, 01.
     assert sum(j[0] == "render" for j in jobs) == 7 and sum(j[0] == "tables" for j in jobs) == 1
     for r in runs:
-        assert r.data.tags["profile"] == "ci" and r.data.tags["git_commit"]
+        assert r.data.tags["profile"] == "ci" and r.data.tags["mlflow.source.git.commit"] and r.data.tags["env.torch"]
+        assert ("/seed" in r.data.tags["mlflow.runName"]) == ("seed" in r.data.tags), r.data.tags["mlflow.runName"]
         if r.data.tags["stage"] == "evaluate":
             method = {"Si-MAGSAC": "estimators.magsac.threshold_px"}.get(r.data.tags["variant"], "estimators.ransac.threshold_px")
             assert "headline.rot_median" in r.data.metrics and (r.data.tags["variant"] in DEEPF + E2E or method in r.data.params)

@@ -53,7 +53,14 @@ def test_stage_run_records_tags_params_metrics_artifacts(store, default_params, 
     (r,) = _runs(store)
     t = r.data.tags
     assert (t["variant"], t["stage"], t["domain"], t["profile"]) == ("Si-Ran", "evaluate", "synth-kitti", "default")
-    assert t["git_commit"] and r.info.status == "FINISHED"
+    assert t["mlflow.source.git.commit"] == tracking.git_commit() and r.info.status == "FINISHED"
+    assert t["mlflow.source.name"] == "deepfepe evaluate" and t["mlflow.runName"] == "evaluate/Si-Ran/synth-kitti"
+    from importlib.metadata import version
+
+    import numpy, torch  # noqa: E401  the versions this test itself runs with
+    assert t["env.torch"] == torch.__version__ and t["env.numpy"] == numpy.__version__
+    assert t["env.deepfepe"] == version("deepfepe") and t["env.mlflow"] == version("mlflow")
+    assert "env.pytest" not in t, "the test extra is not the run's environment"
     assert r.data.params["estimators.ransac.threshold_px"] == "0.1"
     assert r.data.params["variants.Si-Ran.pose"] == "ransac"
     assert r.data.metrics == {"headline.rot_median": 0.25, "headline.rot_inlier_0.1": 0.5, "n_pairs": 12.0}
@@ -108,3 +115,112 @@ def test_two_processes_logging_at_once_both_land(store, tmp_path):
     for r in runs:
         assert r.info.status == "FINISHED" and len(r.data.params) == 40
         assert [m.value for m in c.get_metric_history(r.info.run_id, "loss")] == [float(s) for s in range(30)]
+
+
+class _RecordingRun:
+    """Stands in for a StageRun: records each batched write (one store transaction each)."""
+
+    def __init__(self) -> None:
+        self.writes: list[list[int]] = []
+
+    def log_metric_rows(self, rows) -> None:
+        self.writes.append([step for _, step in rows])
+
+
+def test_step_logger_writes_in_batches_and_validation_at_once():
+    run = _RecordingRun()
+    log = tracking.StepLogger(run, flush_every=50)
+    for step in range(1, 121):
+        log({"loss": 1.0 / step}, step)
+        if step == 75:
+            log({"val_score": 0.5}, step)
+    log.flush()
+    assert [len(w) for w in run.writes] == [50, 26, 45]  # 50 steps; 25 more and the validation row; the rest
+    assert run.writes[1][-1] == 75
+    assert sorted(s for w in run.writes for s in w) == sorted(list(range(1, 121)) + [75])
+
+
+def test_feature_training_commands_log_steps_in_batches(monkeypatch):
+    """MagicPoint and SuperPoint hand their trainers the batched logger, as DeepF's do (one
+    SQLite transaction per step made the store the bottleneck of a short run)."""
+    import argparse
+
+    from deepfepe import cli
+    from deepfepe.train import fe_stages
+
+    seen = {}
+
+    class FakeRun:
+        def step_logger(self):
+            return tracking.StepLogger(self, 50)
+
+        def log_metric_rows(self, rows):
+            seen.setdefault("writes", []).append(len(rows))
+
+        def log_metrics(self, *a, **k):
+            pass
+
+        def log_artifact(self, *a, **k):
+            pass
+
+    class Ctx:
+        def __enter__(self):
+            return FakeRun()
+
+        def __exit__(self, *a):
+            return False
+
+    def fake_train(name):
+        def train(*args, **kw):
+            log = args[-1]
+            seen[name] = type(log)
+            for step in range(1, 101):
+                log({"loss": 1.0}, step)
+            return {"best": {}, "skipped_steps": 0, "best_step": 100}
+        return train
+
+    monkeypatch.setattr(cli, "_run", lambda *a, **k: Ctx())
+    monkeypatch.setattr(cli, "_params", lambda args: {"fe": {"adaptation": {"domain": "synth-kitti"}}})
+    monkeypatch.setattr(fe_stages, "run_magicpoint", fake_train("magicpoint"))
+    monkeypatch.setattr(fe_stages, "run_superpoint", fake_train("superpoint"))
+    ns = argparse.Namespace(train="t", val="v", init="i", out_dir="o", quiet=True)
+    cli.cmd_magicpoint(ns)
+    cli.cmd_superpoint(ns)
+    assert seen["magicpoint"] is tracking.StepLogger and seen["superpoint"] is tracking.StepLogger
+    assert seen["writes"] == [50, 50, 50, 50]
+
+
+def test_run_name_carries_the_seed(store, default_params):
+    with tracking.stage_run(default_params, "pe_train", "Si-Df-fp", "synth-kitti", {}, extra_tags={"seed": "2"}):
+        pass
+    (r,) = _runs(store)
+    assert r.data.tags["mlflow.runName"] == "pe_train/Si-Df-fp/synth-kitti/seed2" and r.data.tags["seed"] == "2"
+    assert r.data.tags["mlflow.source.name"] == "deepfepe pe-train"
+
+
+def test_init_marker_holds_no_machine_path_and_the_hint_opens_the_runs_table(tmp_path, monkeypatch):
+    """data/<profile>/mlflow/init.json is a dependency of every stage: two clones at different
+    paths must write the same bytes. The end-of-run hint links the runs table, not the
+    experiment's landing page."""
+    from deepfepe import cli
+
+    texts = []
+    for clone in ("a", "b"):
+        root = tmp_path / clone
+        root.mkdir()
+        (root / "Snakefile").write_text("")
+        monkeypatch.chdir(root)
+        monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+        monkeypatch.setenv("DEEPFEPE_ROOT", str(root))
+        out = root / "init.json"
+        cli.main(["mlflow-init", "--out", str(out)])
+        texts.append(out.read_text())
+        assert str(tmp_path) not in texts[-1]
+        hint = tracking.ui_hint(out)
+        exp_id = __import__("json").loads(texts[-1])["experiment_id"]
+        assert f"--backend-store-uri sqlite:///{root / 'mlflow.db'}" in hint
+        assert hint.endswith(f"http://127.0.0.1:5000/#/experiments/{exp_id}/runs")
+    assert texts[0] == texts[1]
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://mlflow.example:5000")
+    assert tracking.store_description() == "http://mlflow.example:5000"
+    assert tracking.ui_hint(out) == f"MLflow runs: http://mlflow.example:5000/#/experiments/{exp_id}/runs"

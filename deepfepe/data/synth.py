@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-from tqdm import tqdm
 
 from deepfepe.data.kitti import write_sequence
 from deepfepe.data.kitti_poses import read_kitti_poses
@@ -14,6 +13,7 @@ from deepfepe.data.render import Appearance, Camera, Renderer
 from deepfepe.data.scene import build_scene
 from deepfepe.data.trajectory import MotionParams, generate_trajectory
 from deepfepe.paths import domain_root
+from deepfepe.progress import progress_iter
 
 SPLITS = ("train", "val", "test")
 
@@ -71,7 +71,7 @@ def render_sequence(params: Mapping[str, Any], domain: str, seq: str, progress: 
     frame_seeds = noise_ss.spawn(len(poses))
 
     def frames():
-        for pose, fs in tqdm(list(zip(poses, frame_seeds)), desc=f"render {domain}/{seq}", disable=not progress, mininterval=2.0):
+        for pose, fs in progress_iter(list(zip(poses, frame_seeds)), f"render {domain}/{seq}", enabled=progress):
             img, _ = renderer.render(pose, np.random.default_rng(fs))
             yield img
 

@@ -27,12 +27,12 @@ from typing import Any, Mapping
 import cv2
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from deepfepe.data.cache import CorrespondenceCache
 from deepfepe.geometry import fundamental_from_pose, symmetric_epipolar_distance, weighted_eight_point
 from deepfepe.pose.classical import MIN_MATCHES
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
+from deepfepe.progress import progress_bar
 
 FIELDS = ("pts1", "pts2", "score", "valid", "K1", "K2", "R", "t", "image_size")
 
@@ -139,7 +139,7 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
     model, dev = load_deepf(params, model_path)
     Fs, Ws = [], []
     with torch.no_grad():
-        bar = tqdm(total=len(valid), desc="diagnose", disable=not progress, mininterval=2.0)
+        bar = progress_bar(len(valid), "diagnose", enabled=progress)
         for s in range(0, len(valid), 64):
             sl = slice(s, s + 64)
             n = int(np.flatnonzero(valid[sl].any(0)).max()) + 1

@@ -12,11 +12,11 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import pandas as pd
 import torch
-from tqdm import tqdm
 
 from deepfepe.data.cache import CorrespondenceCache
 from deepfepe.geometry import rotation_error_deg, translation_error_deg
 from deepfepe.pose.classical import FAILED, MIN_MATCHES, PoseEstimate, get_estimator
+from deepfepe.progress import progress_bar
 
 POSE_COLUMNS = [f"R{i}{j}" for i in range(3) for j in range(3)] + ["t0", "t1", "t2"]
 
@@ -87,7 +87,7 @@ def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Pa
         estimate = classical_batch_estimator(params, variant)
     rows = []
     with CorrespondenceCache(cache_path) as cache:
-        bar = tqdm(total=len(cache), desc=f"evaluate {variant}", disable=not progress, mininterval=2.0)
+        bar = progress_bar(len(cache), f"evaluate {variant}", enabled=progress)
         for b in cache.batches(256):
             for i, e in enumerate(estimate(b)):
                 rows.append({"seq": b["seq"][i], "frame1": int(b["frame1"][i]), "frame2": int(b["frame2"][i]),

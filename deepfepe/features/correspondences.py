@@ -4,13 +4,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping
 
-from tqdm import tqdm
 
 from deepfepe.data.cache import CacheWriter, PairRecord
 from deepfepe.data.kitti import load_sequence
 from deepfepe.data.kitti_poses import relative_poses
 from deepfepe.features.sift import Sift, fixed_size
 from deepfepe.paths import domain_root
+from deepfepe.progress import progress_bar
 
 FEATURES = ("sift", "superpoint")
 
@@ -55,7 +55,7 @@ def build_cache(params: Mapping[str, Any], features: str, domain: str, split: st
     extractor = make_extractor(params, features, model)
     attrs = {"features": features, "feature_params": dict(fparams), "domain": domain, "split": split}
     with CacheWriter(out, n_pairs, n_max, attrs) as w:
-        bar = tqdm(total=n_pairs, desc=f"cache {features}/{domain}/{split}", disable=not progress, mininterval=2.0)
+        bar = progress_bar(n_pairs, f"cache {features}/{domain}/{split}", enabled=progress)
         for s in seqs:
             R, t = relative_poses(s.poses)
             prev = extractor.detect(s.image(0)) if len(s) else None

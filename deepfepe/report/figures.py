@@ -38,6 +38,34 @@ def load_pairs(params: Mapping[str, Any], domain: str) -> dict[str, pd.DataFrame
     return {v: pd.read_csv(paths.path(params, "pairs", variant=v, domain=domain, seed=seed), dtype={"seq": str}) for v in params["variants"]}
 
 
+CDF_ERRORS = dict(zip(paths.CDF_ERRORS, ("rot_err_deg", "trans_err_deg")))
+
+
+def cdf_table(pairs: Mapping[str, pd.DataFrame], column: str, thresholds: np.ndarray | None = None) -> pd.DataFrame:
+    """The error CDFs as data: ``threshold_deg`` and, per variant, the fraction of pairs whose
+    ``column`` error is at most the threshold (a failed pair carries the evaluation's
+    failure_error_deg). The default thresholds are 121 log-spaced values from 1e-3 to 180 deg,
+    the figure's x axis."""
+    if thresholds is None:
+        x = np.logspace(-3, np.log10(180.0), 121)
+        x[-1] = 180.0  # exactly: 10 ** log10(180) falls short, and failed pairs sit at 180
+    else:
+        x = np.asarray(thresholds, float)
+    table = {"threshold_deg": x}
+    for v, df in pairs.items():
+        e = np.sort(df[column].to_numpy(float))
+        table[v] = np.searchsorted(e, x, side="right") / max(len(e), 1)
+    return pd.DataFrame(table)
+
+
+def write_cdf_tables(pairs: Mapping[str, pd.DataFrame], outs: Mapping[str, str | Path]) -> None:
+    """``outs``: error name (``rotation`` / ``translation``) -> CSV path, written atomically."""
+    from deepfepe.io import write_text
+
+    for error, out in outs.items():
+        write_text(out, cdf_table(pairs, CDF_ERRORS[error]).to_csv(index=False, float_format="%.6g"))
+
+
 def error_cdf_figure(pairs: Mapping[str, pd.DataFrame], domain: str, out: str | Path) -> None:
     """Two panels (rotation, translation): fraction of pairs with error below x, one curve per variant."""
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)

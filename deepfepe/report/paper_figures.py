@@ -203,6 +203,44 @@ def vo_trajectories_figure(params: Mapping[str, Any], out: str | Path) -> None:
     _save(fig, out)
 
 
+TRAINING_CURVES = paths.TRAINING_CURVES
+
+
+def training_curve_tables(params: Mapping[str, Any]) -> dict[str, pd.DataFrame]:
+    """The training curves as data, one table per curve kind (``TRAINING_CURVES``): the training
+    loss per step and the validation score per validation of every trained variant of the first
+    seed (newest finished MLflow run), DeepF pre-training (``pe``) and end-to-end (``e2e``) apart,
+    since their step counts differ. Columns: ``step`` and one per variant (the steps of one kind
+    are shared: every variant of a kind trains the same iterations and validates on the same
+    schedule)."""
+    from deepfepe.tracking import metric_history
+
+    tables: dict[str, dict[str, dict[int, float]]] = {k: {} for k in TRAINING_CURVES}
+    for v, d in params["variants"].items():
+        if d["pose"] != "deepf":
+            continue
+        kind = "e2e" if d["end_to_end"] else "pe"
+        stage = f"{kind}_train"
+        for curve, key in (("loss", "loss"), ("validation", "val_score")):
+            hist = metric_history(stage, v, key, str(params["profile"]), _first_seed(params))
+            if hist:
+                tables[f"{curve}_{kind}"][v] = dict(hist)
+    out = {}
+    for name, cols in tables.items():
+        steps = sorted({s for c in cols.values() for s in c})
+        out[name] = pd.DataFrame({"step": steps, **{v: [c.get(s, float("nan")) for s in steps] for v, c in cols.items()}})
+    return out
+
+
+def write_training_curve_tables(params: Mapping[str, Any], outs: Mapping[str, str | Path]) -> None:
+    """``outs``: curve kind (``TRAINING_CURVES``) -> CSV path, written atomically."""
+    from deepfepe.io import write_text
+
+    tables = training_curve_tables(params)
+    for name, out in outs.items():
+        write_text(out, tables[name].to_csv(index=False, float_format="%.6g"))
+
+
 def training_curves_figure(params: Mapping[str, Any], out: str | Path) -> list[str]:
     """Loss and validation score per step of every trained (pe_train / e2e_train) variant, from the
     newest finished MLflow run of each. Returns the variants drawn."""

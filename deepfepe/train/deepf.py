@@ -17,7 +17,6 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from deepfepe.data.cache import CorrespondenceCache
 from deepfepe.geometry import GeometryError
@@ -27,6 +26,7 @@ from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_l
 from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, validate_start,
                                        load_checkpoint, start_or_resume, step_generators, summary)
 from deepfepe.evaluate.pose_eval import pose_errors
+from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
 FIELDS = ("pts1", "pts2", "score", "valid", "K1", "K2", "R", "t", "image_size")
@@ -207,7 +207,7 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
         validate_start(state, model, out_dir, cfg_hash, validate_fn, "score", log)
     model.train()
     bs = min(int(cfg["batch_size"]), n_train)
-    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc=desc, disable=not progress, mininterval=5.0)
+    bar = progress_bar(int(cfg["iterations"]), desc, enabled=progress, initial=state.step)
     while state.step < int(cfg["iterations"]):
         rng, _ = step_generators(int(cfg["seed"]), state.step)
         idx = rng.choice(n_train, size=bs, replace=False)
@@ -221,6 +221,7 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
             loss, parts, ok, gnorm = torch.tensor(float("nan")), {}, False, float("nan")
         state.skipped_steps += int(not ok)
         state.step += 1
+        bar.set_loss(float(loss.detach()))
         bar.update(1)
         if log:
             log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": lr, "skipped_steps": float(state.skipped_steps),

@@ -24,7 +24,6 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import torch
 from torch import Tensor, nn
-from tqdm import tqdm
 
 from deepfepe.data.kitti import load_sequence
 from deepfepe.data.kitti_poses import relative_poses
@@ -38,6 +37,7 @@ from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.train.checkpoint import config_hash, device, load_checkpoint, save_checkpoint, start_or_resume
 from deepfepe.train.deepf import batch_loss, make_model, pose_scores, training_loop
+from deepfepe.progress import progress_iter
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
 
@@ -89,7 +89,7 @@ def read_image_pairs(params: Mapping[str, Any], domain: str, split: str, progres
     sizes = {s.image_size for s in seqs}
     if len(sizes) > 1:
         raise ValueError(f"{domain}/{split}: sequences have different image sizes {sorted(sizes)}; end-to-end batches need one size")
-    for s in tqdm(seqs, desc=f"images {domain}/{split}", disable=not progress):
+    for s in progress_iter(seqs, f"images {domain}/{split}", enabled=progress):
         h, w = s.image_size
         if h % CELL or w % CELL:
             raise ValueError(f"{domain}/{split} sequence {s.seq}: image size {h}x{w} is not divisible by {CELL}")

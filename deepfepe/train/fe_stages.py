@@ -13,7 +13,6 @@ from typing import Any, Callable, Mapping
 import h5py
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from deepfepe import paths
 from deepfepe.data.homography import sample_homographies
@@ -25,6 +24,7 @@ from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size,
 from deepfepe.features.sift import to_gray
 from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import device, load_checkpoint
+from deepfepe.progress import progress_bar
 
 LABELS_FORMAT_VERSION = 1
 
@@ -106,7 +106,7 @@ def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path
     rng = np.random.default_rng([int(params["fe"]["magicpoint"]["seed"]), 99])
     step = int(ha["frame_step"])
     total = sum(len(range(0, len(s), step)) for s in seqs)
-    bar = tqdm(total=total, desc=f"ha_labels {domain}/{split}", disable=not progress, mininterval=5.0)
+    bar = progress_bar(total, f"ha_labels {domain}/{split}", enabled=progress)
     with torch.no_grad():
         for s in seqs:
             frame_hw = s.image_size

@@ -15,7 +15,6 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from deepfepe.data.augment import photometric_augment
 from deepfepe.data.homography import sample_homography, valid_mask, warp_images, warp_points
@@ -23,6 +22,7 @@ from deepfepe.features.keypoints import extract_keypoints
 from deepfepe.features.losses import detector_loss, keypoint_label_map
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import config_hash, device, end_of_step, finite_step, start_or_resume, step_generators, summary
+from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
 
@@ -124,13 +124,14 @@ def train_magicpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
 
     model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"])).to(dev), cfg, out_dir / "last.pt", h)
     model.train()
-    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="magicpoint", disable=not progress, mininterval=5.0)
+    bar = progress_bar(int(cfg["iterations"]), "magicpoint", enabled=progress, initial=state.step)
     while state.step < int(cfg["iterations"]):
         x, labels, valid = make_batch(train[0], train[1], cfg, state.step, dev)
         loss = detector_loss(model(x)["logits"], labels, valid)
         ok, gnorm = finite_step(loss, model, opt, cfg.get("max_grad_norm"))
         state.skipped_steps += int(not ok)
         state.step += 1
+        bar.set_loss(float(loss.detach()))
         bar.update(1)
         if log:
             log({"loss": float(loss.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"])}, state.step)

@@ -22,7 +22,6 @@ from typing import Any, Mapping
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from deepfepe.data.augment import photometric_augment
 from deepfepe.data.homography import sample_homography, valid_mask, warp_images, warp_points
@@ -34,6 +33,7 @@ from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
 from deepfepe.train.checkpoint import (config_hash, device, finite_step, start_or_resume,
                                        end_of_step, step_generators, summary)
 from deepfepe.train.magicpoint import MetricsLogger, _to_tensor, inside_image
+from deepfepe.progress import progress_bar
 
 
 def training_size(frame_hw: tuple[int, int], cfg: Mapping[str, Any]) -> tuple[tuple[int, int], tuple[int, int]]:
@@ -123,7 +123,7 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"])).to(dev), cfg, out_dir / "last.pt", h, init)
     model.train()
     desc_kw = {k: cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")}
-    bar = tqdm(total=int(cfg["iterations"]), initial=state.step, desc="superpoint", disable=not progress, mininterval=5.0)
+    bar = progress_bar(int(cfg["iterations"]), "superpoint", enabled=progress, initial=state.step)
     while state.step < int(cfg["iterations"]):
         xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(train[0], train[1], cfg, state.step, dev)
         if cfg.get("joint_batchnorm", False):
@@ -135,6 +135,7 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
         ok, gnorm = finite_step(total, model, opt, cfg.get("max_grad_norm"))
         state.skipped_steps += int(not ok)
         state.step += 1
+        bar.set_loss(float(total.detach()))
         bar.update(1)
         if log:
             log({"loss": float(total.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]),

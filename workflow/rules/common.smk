@@ -2,10 +2,11 @@
 import os
 import re
 import sys
+from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
-from deepfepe import paths
+from deepfepe import code_deps, paths, tracking
 from deepfepe.config import ConfigError, load_params, validate
 from deepfepe.dvc_yaml import record_in_dvc as _record_in_dvc
 from deepfepe.stages import stage_values
@@ -116,6 +117,23 @@ def write_benchmarks_report():
     """After a successful run (not one DVC started per stage): reports/benchmarks.md from the benchmark files."""
     if not os.environ.get("DEEPFEPE_FROM_DVC") and os.path.isdir(BENCH):
         shell(f"deepfepe benchmarks-report --configfile {CFG} --out {paths.PATTERNS['benchmarks_report']}")
+
+
+# The source files each rule's `deepfepe <command>` runs (deepfepe/code_deps.py derives them from
+# the imports): an edit of one reruns exactly the jobs that run it, as in dvc.yaml.
+CODE = code_deps.rule_sources(Path(workflow.basedir))
+
+
+def code_of(rule):
+    """The rule's code inputs (deepfepe.code_deps.rule_sources)."""
+    return CODE[rule]
+
+
+def print_mlflow_hint():
+    """After a successful run: how to open the MLflow UI on this pipeline's runs table."""
+    init = P("mlflow_init")
+    if os.path.isfile(init):
+        print(tracking.ui_hint(init))
 
 
 def record_in_dvc():

@@ -3,6 +3,7 @@
 
 rule cache:
     input:
+        code=code_of("cache"),
         poses=split_pose_files,
         images=split_sequence_dirs,
         model=lambda w: [P("superpoint")] if w.features == "superpoint" else [],
@@ -26,6 +27,7 @@ rule cache:
 
 rule correspondences:
     input:
+        code=code_of("correspondences"),
         cache=P("cache", split="test"),
         tracking=P("mlflow_init"),
     output:

@@ -2,6 +2,8 @@
 
 
 rule mlflow_init:
+    input:
+        code=code_of("mlflow_init"),
     output:
         P("mlflow_init"),
     log:
@@ -15,6 +17,7 @@ rule mlflow_init:
 
 rule render:
     input:
+        code=code_of("render"),
         tracking=P("mlflow_init"),
     output:
         seq=directory(P("scene_seq")),

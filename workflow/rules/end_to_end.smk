@@ -18,6 +18,7 @@ def e2e_inputs(wildcards):
 rule e2e_train:
     input:
         unpack(e2e_inputs),
+        code=code_of("e2e_train"),
         tracking=P("mlflow_init"),
     output:
         superpoint=P("e2e_superpoint"),
@@ -41,6 +42,7 @@ rule e2e_train:
 
 rule e2e_cache:
     input:
+        code=code_of("e2e_cache"),
         poses=split_pose_files,
         images=split_sequence_dirs,
         model=P("e2e_superpoint"),
@@ -64,6 +66,7 @@ rule e2e_cache:
 
 rule e2e_correspondences:
     input:
+        code=code_of("e2e_correspondences"),
         cache=P("e2e_cache", split="test"),
         tracking=P("mlflow_init"),
     output:

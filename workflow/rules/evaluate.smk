@@ -3,6 +3,7 @@
 
 rule evaluate:
     input:
+        code=code_of("evaluate"),
         cache=variant_cache,
         model=variant_model,
         tracking=P("mlflow_init"),
@@ -25,6 +26,7 @@ rule evaluate:
 
 rule diagnose:
     input:
+        code=code_of("diagnose"),
         cache=variant_cache,
         model=variant_model,
         tracking=P("mlflow_init"),
@@ -44,6 +46,7 @@ rule diagnose:
 
 rule vo:
     input:
+        code=code_of("vo"),
         pairs=lambda w: P("pairs", variant=w.variant, domain=config["evaluation"]["vo"]["domain"], seed=w.seed),
         poses=pose_files(config["evaluation"]["vo"]["domain"], "test"),
         tracking=P("mlflow_init"),

@@ -14,6 +14,7 @@ except WorkflowError:  # no --cores: a cluster executor, whose profile sets thre
 
 rule shapes:
     input:
+        code=code_of("shapes"),
         tracking=P("mlflow_init"),
     output:
         P("shapes"),
@@ -31,6 +32,7 @@ rule shapes:
 
 rule magicpoint:
     input:
+        code=code_of("magicpoint"),
         train=P("shapes", split="train"),
         val=P("shapes", split="val"),
         tracking=P("mlflow_init"),
@@ -53,6 +55,7 @@ rule magicpoint:
 
 rule ha_labels:
     input:
+        code=code_of("ha_labels"),
         model=P("magicpoint"),
         poses=split_pose_files,
         images=split_sequence_dirs,
@@ -74,6 +77,7 @@ rule ha_labels:
 
 rule superpoint:
     input:
+        code=code_of("superpoint"),
         init=P("magicpoint"),
         train=P("ha_labels", domain=HA_DOMAIN, split="train"),
         val=[P("ha_labels", domain=HA_DOMAIN, split=s) for s in FE["adaptation"]["splits"] if s == "val"],

@@ -16,6 +16,7 @@ def pe_inputs(wildcards):
 rule pe_train:
     input:
         unpack(pe_inputs),
+        code=code_of("pe_train"),
         tracking=P("mlflow_init"),
     output:
         model=P("pe_model"),

@@ -53,6 +53,7 @@ def trained_models(wildcards=None):
 
 rule summary:
     input:
+        code=code_of("summary"),
         pairs=[P("pairs", variant=v, domain=d, seed=s) for v in VARIANTS for s in seeds_of(v)
                for d in {config["report"]["source_domain"], config["report"]["target_domain"]}],
         metrics=[P("metrics", variant=v, domain=d, seed=s) for v in VARIANTS for d in EVAL_DOMAINS for s in seeds_of(v)],
@@ -76,6 +77,7 @@ rule summary:
 
 rule paper_figures:
     input:
+        code=code_of("paper_figures"),
         pairs=[P("pairs", variant=v, domain=config["report"]["source_domain"], seed=FIRST_SEED) for v in COMPARED],
         caches=[str(paths.variant_cache(config, v, config["report"]["source_domain"], FIRST_SEED)) for v in COMPARED],
         models=trained_models(),
@@ -87,8 +89,10 @@ rule paper_figures:
         comparison=report(P("figure_comparison"), category="Figures", subcategory="paper", caption="../report/comparison.rst"),
         vo=report(P("figure_vo"), category="Figures", subcategory="paper", caption="../report/vo_trajectories.rst"),
         curves=report(P("figure_curves"), category="Figures", subcategory="paper", caption="../report/training_curves.rst"),
+        data=[P("plot_training", curve=c) for c in paths.TRAINING_CURVES],
     params:
         reads=reads("paper_figures"),
+        plots_dir=os.path.dirname(paths.PATTERNS["plot_training"]),
     log:
         LOG("paper_figures"),
     benchmark:
@@ -96,11 +100,12 @@ rule paper_figures:
     threads: 1
     shell:
         "deepfepe paper-figures --configfile {CFG} --threads {threads} --comparison {output.comparison} --vo {output.vo} "
-        "--curves {output.curves} > {log} 2>&1"
+        "--curves {output.curves} --plots-dir {params.plots_dir} > {log} 2>&1"
 
 
 rule keypoint_distribution:
     input:
+        code=code_of("keypoint_distribution"),
         frozen=P("cache", features="superpoint", domain=config["report"]["source_domain"], split="test"),
         tuned=lambda w: P("e2e_cache", variant=w.variant, domain=config["report"]["source_domain"], split="test", seed=FIRST_SEED),
         images=lambda w: sequence_dirs(config["report"]["source_domain"], "test"),
@@ -123,6 +128,7 @@ rule keypoint_distribution:
 
 rule figures:
     input:
+        code=code_of("figures"),
         pairs=lambda w: [P("pairs", variant=v, domain=w.domain, seed=FIRST_SEED) for v in VARIANTS],
         poses=lambda w: pose_files(w.domain, "test"),
         images=lambda w: sequence_dirs(w.domain, "test"),
@@ -130,8 +136,10 @@ rule figures:
     output:
         cdf=report(P("figure_cdf"), category="Figures", subcategory="{domain}", caption="../report/cdf.rst"),
         pair=report(P("figure_pair"), category="Figures", subcategory="{domain}", caption="../report/pair.rst"),
+        data=[P("plot_cdf", error=e) for e in paths.CDF_ERRORS],
     params:
         reads=reads("figures"),
+        plots_dir=os.path.dirname(paths.PATTERNS["plot_cdf"]),
     log:
         LOG("figures"),
     benchmark:
@@ -139,7 +147,7 @@ rule figures:
     threads: 1
     shell:
         "deepfepe figures --configfile {CFG} --threads {threads} --domain {wildcards.domain} "
-        "--cdf {output.cdf} --pair {output.pair} > {log} 2>&1"
+        "--cdf {output.cdf} --pair {output.pair} --plots-dir {params.plots_dir} > {log} 2>&1"
 
 
 def keypoint_figure():
@@ -149,6 +157,7 @@ def keypoint_figure():
 
 rule keypoint_figure:
     input:
+        code=code_of("keypoint_figure"),
         superpoint=P("superpoint"),
         magicpoint=P("magicpoint"),
         shapes=P("shapes", split="test"),
@@ -172,6 +181,7 @@ rule keypoint_figure:
 rule tables:
     input:
         table_inputs,
+        code=code_of("tables"),
     output:
         tex=report(paths.PATTERNS["tables"], category="Tables", caption="../report/tables.rst"),
         metrics=report(paths.PATTERNS["report_metrics"], category="Tables", caption="../report/metrics.rst"),
