@@ -29,7 +29,16 @@ rule all:
     default_target: True
 
 
+onstart:
+    start_pipeline_run()
+
+
 onsuccess:
+    end_pipeline_run(True)
     write_benchmarks_report()
     record_in_dvc()
     print_mlflow_hint()
+
+
+onerror:
+    end_pipeline_run(False)

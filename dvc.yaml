@@ -391,9 +391,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
@@ -422,9 +419,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
@@ -454,9 +448,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
@@ -502,9 +493,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
@@ -550,9 +538,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
@@ -885,9 +870,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
@@ -916,9 +898,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
@@ -947,9 +926,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
@@ -991,7 +967,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1008,6 +983,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1015,6 +991,7 @@ stages:
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -1066,7 +1043,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1083,6 +1059,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1090,6 +1067,7 @@ stages:
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -1141,7 +1119,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1158,6 +1135,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1165,6 +1143,7 @@ stages:
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -1204,9 +1183,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1251,9 +1227,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1298,9 +1271,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1345,9 +1315,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1392,9 +1359,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1439,9 +1403,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1485,9 +1446,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1531,9 +1489,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1577,9 +1532,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1623,9 +1575,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1670,9 +1619,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1717,9 +1663,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1764,9 +1707,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1811,9 +1751,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1858,9 +1795,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1905,9 +1839,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1952,9 +1883,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -1999,9 +1927,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2046,9 +1971,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2093,9 +2015,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2139,9 +2058,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2185,9 +2101,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2247,7 +2160,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2313,7 +2225,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2371,7 +2282,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
     - deepfepe/data/homography.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
@@ -2418,7 +2328,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
     - deepfepe/data/homography.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
@@ -2468,7 +2377,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
@@ -2585,7 +2493,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
     - deepfepe/data/homography.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
@@ -2600,8 +2507,10 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2625,11 +2534,6 @@ stages:
     - deepfepe/cli.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/io.py
     - deepfepe/tracking.py
@@ -2678,7 +2582,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
@@ -2742,9 +2645,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2755,12 +2655,15 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
+    - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2789,9 +2692,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2802,12 +2702,15 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
+    - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2835,9 +2738,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2848,12 +2748,15 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
+    - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2881,9 +2784,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2894,12 +2794,15 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
+    - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2927,9 +2830,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
@@ -2940,12 +2840,15 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
+    - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2970,12 +2873,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3011,12 +2912,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3052,12 +2951,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3093,12 +2990,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3134,12 +3029,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3175,12 +3068,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3216,12 +3107,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3257,12 +3146,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3298,12 +3185,10 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
     - deepfepe/data/render.py
     - deepfepe/data/scene.py
-    - deepfepe/data/shapes.py
     - deepfepe/data/synth.py
     - deepfepe/data/textures.py
     - deepfepe/data/trajectory.py
@@ -3340,7 +3225,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
     - deepfepe/data/homography.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
@@ -3379,7 +3263,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
     - deepfepe/data/homography.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
@@ -3418,7 +3301,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
     - deepfepe/data/homography.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
@@ -3512,14 +3394,11 @@ stages:
     - deepfepe/cli.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
     - deepfepe/paths.py
+    - deepfepe/registry.py
     - deepfepe/report/__init__.py
     - deepfepe/report/claims.py
     - deepfepe/report/diagnostics.py
@@ -3549,7 +3428,6 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/data/__init__.py
     - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
     - deepfepe/data/homography.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
@@ -3564,8 +3442,10 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/mlflow_model.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/registry.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -3622,11 +3502,6 @@ stages:
     - deepfepe/cli.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/io.py
     - deepfepe/paths.py
@@ -3674,7 +3549,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
@@ -3721,7 +3595,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
@@ -3768,7 +3641,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
@@ -3815,7 +3687,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
@@ -3862,7 +3733,6 @@ stages:
     - deepfepe/data/cache.py
     - deepfepe/data/kitti.py
     - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py

@@ -229,9 +229,36 @@ def cmd_summary(args: argparse.Namespace) -> None:
         run.log_metrics({f"claim_{i}_holds": float(c["verdict"] == "holds") for i, c in enumerate(verdicts)})
         run.log_artifact(args.out)
         run.log_artifact(args.bootstrap)
+        best = _alias_best_model(run, p)
     for c in verdicts:
         print(f"{c['verdict']:>13}: {c['claim']}")
+    if best:
+        print(f"models:/deepfepe@best is {best}")
     print(f"wrote {args.out} and {args.bootstrap}")
+
+
+def _alias_best_model(run, p: dict[str, Any]) -> str | None:
+    """Point the registry's ``best`` alias at the trained variant with the best test score on the
+    source domain (first seed); returns "<variant> (version N)", or None when no variant is trained."""
+    from deepfepe import paths
+    from deepfepe.registry import best_variant, set_best
+
+    seed = str(p["seeds"][0])
+    metrics = {v: json.loads(paths.path(p, "metrics", variant=v, domain=p["report"]["source_domain"], seed=seed).read_text())
+               for v, d in p["variants"].items() if d["pose"] == "deepf"
+               and paths.path(p, "metrics", variant=v, domain=p["report"]["source_domain"], seed=seed).is_file()}
+    v = best_variant(metrics, p["variants"])
+    if v is None:
+        return None
+    from mlflow.exceptions import MlflowException
+
+    try:
+        version = set_best(run.client, str(p["profile"]), v, seed)
+    except MlflowException as exc:  # a store whose training runs predate the registry
+        print(f"no registered model of {v} seed {seed} to alias as best: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return None
+    run.log_metrics({"best_model_version": float(version)})
+    return f"{v} (version {version})"
 
 
 def cmd_paper_figures(args: argparse.Namespace) -> None:
@@ -367,6 +394,24 @@ def cmd_shapes(args: argparse.Namespace) -> None:
     print(f"wrote {n} shapes images to {args.out}")
 
 
+def _register_pose_model(run, p: dict[str, Any], variant: str, seed: int, checkpoints: dict[str, Path]) -> None:
+    """The trained DeepF (with its SuperPoint for Sp-* variants) as a version of the registered
+    pose model, aliased ``<profile>-<variant>-seed<s>`` (deepfepe.registry)."""
+    from deepfepe.registry import POSE_MODEL, log_and_register, pose_alias
+
+    spec = {"kind": "pose", "variant": variant, "seed": str(seed), "profile": str(p["profile"])}
+    version = log_and_register(run.client, run.run_id, POSE_MODEL, spec, p, checkpoints, [pose_alias(str(p["profile"]), variant, seed)])
+    print(f"registered models:/{POSE_MODEL}/{version} (alias {pose_alias(str(p['profile']), variant, seed)})")
+
+
+def _register_detector(run, p: dict[str, Any], network: str, checkpoint: Path) -> None:
+    from deepfepe.registry import DETECTOR_MODELS, log_and_register
+
+    spec = {"kind": "detector", "network": network, "profile": str(p["profile"])}
+    version = log_and_register(run.client, run.run_id, DETECTOR_MODELS[network], spec, p, {"detector": checkpoint}, [str(p["profile"])])
+    print(f"registered models:/{DETECTOR_MODELS[network]}/{version} (alias {p['profile']})")
+
+
 def _record_training(run, out_dir: Path, summary: dict[str, Any], n_train: int, n_val: int, checkpoints: Sequence[str]) -> None:
     """A finished DeepF / end-to-end training: out_dir/metrics.json, the summary metrics and the artifacts in MLflow."""
     from deepfepe.io import write_json
@@ -400,6 +445,12 @@ def cmd_pe_train(args: argparse.Namespace) -> None:
                               progress=not args.quiet)
         log.flush()
         _record_training(run, Path(args.out_dir), summary, len(train), len(val), ("best.pt", "last.pt"))
+        from deepfepe import paths
+
+        ckpts = {"deepf": Path(args.out_dir) / "best.pt"}
+        if v["features"] == "superpoint":
+            ckpts["superpoint"] = paths.path(p, "superpoint")  # the frozen SuperPoint of the caches
+        _register_pose_model(run, p, args.variant, args.seed, ckpts)
     print(f"DeepF {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
 
 
@@ -430,6 +481,8 @@ def cmd_e2e_train(args: argparse.Namespace) -> None:
                                    args.out_dir, log, progress=not args.quiet)
         log.flush()
         _record_training(run, Path(args.out_dir), summary, len(train), len(val), ("superpoint.pt", "deepf.pt", "last.pt"))
+        _register_pose_model(run, p, args.variant, args.seed,
+                             {"superpoint": Path(args.out_dir) / "superpoint.pt", "deepf": Path(args.out_dir) / "deepf.pt"})
     print(f"end-to-end {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
 
 
@@ -443,6 +496,7 @@ def cmd_magicpoint(args: argparse.Namespace) -> None:
         log.flush()
         run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
         run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
+        _register_detector(run, p, "magicpoint", Path(args.out_dir) / "best.pt")
         run.log_artifact(Path(args.out_dir) / "metrics.json")
     print(f"MagicPoint: best step {summary['best_step']}: {summary['best']}")
 
@@ -468,6 +522,7 @@ def cmd_superpoint(args: argparse.Namespace) -> None:
         log.flush()
         run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
         run.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
+        _register_detector(run, p, "superpoint", Path(args.out_dir) / "best.pt")
         run.log_artifact(Path(args.out_dir) / "metrics.json")
     print(f"SuperPoint: best step {summary['best_step']}: {summary['best']}")
 
@@ -520,6 +575,9 @@ def _project_folder(args: argparse.Namespace, path_args: Sequence[str]) -> Path:
     return files[0].parent
 
 
+DEFAULT_ESTIMATE_VARIANT = "Sp-Df-fp-end"
+
+
 def cmd_estimate(args: argparse.Namespace) -> None:
     from deepfepe.data.kitti import KittiLayoutError, read_image
     from deepfepe.estimate import EstimateError, estimate_pair, plot_estimate
@@ -528,13 +586,31 @@ def cmd_estimate(args: argparse.Namespace) -> None:
     K = _parse_intrinsics(args.intrinsics)
     K2 = _parse_intrinsics(args.intrinsics2) if args.intrinsics2 else None
     with _in_folder(project):  # the checkpoints and training frames the parameters name
-        p = _params(args)
-        _check_choice(args.variant, list(p["variants"]), "variant")
+        if args.model:
+            from deepfepe.registry import ModelError, model_files
+
+            if args.checkpoint or args.superpoint:
+                raise UserError("--model brings its own networks: leave out --checkpoint and --superpoint")
+            try:
+                spec, p, files = model_files(args.model)
+            except ModelError as exc:
+                raise UserError(str(exc)) from None
+            if spec["kind"] != "pose":
+                raise UserError(f"--model {args.model} is a {spec['kind']} model, not a pose model (models:/deepfepe@...)")
+            if args.variant and args.variant != spec["variant"]:
+                raise UserError(f"--model {args.model} is variant {spec['variant']}, not --variant {args.variant}")
+            variant, superpoint, deepf = spec["variant"], files.get("superpoint"), files.get("deepf")
+        else:
+            p = _params(args)
+            variant, superpoint, deepf = args.variant or DEFAULT_ESTIMATE_VARIANT, args.superpoint, args.checkpoint
+            _check_choice(variant, list(p["variants"]), "variant")
         try:
             img1, img2 = read_image(Path(args.image1)), read_image(Path(args.image2))
-            result = estimate_pair(p, args.variant, img1, img2, K, superpoint=args.superpoint, deepf=args.checkpoint, K2=K2)
+            result = estimate_pair(p, variant, img1, img2, K, superpoint=superpoint, deepf=deepf, K2=K2)
         except (KittiLayoutError, EstimateError) as exc:
             raise UserError(str(exc)) from None
+        if args.model:
+            result["model"] = args.model
     if args.plot:
         plot_estimate(result, args.plot)
     print(json.dumps({k: v for k, v in result.items() if not k.startswith("_")}, indent=2))
@@ -803,7 +879,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("image2")
     sp.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels of both images (of image 1 with --intrinsics2)")
     sp.add_argument("--intrinsics2", help="fx,fy,cx,cy of image 2 when its camera differs (e.g. a rectified stereo pair's right view)")
-    sp.add_argument("--variant", default="Sp-Df-fp-end", help="any variant of params.yaml (default: %(default)s)")
+    sp.add_argument("--variant", default=None, help=f"any variant of params.yaml (default: {DEFAULT_ESTIMATE_VARIANT})")
+    sp.add_argument("--model", help="a registered model instead of the pipeline's checkpoints, e.g. models:/deepfepe@best "
+                                    "or models:/deepfepe@default-Sp-Df-fp-end-seed0 (deepfepe/registry.py)")
     sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
     sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")
     sp.add_argument("--plot", help="write a PNG of the matches and epipolar lines here")
@@ -828,10 +906,7 @@ def _terminated(signum: int, frame: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     from deepfepe.config import ConfigError
-    from deepfepe.data.cache import CacheError
-    from deepfepe.data.kitti import KittiLayoutError
-    from deepfepe.data.shapes import ShapesFileError
-    from deepfepe.errors import CheckpointError, LabelsFileError
+    from deepfepe.errors import CacheError, CheckpointError, KittiLayoutError, LabelsFileError, ShapesFileError
 
     args = build_parser().parse_args(argv)
     # A terminated job (Snakemake stopping on Ctrl-C or an error, Slurm's scancel) unwinds like

@@ -25,7 +25,8 @@ from typing import Iterable
 PACKAGE = "deepfepe"
 ROOT = Path(__file__).resolve().parents[1]
 # Package data read at run time by a module: module -> files (relative to the project root).
-DATA_FILES = {"deepfepe.config": ("deepfepe/config/params.schema.yaml",)}
+DATA_FILES = {"deepfepe.config": ("deepfepe/config/params.schema.yaml",),
+              "deepfepe.registry": ("deepfepe/mlflow_model.py",)}  # copied into every logged model
 
 
 def _module_file(module: str, root: Path) -> Path | None:

@@ -15,7 +15,7 @@ import subprocess
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, TypeVar
+from typing import Any, Callable, Iterator, Mapping, Sequence, TypeVar
 
 EXPERIMENT = "deepfepe"
 T = TypeVar("T")
@@ -212,6 +212,36 @@ def _is_number(v: str) -> bool:
         return False
 
 
+# The id of the open MLflow run of the pipeline invocation (Snakemake's onstart sets it; the jobs
+# it starts inherit it and nest their runs under it).
+PIPELINE_RUN_ENV = "DEEPFEPE_PIPELINE_RUN"
+
+
+def start_pipeline_run(params: Mapping[str, Any], argv: Sequence[str]) -> str:
+    """Open the parent run of one pipeline invocation (``snakemake <argv>``) and export its id in
+    ``DEEPFEPE_PIPELINE_RUN``, so every job run started from this process is nested under it.
+    Also creates the store and the experiment, before any job runs."""
+    client = _client()
+    exp_id = init_store()
+    profile = str(params["profile"])
+    tags = {"stage": "pipeline", "variant": "all", "domain": "all", "profile": profile,
+            "mlflow.source.git.commit": git_commit(), "mlflow.source.name": "snakemake", "mlflow.source.type": "LOCAL",
+            "mlflow.runName": f"pipeline/{profile}/{time.strftime('%Y-%m-%d %H:%M:%S')}", **environment()}
+    run_id = _retry(lambda: client.create_run(exp_id, tags=tags)).info.run_id
+    from mlflow.entities import Param
+
+    _retry(lambda: client.log_batch(run_id, params=[Param("snakemake_args", " ".join(argv)[:6000] or "(none)")]))
+    os.environ[PIPELINE_RUN_ENV] = run_id
+    return run_id
+
+
+def end_pipeline_run(ok: bool) -> None:
+    """Mark this process's pipeline run FINISHED or FAILED (nothing when none was opened)."""
+    run_id = os.environ.get(PIPELINE_RUN_ENV)
+    if run_id:
+        _retry(lambda: _client().set_terminated(run_id, "FINISHED" if ok else "FAILED"))
+
+
 @contextmanager
 def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, logged_params: Mapping[str, Any],
               extra_tags: Mapping[str, str] | None = None) -> Iterator[StageRun]:
@@ -235,6 +265,8 @@ def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, 
     tags = {"variant": variant, "stage": stage, "domain": domain, "profile": str(params["profile"]),
             "mlflow.source.git.commit": git_commit(), "mlflow.source.name": f"deepfepe {stage.replace('_', '-')}",
             "mlflow.source.type": "LOCAL", "mlflow.runName": name, **environment(), **extra}
+    if os.environ.get(PIPELINE_RUN_ENV):
+        tags["mlflow.parentRunId"] = os.environ[PIPELINE_RUN_ENV]
     run = _retry(lambda: client.create_run(exp_id, tags=tags))
     run_id = run.info.run_id
     flat = flatten(logged_params)

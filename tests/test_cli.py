@@ -614,3 +614,74 @@ def test_aspect_preserving_resize_gives_the_same_pose_at_two_image_sizes(random_
         poses.append((R, t))
     assert _rotation_error_deg(poses[0][0], poses[1][0]) < 0.3
     assert np.degrees(np.arccos(np.clip(poses[0][1] @ poses[1][1], -1, 1))) < 5.0
+
+
+# --- estimate: a registered model -------------------------------------------------------------
+@pytest.fixture
+def registered(random_checkpoints, tmp_path, monkeypatch):
+    """A store in tmp_path holding one training run whose networks were logged and registered as
+    the pipeline does (deepfepe.registry), aliased best."""
+    from mlflow.tracking import MlflowClient
+
+    from deepfepe import registry, tracking
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)  # the store's artifacts go to ./mlruns
+    p = load_params([PARAMS])
+    sp, df = random_checkpoints
+    with tracking.stage_run(p, "e2e_train", "Sp-Df-fp-end", "synth-kitti", {}, extra_tags={"seed": "0"}) as run:
+        version = registry.log_and_register(run.client, run.run_id, registry.POSE_MODEL,
+                                            {"kind": "pose", "variant": "Sp-Df-fp-end", "seed": "0", "profile": "default"},
+                                            p, {"superpoint": sp, "deepf": df}, [registry.pose_alias("default", "Sp-Df-fp-end", 0)])
+        registry.log_and_register(run.client, run.run_id, registry.DETECTOR_MODELS["superpoint"],
+                                  {"kind": "detector", "network": "superpoint", "profile": "default"}, p, {"detector": sp}, ["default"])
+    assert registry.set_best(MlflowClient(uri), "default", "Sp-Df-fp-end", 0) == version == "1"
+    return uri
+
+
+def test_estimate_with_a_registered_model_equals_its_checkpoints(images, random_checkpoints, registered, capsys):
+    sp, df = random_checkpoints
+    im = images["kitti"]
+    code, out, err = run(["estimate", *im["files"], "--intrinsics", im["K"], "--model", "models:/deepfepe@best"], capsys)
+    assert code in (0, 3), err
+    via_model = json.loads(out)
+    code, out, err = _estimate(im["files"], im["K"], capsys, "--variant", "Sp-Df-fp-end", "--checkpoint", df, "--superpoint", sp)
+    direct = json.loads(out)
+    assert via_model.pop("model") == "models:/deepfepe@best"
+    assert set(via_model.pop("checkpoints")) == set(direct.pop("checkpoints")) == {"superpoint", "deepf"}
+    assert via_model == direct
+    assert via_model["variant"] == "Sp-Df-fp-end"
+
+
+def test_registered_pose_model_predicts_through_mlflow_with_its_signature(images, registered, capsys):
+    import mlflow
+    import pandas as pd
+    import torch
+
+    torch.set_num_threads(1)  # as the CLI runs below: the same float results
+
+    im = images["kitti"]
+    fx, fy, cx, cy = (float(v) for v in im["K"].split(","))
+    info = mlflow.models.get_model_info("models:/deepfepe@default-Sp-Df-fp-end-seed0")
+    assert info.signature.inputs.input_names() == ["image1", "image2", "fx", "fy", "cx", "cy"]
+    assert info.signature.outputs.input_names()[:3] == ["ok", "rotation_angle_deg", "R_00"]
+    model = mlflow.pyfunc.load_model("models:/deepfepe@best")
+    got = model.predict(pd.DataFrame([{"image1": im["files"][0], "image2": im["files"][1], "fx": fx, "fy": fy, "cx": cx, "cy": cy}]))
+    code, out, _ = run(["estimate", *im["files"], "--intrinsics", im["K"], "--model", "models:/deepfepe@best"], capsys)
+    o = json.loads(out)
+    assert len(got) == 1 and bool(got["ok"][0]) == o["ok"] and int(got["matches"][0]) == o["matches"]
+    if o["ok"]:
+        np.testing.assert_allclose(got[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy()[0], np.ravel(o["R"]), atol=1e-9)
+    det = mlflow.pyfunc.load_model("models:/deepfepe-superpoint@default").predict(pd.DataFrame({"image": [im["files"][0]]}))
+    assert list(det.columns) == ["image_index", "x", "y"] and len(det) == o["keypoints"][0]
+
+
+def test_estimate_model_errors_are_one_line(images, registered, capsys):
+    im = images["kitti"]
+    for uri, words in (("models:/deepfepe@nope", "models:/deepfepe@nope"),
+                       ("models:/deepfepe-superpoint@default", "detector model, not a pose model")):
+        code, out, err = run(["estimate", *im["files"], "--intrinsics", im["K"], "--model", uri], capsys)
+        assert code == 2 and out == "" and words in err and "Traceback" not in err, err
+    code, _, err = run(["estimate", *im["files"], "--intrinsics", im["K"], "--model", "models:/deepfepe@best", "--variant", "Si-Df-fp"], capsys)
+    assert code == 2 and "is variant Sp-Df-fp-end" in err

@@ -65,6 +65,11 @@ def test_stages_depend_on_what_they_run_and_not_on_the_rest():
     assert "deepfepe/pose/deepf.py" in src["e2e_train"] and "deepfepe/pose/deepf.py" in src["evaluate"]
     assert "deepfepe/pose/deepf.py" not in src["render"] and "deepfepe/report/tables.py" not in src["render"]
     assert "deepfepe/config/params.schema.yaml" in src["render"], "the schema validates every stage's parameters"
+    # Every job needs the tracking marker, so the marker's code must stay small: an edit of the
+    # shapes generator (whose error type the CLI catches) must not rerun the whole pipeline.
+    assert src["mlflow_init"] == ["deepfepe/__init__.py", "deepfepe/cli.py", "deepfepe/config/__init__.py",
+                                  "deepfepe/config/params.schema.yaml", "deepfepe/errors.py", "deepfepe/io.py", "deepfepe/tracking.py"]
+    assert "deepfepe/data/shapes.py" not in src["render"] and "deepfepe/data/shapes.py" not in src["evaluate"]
     # A lazy import inside a cmd_ function counts: evaluate imports the evaluator only in its body.
     cli = ast.parse((REPO / "deepfepe/cli.py").read_text())
     (fn,) = [n for n in cli.body if isinstance(n, ast.FunctionDef) and n.name == "cmd_evaluate"]

@@ -221,5 +221,11 @@ def test_rerun_while_the_mlflow_ui_is_open_loses_and_duplicates_no_run(ci_run, t
     assert len({r[0] for r in after}) == len(after)  # no run listed twice
     assert set(before) <= set(after)
     new = sorted(r[2:] for r in set(after) - set(before))
-    assert new == [("evaluate", "Si-MAGSAC", "synth-apollo"), ("evaluate", "Si-MAGSAC", "synth-kitti")]
+    # The rerun is one pipeline invocation: its own run, with the two jobs' runs nested under it.
+    assert new == [("evaluate", "Si-MAGSAC", "synth-apollo"), ("evaluate", "Si-MAGSAC", "synth-kitti"), ("pipeline", "all", "all")]
     assert all(r[1] == "FINISHED" for r in set(after) - set(before))
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(f"sqlite:///{work / 'mlflow.db'}")
+    (parent,) = [r[0] for r in set(after) - set(before) if r[2] == "pipeline"]
+    assert all(c.get_run(r[0]).data.tags["mlflow.parentRunId"] == parent for r in set(after) - set(before) if r[2] == "evaluate")

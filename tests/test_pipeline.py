@@ -88,6 +88,10 @@ def test_every_job_logged_one_finished_mlflow_run(ci_run):
     exp = c.get_experiment_by_name("deepfepe")
     runs = c.search_runs([exp.experiment_id], max_results=1000)
     assert all(r.info.status == "FINISHED" for r in runs)
+    # One invocation: one pipeline run, every job's run nested under it.
+    (pipeline,) = [r for r in runs if r.data.tags["stage"] == "pipeline"]
+    runs = [r for r in runs if r is not pipeline]
+    assert all(r.data.tags["mlflow.parentRunId"] == pipeline.info.run_id for r in runs)
     jobs = sorted((r.data.tags["stage"], r.data.tags["variant"], r.data.tags["domain"], r.data.tags.get("seq", ""), r.data.tags.get("split", ""))
                   for r in runs)
     assert len(jobs) == len(set(jobs))
@@ -205,3 +209,28 @@ def test_benchmarks_report_lists_every_rule(ci_run):
     for rule in ("render", "magicpoint", "superpoint", "pe_train", "e2e_train", "e2e_cache", "evaluate", "tables"):
         assert f"| {rule} |" in md, rule
     assert "Largest peak memory" in md and "Wall time, first job start to last job end" in md
+
+
+def test_trained_networks_are_registered_models_with_the_best_aliased(ci_run):
+    """Every trained network is a version in the project's own registry, aliased by profile,
+    variant and seed; `best` points at the trained variant the summary found best."""
+    from mlflow.tracking import MlflowClient
+
+    c = MlflowClient(f"sqlite:///{ci_run / 'mlflow.db'}")
+    versions = c.search_model_versions("name = 'deepfepe'")
+    assert sorted(v.tags["variant"] for v in versions) == sorted(DEEPF + E2E)
+    for v in DEEPF + E2E:
+        mv = c.get_model_version_by_alias("deepfepe", f"ci-{v}-seed0")
+        assert mv.tags["variant"] == v and mv.tags["profile"] == "ci"
+        run = c.get_run(mv.run_id)
+        assert run.data.tags["variant"] == v and run.data.tags["stage"] in ("pe_train", "e2e_train")
+        files = {f.path for f in c.list_artifacts(mv.run_id, "models/deepfepe/artifacts")}
+        assert "models/deepfepe/artifacts/deepf.pt" in files
+        assert ("models/deepfepe/artifacts/superpoint.pt" in files) == v.startswith("Sp-")
+    for net in ("magicpoint", "superpoint"):
+        assert c.get_model_version_by_alias(f"deepfepe-{net}", "ci").tags["network"] == net
+    best = c.get_model_version_by_alias("deepfepe", "ci-best")
+    assert best.version == c.get_model_version_by_alias("deepfepe", "best").version
+    metrics = {v: json.loads((ci_run / f"data/ci/eval/{v}/synth-kitti/seed0/metrics.json").read_text())["headline"] for v in DEEPF + E2E}
+    score = {v: sum(m.values()) / len(m) for v, m in metrics.items()}
+    assert score[best.tags["variant"]] == max(score.values())

@@ -181,6 +181,7 @@ def test_feature_training_commands_log_steps_in_batches(monkeypatch):
 
     monkeypatch.setattr(cli, "_run", lambda *a, **k: Ctx())
     monkeypatch.setattr(cli, "_params", lambda args: {"fe": {"adaptation": {"domain": "synth-kitti"}}})
+    monkeypatch.setattr(cli, "_register_detector", lambda *a: seen.setdefault("registered", []).append(a[2]))
     monkeypatch.setattr(fe_stages, "run_magicpoint", fake_train("magicpoint"))
     monkeypatch.setattr(fe_stages, "run_superpoint", fake_train("superpoint"))
     ns = argparse.Namespace(train="t", val="v", init="i", out_dir="o", quiet=True)
@@ -188,6 +189,7 @@ def test_feature_training_commands_log_steps_in_batches(monkeypatch):
     cli.cmd_superpoint(ns)
     assert seen["magicpoint"] is tracking.StepLogger and seen["superpoint"] is tracking.StepLogger
     assert seen["writes"] == [50, 50, 50, 50]
+    assert seen["registered"] == ["magicpoint", "superpoint"]
 
 
 def test_run_name_carries_the_seed(store, default_params):
@@ -224,3 +226,23 @@ def test_init_marker_holds_no_machine_path_and_the_hint_opens_the_runs_table(tmp
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://mlflow.example:5000")
     assert tracking.store_description() == "http://mlflow.example:5000"
     assert tracking.ui_hint(out) == f"MLflow runs: http://mlflow.example:5000/#/experiments/{exp_id}/runs"
+
+
+def test_job_runs_nest_under_the_pipeline_run(store, default_params, monkeypatch):
+    """What Snakemake's onstart / onsuccess do: one parent run per invocation, its id handed to
+    the jobs through the environment, every job's run nested under it."""
+    monkeypatch.delenv(tracking.PIPELINE_RUN_ENV, raising=False)
+    parent = tracking.start_pipeline_run(default_params, ["-c2", "reports/tables.tex"])
+    assert os.environ[tracking.PIPELINE_RUN_ENV] == parent
+    with tracking.stage_run(default_params, "evaluate", "Si-Ran", "synth-kitti", {}, extra_tags={"seed": "0"}):
+        pass
+    tracking.end_pipeline_run(True)
+    monkeypatch.delenv(tracking.PIPELINE_RUN_ENV)
+    with tracking.stage_run(default_params, "evaluate", "Si-Ran", "synth-kitti", {}):  # outside any pipeline
+        pass
+    runs = {r.data.tags["stage"] + str(i): r for i, r in enumerate(_runs(store))}
+    p, child, alone = runs["pipeline0"], runs["evaluate1"], runs["evaluate2"]
+    assert p.info.run_id == parent and p.info.status == "FINISHED"
+    assert p.data.params["snakemake_args"] == "-c2 reports/tables.tex" and p.data.tags["mlflow.runName"].startswith("pipeline/default/")
+    assert child.data.tags["mlflow.parentRunId"] == parent
+    assert "mlflow.parentRunId" not in alone.data.tags

@@ -28,12 +28,12 @@ from typing import Any, Iterator, Mapping
 import h5py
 import numpy as np
 
+from deepfepe.errors import CacheError  # noqa: F401  (raised here; defined apart for the CLI)
+
 FORMAT_VERSION = 1
 FIELDS = ("pts1", "pts2", "score", "valid", "n_matches", "K1", "K2", "R", "t", "seq", "frame1", "frame2", "image_size")
 
 
-class CacheError(OSError):
-    """A cache file is missing, truncated, of another format version, or inconsistent."""
 
 
 @dataclass

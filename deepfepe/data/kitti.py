@@ -24,10 +24,9 @@ import cv2
 import numpy as np
 
 from deepfepe.data.kitti_poses import KittiFormatError, read_kitti_poses, write_kitti_poses
+from deepfepe.errors import KittiLayoutError  # noqa: F401  (raised here; defined apart for the CLI)
 
 
-class KittiLayoutError(FileNotFoundError):
-    """A KITTI-layout dataset is missing a file or has inconsistent contents."""
 
 
 def calib_lines(K: np.ndarray) -> str:

@@ -48,6 +48,8 @@ import cv2
 import h5py
 import numpy as np
 
+from deepfepe.errors import ShapesFileError  # noqa: F401  (raised here; defined apart for the CLI)
+
 PRIMITIVES: tuple[str, ...] = (
     "lines", "polygon", "multiple_polygons", "ellipses", "star",
     "checkerboard", "stripes", "cube", "gaussian_noise",
@@ -65,8 +67,6 @@ Array = np.ndarray
 Band = tuple[float, float]
 
 
-class ShapesFileError(OSError):
-    """A synthetic-shapes HDF5 file is missing, truncated, of another version or inconsistent."""
 
 
 # ----------------------------------------------------------------------------- low-level drawing

@@ -129,6 +129,17 @@ def code_of(rule):
     return CODE[rule]
 
 
+def start_pipeline_run():
+    """Before the first job: the MLflow run of this invocation, which the jobs' runs nest under
+    (not when DVC starts Snakemake once per stage: each of those is one job, not a pipeline run)."""
+    if not os.environ.get("DEEPFEPE_FROM_DVC"):
+        tracking.start_pipeline_run(config, sys.argv[1:])
+
+
+def end_pipeline_run(ok):
+    tracking.end_pipeline_run(ok)
+
+
 def print_mlflow_hint():
     """After a successful run: how to open the MLflow UI on this pipeline's runs table."""
     init = P("mlflow_init")
