@@ -146,3 +146,14 @@ def rule_commands(root: Path = ROOT) -> dict[str, str]:
 def rule_sources(root: Path = ROOT) -> dict[str, list[str]]:
     """Rule name -> the source files of the command it runs (relative to ``root``)."""
     return {rule: command_sources(cmd, root) for rule, cmd in rule_commands(root).items()}
+
+
+def workflow_sources(workflow_dir: Path) -> dict[str, list[str]]:
+    """:func:`rule_sources` for the Snakefile in ``workflow_dir``: relative paths when the package
+    sits beside it (a checkout), else absolute paths into the installed package (:data:`ROOT`),
+    whose rule files are read from ``workflow_dir``."""
+    workflow_dir = Path(workflow_dir)
+    if (workflow_dir / PACKAGE / "cli.py").is_file():
+        return rule_sources(workflow_dir)
+    commands = rule_commands(workflow_dir)
+    return {rule: [str(ROOT / f) for f in command_sources(cmd, ROOT)] for rule, cmd in commands.items()}

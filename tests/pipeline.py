@@ -1,8 +1,10 @@
 """Helpers for tests that run the Snakemake pipeline in a temporary copy of the project."""
 from __future__ import annotations
 
+import html
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -114,7 +116,31 @@ def mlflow_ui(store: Path, cwd: Path) -> Iterator[Callable[[str, dict | None], d
             with urllib.request.urlopen(req, timeout=30) as r:
                 return json.loads(r.read())
 
+        api.base = base  # type: ignore[attr-defined]  (for a browser)
         yield api
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
+
+
+CHROMIUM = ("chromium", "chromium-browser", "google-chrome")
+
+
+def chromium() -> str | None:
+    """The headless browser's executable (Debian's `chromium`, which .ci/run installs), or None."""
+    return next((shutil.which(c) for c in CHROMIUM if shutil.which(c)), None)
+
+
+def render(url: str, *, screenshot: Path | None = None, wait_ms: int = 20000) -> str:
+    """The DOM of ``url`` after its scripts ran (headless Chromium), as visible text; with
+    ``screenshot``, a PNG of the page too."""
+    exe = chromium()
+    flags = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-proxy-server",
+             f"--virtual-time-budget={wait_ms}", "--window-size=1600,1000"]
+    if screenshot is not None:
+        r = subprocess.run([*flags, f"--screenshot={screenshot}", url], capture_output=True, text=True, timeout=180)
+        assert r.returncode == 0 and screenshot.is_file(), r.stderr[-2000:]
+    r = subprocess.run([*flags, "--dump-dom", url], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr[-2000:]
+    text = re.sub(r"<(script|style)\b.*?</\1>", " ", r.stdout, flags=re.S)
+    return " ".join(html.unescape(re.sub(r"<[^>]+>", " ", text)).split())

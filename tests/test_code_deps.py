@@ -85,3 +85,18 @@ def test_dvc_yaml_and_snakemake_take_the_same_code():
         code = {d for d in stage["deps"] if d.startswith("deepfepe/")}
         assert code == set(src[rule]), name
         assert "deepfepe" not in stage["deps"], "no stage depends on the whole package"
+
+
+def test_a_workflow_folder_without_the_package_takes_the_installed_files(tmp_path):
+    """The workflow copied elsewhere (as the Slurm test and a user with an installed deepfepe do):
+    the rules' code inputs are the installed package's files, by absolute path."""
+    import shutil
+
+    shutil.copytree(REPO / "workflow", tmp_path / "workflow")
+    got = code_deps.workflow_sources(tmp_path)
+    want = code_deps.rule_sources(REPO)
+    assert set(got) == set(want)
+    for rule, files in got.items():
+        assert files == [str(code_deps.ROOT / f) for f in want[rule]], rule
+        assert all(Path(f).is_file() for f in files)
+    assert code_deps.workflow_sources(REPO) == want

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 
 import numpy as np
@@ -127,6 +128,37 @@ def test_mlflow_ui_serves_the_runs_of_each_variant(ci_run):
             assert domains == ["synth-apollo", "synth-kitti"]
             metrics = {m["key"] for m in runs[0]["data"]["metrics"]}
             assert {"headline.rot_median", "headline.trans_median"} <= metrics
+
+
+def test_mlflow_ui_in_a_browser_lands_on_the_runs_and_shows_every_variant(ci_run, tmp_path):
+    """What a user sees: the runs page the pipeline's closing hint links, rendered by headless
+    Chromium (its scripts run), holds the runs table with this pipeline run; the evaluate runs of
+    every variant on both domains show on MLflow's compare page. A screenshot of the runs page is
+    kept in the test's folder."""
+    import urllib.parse
+
+    from tests.pipeline import chromium, mlflow_ui, render
+
+    if chromium() is None:
+        if os.environ.get("DEEPFEPE_TEST_BROWSER"):
+            pytest.fail("DEEPFEPE_TEST_BROWSER is set but no chromium is installed (apt-get install chromium)")
+        pytest.skip("no chromium installed (apt-get install chromium); .ci/run installs it")
+    exp_id = json.loads((ci_run / "data/ci/mlflow/init.json").read_text())["experiment_id"]  # what the hint links
+    with mlflow_ui(ci_run / "mlflow.db", ci_run) as api:
+        shot = tmp_path / "mlflow_runs_page.png"
+        page = render(f"{api.base}/#/experiments/{exp_id}/runs", screenshot=shot)
+        assert "Run Name" in page and "pipeline/ci/" in page, page[:2000]
+        assert "Send your first trace" not in page, "landed on the GenAI page, not the runs"
+        assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 20_000
+        found = api("runs/search", {"experiment_ids": [exp_id], "filter": "tags.stage = 'evaluate'", "max_results": 200})["runs"]
+        ids = [r["info"]["run_id"] for r in found]
+        q = urllib.parse.urlencode({"runs": json.dumps(ids), "experiments": json.dumps([exp_id])})
+        page = render(f"{api.base}/#/compare-runs?{q}")
+    assert f"Comparing {len(ids)} Runs" in page, page[:2000]
+    for v in VARIANTS:
+        for d in ("synth-kitti", "synth-apollo"):
+            assert f"evaluate/{v}/{d}/seed0" in page, (v, d)
+    print(f"screenshot: {shot}")
 
 
 def test_snakemake_html_report_holds_tables_and_figures(ci_run):

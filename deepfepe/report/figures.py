@@ -72,7 +72,8 @@ def error_cdf_figure(pairs: Mapping[str, pd.DataFrame], domain: str, out: str | 
     for ax, col, name in zip(axes, ("rot_err_deg", "trans_err_deg"), ("rotation", "translation")):
         for k, (v, df) in enumerate(pairs.items()):
             x, y = cdf_points(df[col].to_numpy())
-            ax.step(x, y, where="post", color=COLOURS[k % len(COLOURS)], label=v)
+            # Past the palette, the colours come round again dashed: 11 variants, 10 colours.
+            ax.step(x, y, where="post", color=COLOURS[k % len(COLOURS)], ls="-" if k < len(COLOURS) else "--", label=v)
         ax.set_xscale("log")
         ax.set_xlim(1e-3, 180)
         ax.set_ylim(0, 1)

@@ -120,8 +120,10 @@ def write_benchmarks_report():
 
 
 # The source files each rule's `deepfepe <command>` runs (deepfepe/code_deps.py derives them from
-# the imports): an edit of one reruns exactly the jobs that run it, as in dvc.yaml.
-CODE = code_deps.rule_sources(Path(workflow.basedir))
+# the imports): an edit of one reruns exactly the jobs that run it, as in dvc.yaml. A workflow folder
+# without the package beside it (the workflow copied elsewhere, deepfepe installed) takes the
+# installed package's files, by absolute path.
+CODE = code_deps.workflow_sources(Path(workflow.basedir))
 
 
 def code_of(rule):
