@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
+from deepfepe import package_version
+
 CONFIG_HELP = ("parameter files merged in order (default: params.yaml); the same files Snakemake takes "
                "with --configfile, e.g. params.yaml workflow/params/ci.yaml")
 
@@ -244,9 +246,9 @@ def _alias_best_model(run, p: dict[str, Any]) -> str | None:
     from deepfepe.registry import best_variant, set_best
 
     seed = str(p["seeds"][0])
-    metrics = {v: json.loads(paths.path(p, "metrics", variant=v, domain=p["report"]["source_domain"], seed=seed).read_text())
-               for v, d in p["variants"].items() if d["pose"] == "deepf"
-               and paths.path(p, "metrics", variant=v, domain=p["report"]["source_domain"], seed=seed).is_file()}
+    files = {v: paths.path(p, "metrics", variant=v, domain=p["report"]["source_domain"], seed=seed)
+             for v, d in p["variants"].items() if d["pose"] == "deepf"}
+    metrics = {v: json.loads(f.read_text()) for v, f in files.items() if f.is_file()}
     v = best_variant(metrics, p["variants"])
     if v is None:
         return None
@@ -649,13 +651,6 @@ def cmd_kitti_metric(args: argparse.Namespace) -> None:
 USER_TOOLS = ("estimate", "kitti-metric", "runs", "dvc-yaml")
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("deepfepe")
-    except PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown (not installed)"
 
 
 def _grouped_help(summaries: dict[str, str]) -> str:
@@ -674,7 +669,7 @@ def _grouped_help(summaries: dict[str, str]) -> str:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="deepfepe", description="DeepFEPE ablation pipeline: stage commands and user tools.",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="<command>")
     summaries: dict[str, str] = {}
     add_parser = sub.add_parser

@@ -25,6 +25,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from deepfepe import package_version
+
 POSE_MODEL = "deepfepe"
 DETECTOR_MODELS = {"magicpoint": "deepfepe-magicpoint", "superpoint": "deepfepe-superpoint"}
 MODEL_CODE = Path(__file__).with_name("mlflow_model.py")
@@ -51,13 +53,6 @@ def _signature(kind: str):
     return ModelSignature(inputs=inputs, outputs=outputs)
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("deepfepe")
-    except PackageNotFoundError:
-        return "0"
 
 
 def log_and_register(client, run_id: str, name: str, spec: Mapping[str, Any], params: Mapping[str, Any],
@@ -79,7 +74,7 @@ def log_and_register(client, run_id: str, name: str, spec: Mapping[str, Any], pa
             shutil.copy2(f, d / f"{role}.pt")  # one name per role: two checkpoints may both be best.pt
             artifacts[f"{role}_checkpoint"] = str(d / f"{role}.pt")
         mlflow.pyfunc.save_model(str(d / "model"), python_model=str(MODEL_CODE), artifacts=artifacts,
-                                 signature=_signature(spec["kind"]), pip_requirements=[f"deepfepe=={_version()}"])
+                                 signature=_signature(spec["kind"]), pip_requirements=[f"deepfepe=={package_version()}"])
         _retry(lambda: client.log_artifacts(run_id, str(d / "model"), f"models/{name}"))
     try:
         _retry(lambda: client.create_registered_model(name, description="deepfepe: trained networks (deepfepe/registry.py)"))
