@@ -252,6 +252,14 @@ pe:
     grid: 10                      # virtual correspondences on a grid x grid lattice
     clamp: 0.02                   # in [-1, 1]-normalised image coordinates (the reference)
     coords: normalized
+    # depths: the lattice of image 1 at depth_levels depths (inverse-depth strata of depth_range, in
+    # the poses' units: metres), projected into image 2 by the true pose. The reference's lattice
+    # (points: lattice) puts the same point in both images and snaps it onto the true geometry, which
+    # barely sees translation: on forward-driving poses a 2 deg turn of the translation costs 0.0023
+    # there against 0.0026 for a 0.1 deg rotation error; with depths it costs 0.0079.
+    points: depths
+    depth_range: [3.0, 60.0]
+    depth_levels: 3
   pose_loss:
     c_r: 0.1
     c_t: 0.5
@@ -274,10 +282,13 @@ e2e:
   train_pe: true                  # false freezes DeepF (the paper's Fig. 5 experiment: only FE learns)
   softargmax: true                # the only gradient path into SuperPoint (matching is not differentiable)
   train:
-    iterations: 100               # at the 2x extraction scale a step costs ~3x what it did at 1x; in the
-                                  # 150-step runs every variant's best validation was at step 100
+    # At the 2x extraction scale a step costs ~3x what it did at 1x. In every default run with 100
+    # steps (and with DeepF at 1e-3, SuperPoint at 0.01-0.1 of it) validation was worse at steps 50
+    # and 100 than at the start, and the start was published; 50 steps keep the stage's cost down.
+    iterations: 50
     batch_size: 2                 # image pairs per step
     lr: 1.0e-4                    # the reference's rate for every PE and end-to-end stage
+    fe_lr_factor: 1.0             # SuperPoint's rate is lr times this (DeepF's is lr)
     lr_schedule: {kind: constant, final_fraction: 1.0}
     seed: 0
     val_every: 50

@@ -20,7 +20,9 @@ from deepfepe.pose.losses import (
     _GuardedSVD3,
     cheirality_counts,
     clamp_schedule,
+    depth_virtual_correspondences,
     f_loss,
+    make_virtual_correspondences,
     pose_candidates,
     pose_loss,
     select_pose,
@@ -164,6 +166,68 @@ def test_virtual_lattice_layout_closed_form():
     np.testing.assert_allclose(p1[0].numpy(), np_lattice(4), atol=1e-12)
     np.testing.assert_allclose(p2[0].numpy(), np_lattice(4), atol=1e-12)
     np.testing.assert_allclose(p1[0, :2].numpy(), [[W / 8, H / 8], [3 * W / 8, H / 8]])
+
+
+def test_depth_virtual_correspondences_are_cv2_projections_of_the_lattice_at_each_depth():
+    """Independent reference: cv2.projectPoints of the lattice back-projected at the inverse-depth
+    strata; valid exactly where the point is in front of camera 2 and projects inside image 2."""
+    b = batch_of(POSES)
+    near, far, levels = 3.0, 60.0, 3
+    p1, p2, valid = depth_virtual_correspondences(b["K"], b["K"], b["R"], b["t"], b["image_size"], grid=10,
+                                                  depth_range=(near, far), levels=levels)
+    assert p1.shape == p2.shape == (4, 300, 2) and valid.shape == (4, 300) and p1.dtype == torch.float64
+    depths = 1.0 / (1.0 / far + (np.arange(levels) + 0.5) / levels * (1.0 / near - 1.0 / far))
+    g = np_lattice(10)
+    rays = np.c_[g, np.ones(len(g))] @ np.linalg.inv(K_NP).T
+    for i, (R, t) in enumerate(POSES):
+        X1 = np.concatenate([d * rays for d in depths])
+        uv, _ = cv2.projectPoints(X1, cv2.Rodrigues(R)[0], t.astype(np.float64), K_NP, None)
+        uv = uv[:, 0]
+        z2 = (X1 @ R.T + t)[:, 2]
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)
+        np.testing.assert_array_equal(valid[i].numpy(), (z2 > 0) & inside)
+        v = valid[i].numpy()
+        np.testing.assert_allclose(p1[i].numpy(), np.tile(g, (levels, 1)), atol=1e-12)
+        np.testing.assert_allclose(p2[i].numpy()[v], uv[v], atol=1e-8)
+        assert np_sym_epipolar(np_F(R, t), p1[i].numpy()[v], p2[i].numpy()[v]).max() < 1e-8
+    # Forward motion: the near points at the borders leave image 2, the far ones stay.
+    assert (valid[:3].sum(-1) > 150).all() and (valid[:3].sum(-1) < 300).all(), valid.sum(-1)
+    per_level = valid[:3].reshape(3, levels, 100).sum(-1)  # farthest stratum first
+    assert (per_level[:, 0] > per_level[:, -1]).all(), per_level
+    # A point behind camera 2 is invalid, not projected through the centre.
+    behind = batch_of([(np.eye(3), np.array([0.0, 0.0, -100.0]))])
+    _, q2, v_b = depth_virtual_correspondences(behind["K"], behind["K"], behind["R"], behind["t"], behind["image_size"], grid=4,
+                                               depth_range=(near, far), levels=levels)
+    assert not v_b.any() and torch.isfinite(q2).all()
+    with pytest.raises(ValueError, match="depth_range"):
+        depth_virtual_correspondences(b["K"], b["K"], b["R"], b["t"], b["image_size"], depth_range=(10.0, 5.0))
+
+
+def test_f_loss_on_depth_points_weighs_translation_against_rotation_more_than_the_lattice():
+    """On forward-driving poses the lattice's F-loss charges a 2 deg turn of the translation about
+    as much as a 0.1 deg rotation error; the depth points charge translation several times more,
+    and the true F costs 0 for both."""
+    rng = np.random.default_rng(0)
+    poses = []
+    for _ in range(32):
+        R = rot([rng.normal(0, 0.2), 1.0, rng.normal(0, 0.1)], rng.normal(0, 1.0))
+        poses.append((R, -R @ np.array([rng.normal(0, 0.02), rng.normal(0, 0.01), rng.uniform(0.6, 1.2)])))
+    b = batch_of(poses)
+    F = lambda ps: torch.tensor(np.stack([np_F(R, t) for R, t in ps]))  # noqa: E731
+    F_true = F(poses)
+    F_t = F([(R, rot([0, 1, 0], 2.0) @ t) for R, t in poses])
+    F_r = F([(rot([0, 1, 0], 0.1) @ R, t) for R, t in poses])
+    ratio = {}
+    for kind in ("lattice", "depths"):
+        v = make_virtual_correspondences(b["K"], b["K"], b["R"], b["t"], b["image_size"],
+                                         {"points": kind, "grid": 10, "depth_range": [3.0, 60.0], "depth_levels": 3})
+        cost = lambda F_: f_loss(F_, *v, b["image_size"], clamp=0.02).item()  # noqa: E731
+        assert cost(F_true) < 1e-10
+        assert cost(F_t) > 1e-3 and cost(F_r) > 1e-3
+        ratio[kind] = cost(F_t) / cost(F_r)
+    assert ratio["lattice"] < 1.5 and ratio["depths"] > 2.0 * ratio["lattice"], ratio
+    with pytest.raises(ValueError, match="pe.f_loss.points"):
+        make_virtual_correspondences(b["K"], b["K"], b["R"], b["t"], b["image_size"], {"points": "random", "grid": 10})
 
 
 # ----------------------------------------------------------------------------- F-loss

@@ -377,11 +377,14 @@ properties:
       f_loss:
         type: object
         additionalProperties: false
-        required: [grid, clamp, coords]
+        required: [grid, clamp, coords, points, depth_range, depth_levels]
         properties:
           grid: {type: integer, minimum: 3, maximum: 100}
           clamp: {type: number, exclusiveMinimum: 0}
           coords: {type: string, enum: [normalized, pixel]}
+          points: {type: string, enum: [lattice, depths]}
+          depth_range: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 2, maxItems: 2}
+          depth_levels: {type: integer, minimum: 1, maximum: 20}
       pose_loss:
         type: object
         additionalProperties: false
@@ -414,11 +417,12 @@ properties:
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start]
+        required: [iterations, batch_size, lr, fe_lr_factor, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
           lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          fe_lr_factor: {type: number, minimum: 0, maximum: 100}
           lr_schedule: {$ref: "#/$defs/lr_schedule"}
           seed: {type: integer, minimum: 0}
           val_every: {type: integer, minimum: 1}

@@ -31,6 +31,7 @@ import torch
 from deepfepe.data.cache import CorrespondenceCache
 from deepfepe.geometry import fundamental_from_pose, symmetric_epipolar_distance, weighted_eight_point
 from deepfepe.pose.classical import MIN_MATCHES
+from deepfepe.pose.deepf import length_chunks
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.progress import progress_bar
 
@@ -137,22 +138,20 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
             reference("ransac_inliers", ransac_inliers(p1, p2, valid, params["estimators"]["ransac"]).astype(np.float64))]
 
     model, dev = load_deepf(params, model_path)
-    Fs, Ws = [], []
+    D = int(model.iterations)
+    F_all = np.zeros((len(valid), D, 3, 3))  # (P, D, 3, 3)
+    W_all = np.zeros((len(valid), D, valid.shape[1]))  # (P, D, N)
     with torch.no_grad():
         bar = progress_bar(len(valid), "diagnose", enabled=progress)
-        for s in range(0, len(valid), 64):
-            sl = slice(s, s + 64)
+        for sl in length_chunks(n_valid):
             n = int(np.flatnonzero(valid[sl].any(0)).max()) + 1
             f = lambda a, dt=torch.float32: torch.from_numpy(np.ascontiguousarray(a[sl][:, :n])).to(dev, dt)
             out = model(f(p1), f(p2), torch.from_numpy(valid[sl][:, :n]).to(dev), torch.from_numpy(d["image_size"][sl]).to(dev, torch.float32),
                         score=f(d["score"]))
-            Fs.append(out["F"].double().cpu().numpy())
-            w = np.zeros((out["weights"].shape[0], out["weights"].shape[1], valid.shape[1]))
-            w[..., :n] = out["weights"].double().cpu().numpy()
-            Ws.append(w)
-            bar.update(len(out["F"]))
+            F_all[sl] = out["F"].double().cpu().numpy()
+            W_all[sl, :, :n] = out["weights"].double().cpu().numpy()
+            bar.update(len(sl))
         bar.close()
-    F_all, W_all = np.concatenate(Fs), np.concatenate(Ws)  # (P, D, 3, 3), (P, D, N)
     ok = np.ones(len(valid), bool)
     for k in range(F_all.shape[1]):
         r, tr = _errors(F_all[:, k], ok, d, fail)

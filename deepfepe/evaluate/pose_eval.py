@@ -44,6 +44,7 @@ def classical_batch_estimator(params: Mapping[str, Any], variant: str) -> Callab
 def deepf_batch_estimator(params: Mapping[str, Any], model_path: str | Path) -> Callable[[Mapping[str, np.ndarray]], list[PoseEstimate]]:
     """Per-batch pose estimates of a trained DeepF: its final F of each pair, then E = K2^T F K1 and
     cv2.recoverPose on all valid matches. Pairs with fewer than 8 valid matches fail."""
+    from deepfepe.pose.deepf import length_chunks
     from deepfepe.pose.deepf_pose import pose_from_fundamental
     from deepfepe.train.deepf import load_deepf, trimmed_length
 
@@ -54,11 +55,12 @@ def deepf_batch_estimator(params: Mapping[str, Any], model_path: str | Path) -> 
         n = b["valid"].sum(1)
         out: list[PoseEstimate] = [FAILED] * len(n)
         ok = np.flatnonzero(n >= MIN_MATCHES)
-        if len(ok):
-            n = trimmed_length(b["valid"][ok])
-            t = lambda k: torch.from_numpy(np.ascontiguousarray(b[k][ok][:, :n] if k in ("pts1", "pts2", "score", "valid") else b[k][ok])).to(dev)
+        for chunk in length_chunks(n[ok]):
+            idx = ok[chunk]
+            k = trimmed_length(b["valid"][idx])
+            t = lambda key: torch.from_numpy(np.ascontiguousarray(b[key][idx][:, :k] if key in ("pts1", "pts2", "score", "valid") else b[key][idx])).to(dev)
             F = model(t("pts1").float(), t("pts2").float(), t("valid").bool(), t("image_size").float(), score=t("score").float())["F"][:, -1]
-            for j, i in enumerate(ok):
+            for j, i in enumerate(idx):
                 m = b["valid"][i]
                 out[i] = pose_from_fundamental(F[j].double().cpu().numpy(), b["pts1"][i][m].astype(np.float64),
                                                b["pts2"][i][m].astype(np.float64), b["K1"][i], b["K2"][i])

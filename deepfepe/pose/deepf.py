@@ -86,6 +86,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as nnf
 from torch import Tensor, nn
@@ -98,6 +99,7 @@ __all__ = [
     "PointwiseWeightNet",
     "REFERENCE_WIDTHS",
     "fundamental_to_normalized",
+    "length_chunks",
     "masked_softmax",
     "normalization_matrix",
     "normalize_points",
@@ -107,6 +109,22 @@ __all__ = [
 # Hidden widths of the reference weight estimator (DeepF / DeepFEPE ``ErrorEstimator``) at width 1.0.
 REFERENCE_WIDTHS: tuple[int, ...] = (64, 128, 1024, 512, 256)
 MIN_POINTS = 8  # the eight-point solver needs at least 8 correspondences
+
+
+INFERENCE_CHUNK = 16  # pairs per forward pass at inference (see length_chunks)
+
+
+def length_chunks(n_valid: np.ndarray, size: int = INFERENCE_CHUNK) -> list[np.ndarray]:
+    """Indices ``0..P-1`` in chunks of ``size`` pairs, by increasing valid count ``n_valid`` (P,).
+
+    Each chunk is then trimmed to its own longest pair: the padding is small, and a chunk's
+    activations stay in the CPU caches. On the SIFT test cache (up to 763 matches per pair) one
+    forward pass over 256 pairs took 19 s, the same pairs in sorted chunks of 16 took 2.8 s.
+    Every pair's output depends only on its own valid points (the masked norms), so the chunking
+    changes nothing but float rounding.
+    """
+    order = np.argsort(np.asarray(n_valid), kind="stable")
+    return [order[s:s + size] for s in range(0, len(order), size)]
 
 
 # ----------------------------------------------------------------------------- normalisation

@@ -17,6 +17,14 @@ F-loss (paper Sec. "Existing Objective", REFERENCE.md item 7)
     image ``[0, w] x [0, h]`` in either view are marked invalid (dropped, not zeroed as in the
     reference); their coordinates are the unsnapped lattice point (finite) and must be ignored.
 
+    That lattice is nearly blind to translation: with no rotation, F is skew-symmetric and a pair
+    ``(p, p)`` meets every translation direction's constraint, so the snapped pairs barely move and
+    a 45 deg translation error costs less than a 0.5 deg rotation error.
+    :func:`depth_virtual_correspondences` (``pe.f_loss.points: depths``) instead places the lattice of
+    image 1 at several depths, moves the 3-D points by the true pose and projects them into image 2:
+    the pairs are exact by construction and their disparity along the true epipolar lines makes any
+    other translation direction cost in proportion to it.
+
     :func:`f_loss` is the mean over the ``D`` estimates and the valid virtual points of
     ``min(d, clamp)`` with ``d`` the paper's Eq. (1) distance (which the paper calls "Sampson"; it is
     the *symmetric epipolar distance*, the sum of the two point-to-epipolar-line distances):
@@ -50,7 +58,7 @@ SVD guard
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import torch
 from torch import Tensor
@@ -75,10 +83,14 @@ __all__ = [
     "pose_candidates",
     "pose_loss",
     "select_pose",
+    "VIRTUAL_POINTS",
+    "depth_virtual_correspondences",
+    "make_virtual_correspondences",
     "virtual_correspondences",
 ]
 
 SELECTION_RULES = ("closest_to_gt", "cheirality")
+VIRTUAL_POINTS = ("lattice", "depths")  # pe.f_loss.points: the reference's snapped lattice, or 3-D points projected
 # The reference's pose-loss clamps: (c_r, c_t) = (0.1, 0.5), tightened after 3k and 6k iterations.
 REFERENCE_CLAMP_SCHEDULE: tuple[dict, ...] = (
     {"from_step": 0, "c_r": 0.1, "c_t": 0.5},
@@ -155,6 +167,72 @@ def virtual_correspondences(K1: Tensor, K2: Tensor, R: Tensor, t: Tensor, image_
     p1 = torch.where(valid[..., None], p1, lattice)
     p2 = torch.where(valid[..., None], p2, lattice)
     return p1.to(out_dtype), p2.to(out_dtype), valid
+
+
+@torch.no_grad()
+def depth_virtual_correspondences(K1: Tensor, K2: Tensor, R: Tensor, t: Tensor, image_size: Tensor,
+                                  grid: int = 10, depth_range: Sequence[float] = (3.0, 60.0),
+                                  levels: int = 3) -> tuple[Tensor, Tensor, Tensor]:
+    """GT-exact virtual matches of 3-D points: the image-1 lattice at ``levels`` depths.
+
+    Every cell centre of a ``grid x grid`` lattice over image 1 is back-projected with ``K1`` to
+    each of ``levels`` depths spaced uniformly in inverse depth over ``depth_range`` (the units of
+    ``t``: metres for the rendered and KITTI poses), moved by ``X2 = R X1 + t`` and projected with
+    ``K2``. A pair is valid when the point lies in front of camera 2 and projects inside image 2.
+
+    Args:
+        K1, K2: ``(B, 3, 3)`` intrinsics.
+        R, t: ``(B, 3, 3)``, ``(B, 3)`` ground-truth pose camera 1 -> camera 2.
+        image_size: ``(B, 2)`` (h, w), the same for both images.
+        grid: lattice size per axis.
+        depth_range: ``(nearest, farthest)`` depth, both > 0.
+        levels: depths per lattice point; ``M = levels * grid**2`` points, depth-major.
+
+    Returns:
+        ``pts1, pts2`` ``(B, M, 2)`` pixels (dtype of ``R``) and ``valid`` ``(B, M)`` bool; invalid
+        entries hold finite coordinates that must be ignored. Not differentiable (ground truth).
+    """
+    if grid < 1 or levels < 1:
+        raise ValueError(f"grid and levels must be >= 1, got grid={grid}, levels={levels}")
+    near, far = (float(d) for d in depth_range)
+    if not 0 < near <= far:
+        raise ValueError(f"depth_range must be 0 < nearest <= farthest, got {tuple(depth_range)}")
+    dt = torch.float64
+    out_dtype = R.dtype if R.is_floating_point() else torch.float32
+    K1, K2, R, t = K1.to(dt), K2.to(dt), R.to(dt), t.to(dt)
+    hw = image_size.to(device=R.device, dtype=dt)
+    h, w = hw[:, 0], hw[:, 1]
+    c = (torch.arange(grid, dtype=dt, device=R.device) + 0.5) / grid
+    gy, gx = torch.meshgrid(c, c, indexing="ij")
+    unit = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)  # (G, 2) in (0, 1)
+    lattice = unit[None] * torch.stack([w, h], -1)[:, None, :]  # (B, G, 2)
+    s = (torch.arange(levels, dtype=dt, device=R.device) + 0.5) / levels
+    depth = 1.0 / (1.0 / far + s * (1.0 / near - 1.0 / far))  # (L,) inverse-depth strata
+    rays = _homog(lattice) @ torch.linalg.inv(K1).transpose(-1, -2)  # (B, G, 3), z = 1
+    X1 = (depth[None, :, None, None] * rays[:, None]).reshape(len(R), -1, 3)  # (B, L*G, 3)
+    X2 = X1 @ R.transpose(-1, -2) + t[:, None, :]
+    z2 = X2[..., 2]
+    proj = X2 @ K2.transpose(-1, -2)
+    p2 = proj[..., :2] / torch.where(z2 > 0, z2, torch.ones_like(z2))[..., None]
+    p1 = lattice.repeat(1, levels, 1)
+    inside = (p2[..., 0] >= 0) & (p2[..., 0] <= w[:, None]) & (p2[..., 1] >= 0) & (p2[..., 1] <= h[:, None])
+    valid = (z2 > 1e-9 * far) & inside & torch.isfinite(p2).all(-1)
+    p2 = torch.where(valid[..., None], p2, p1)
+    return p1.to(out_dtype), p2.to(out_dtype), valid
+
+
+def make_virtual_correspondences(K1: Tensor, K2: Tensor, R: Tensor, t: Tensor, image_size: Tensor,
+                                 f_loss_params: Mapping[str, Any]) -> tuple[Tensor, Tensor, Tensor]:
+    """The virtual matches that ``pe.f_loss`` asks for (``points``: ``lattice`` or ``depths``)."""
+    kind = str(f_loss_params.get("points", "lattice"))
+    grid = int(f_loss_params["grid"])
+    if kind == "lattice":
+        return virtual_correspondences(K1, K2, R, t, image_size, grid=grid)
+    if kind == "depths":
+        return depth_virtual_correspondences(K1, K2, R, t, image_size, grid=grid,
+                                             depth_range=f_loss_params["depth_range"],
+                                             levels=int(f_loss_params["depth_levels"]))
+    raise ValueError(f"pe.f_loss.points must be one of {VIRTUAL_POINTS}, got {kind!r}")
 
 
 # ----------------------------------------------------------------------------- F-loss

@@ -93,10 +93,14 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.o
 
 
 def start_or_resume(build, cfg: Mapping[str, Any], last: str | Path, cfg_hash: str,
-                    init: str | Path | None = None) -> tuple[torch.nn.Module, torch.optim.Optimizer, TrainState]:
+                    init: str | Path | None = None,
+                    param_groups=None) -> tuple[torch.nn.Module, torch.optim.Optimizer, TrainState]:
     """The model of ``build()`` (seeded with ``cfg['seed']``, weights from ``init`` if given) and its
     Adam optimiser (``cfg['lr']``) at step 0, or resumed from ``last`` when it holds an unfinished
     checkpoint of this configuration.
+
+    ``param_groups(model)``, when given, returns Adam's parameter groups; a group's ``lr_factor``
+    scales the step's learning rate for it (see :func:`deepfepe.train.deepf.training_loop`).
 
     Another configuration's or a broken checkpoint starts over, and so does a finished one
     (``step >= cfg['iterations']``): the workflow only reruns a finished job when something it
@@ -108,7 +112,8 @@ def start_or_resume(build, cfg: Mapping[str, Any], last: str | Path, cfg_hash: s
         m = build()
         if init is not None:
             load_checkpoint(init, m)
-        return m, torch.optim.Adam(m.parameters(), lr=float(cfg["lr"]))
+        groups = param_groups(m) if param_groups is not None else m.parameters()
+        return m, torch.optim.Adam(groups, lr=float(cfg["lr"]))
 
     model, opt = fresh()
     if Path(last).is_file():

@@ -20,9 +20,9 @@ import torch
 
 from deepfepe.data.cache import CorrespondenceCache
 from deepfepe.geometry import GeometryError
-from deepfepe.pose.deepf import DeepF
+from deepfepe.pose.deepf import DeepF, length_chunks
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
-from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_loss, pose_loss, virtual_correspondences
+from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_loss, make_virtual_correspondences, pose_loss
 from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, validate_start,
                                        load_checkpoint, start_or_resume, step_generators, summary)
 from deepfepe.evaluate.pose_eval import pose_errors
@@ -101,7 +101,7 @@ def batch_loss(model: DeepF, b: Mapping[str, torch.Tensor], cfg: Mapping[str, An
     F = out["F"]  # (B, D, 3, 3)
     if cfg["loss"] == "f":
         fl = cfg["f_loss"]
-        v1, v2, vv = virtual_correspondences(b["K1"], b["K2"], b["R"], b["t"], b["image_size"], grid=int(fl["grid"]))
+        v1, v2, vv = make_virtual_correspondences(b["K1"], b["K2"], b["R"], b["t"], b["image_size"], fl)
         loss = f_loss(F, v1, v2, vv, b["image_size"], clamp=float(fl["clamp"]), coords=str(fl["coords"]))
         parts = {"f_loss": float(loss.detach())}
     else:
@@ -120,16 +120,17 @@ def batch_loss(model: DeepF, b: Mapping[str, torch.Tensor], cfg: Mapping[str, An
 
 
 @torch.no_grad()
-def predict_fundamentals(model: DeepF, pairs: PairSet, dev: torch.device, batch_size: int = 64) -> np.ndarray:
-    """Final-pass F (P, 3, 3) float64 of every pair, in eval mode."""
+def predict_fundamentals(model: DeepF, pairs: PairSet, dev: torch.device) -> np.ndarray:
+    """Final-pass F (P, 3, 3) float64 of every pair, in eval mode (length-sorted chunks,
+    :func:`deepfepe.pose.deepf.length_chunks`)."""
     was = model.training
     model.eval()
-    out = []
-    for s in range(0, len(pairs), batch_size):
-        b = pairs.take(torch.arange(s, min(len(pairs), s + batch_size)), dev)
-        out.append(model(b["pts1"], b["pts2"], b["valid"], b["image_size"], score=b["score"])["F"][:, -1].double().cpu().numpy())
+    out = np.zeros((len(pairs), 3, 3))
+    for idx in length_chunks(pairs.valid.sum(1).numpy()):
+        b = pairs.take(torch.from_numpy(idx), dev)
+        out[idx] = model(b["pts1"], b["pts2"], b["valid"], b["image_size"], score=b["score"])["F"][:, -1].double().cpu().numpy()
     model.train(was)
-    return np.concatenate(out)
+    return out
 
 
 def validate(model: DeepF, pairs: PairSet, cfg: Mapping[str, Any], ev: Mapping[str, Any], dev: torch.device) -> dict[str, float]:
@@ -213,7 +214,7 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
         idx = rng.choice(n_train, size=bs, replace=False)
         lr = learning_rate(cfg, state.step)
         for group in opt.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * float(group.get("lr_factor", 1.0))
         try:
             loss, parts = step_loss(idx, state.step)
             ok, gnorm = finite_step(loss, model, opt, cfg.get("max_grad_norm"))

@@ -50,7 +50,7 @@ class ImagePairs:
     """Consecutive frame pairs of some sequences, images held once in memory.
 
     images: (M, H, W) uint8 grey frames; first, second: (P,) long indices into ``images``;
-    K (P, 3, 3), R (P, 3, 3), t (P, 3) float64 (X2 = R X1 + t, unit t); image_size (P, 2)
+    K (P, 3, 3), R (P, 3, 3), t (P, 3) float64 (X2 = R X1 + t, t in the poses' units); image_size (P, 2)
     float32 (h, w); seq, frame1: the pair's sequence id and first frame (for reports).
     """
 
@@ -281,6 +281,17 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
             "loss": params["variants"][variant]["loss"]}
 
 
+def optimiser_groups(model: EndToEnd, cfg: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Adam groups: DeepF at ``lr``, SuperPoint at ``fe_lr_factor * lr``.
+
+    SuperPoint gets gradients only through the Softargmax offsets, but they reach its shared
+    encoder, so every step also moves the descriptors that the (non-differentiable) matching
+    depends on; a smaller rate fine-tunes the keypoints without re-drawing the matches.
+    """
+    return [{"params": list(model.deepf.parameters()), "lr_factor": 1.0},
+            {"params": list(model.superpoint.parameters()), "lr_factor": float(cfg["fe_lr_factor"])}]
+
+
 def check_gradient_path(cfg: Mapping[str, Any]) -> None:
     """Raise ValueError when no parameter can get a gradient (nothing would be trained)."""
     if not cfg["train_pe"] and not (cfg["train_fe"] and cfg["softargmax"]):
@@ -307,7 +318,8 @@ def train_end_to_end(cfg: Mapping[str, Any], train: ImagePairs, val: ImagePairs,
     dev = device()
     out_dir = Path(out_dir)
     h = config_hash({**dict(cfg), "init": [str(superpoint_init), str(deepf_init)], "evaluation": dict(ev)})
-    model, opt, state = start_or_resume(lambda: build_model(cfg, superpoint_init, deepf_init).to(dev), cfg, out_dir / "last.pt", h)
+    model, opt, state = start_or_resume(lambda: build_model(cfg, superpoint_init, deepf_init).to(dev), cfg, out_dir / "last.pt", h,
+                                        param_groups=lambda m: optimiser_groups(m, cfg))
     result = training_loop(model, opt, state, cfg, len(train), lambda idx, step: e2e_loss(model, train.take(idx, dev), cfg, step),
                            lambda: validate_e2e(model, val, ev, dev), out_dir, h, f"end-to-end ({cfg['loss']}-loss)", log, progress)
     export_parts(cfg, out_dir, h)

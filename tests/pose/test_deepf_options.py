@@ -160,3 +160,29 @@ def test_f_loss_costs_more_for_a_rotated_translation(batch):
         l_true = f_loss(F_true, *v, b["image_size"], clamp=clamp, coords=coords)
         l_turned = f_loss(F_turned, *v, b["image_size"], clamp=clamp, coords=coords)
         assert float(l_true) < 1e-9 and float(l_turned) > 1e3 * max(float(l_true), 1e-12), (coords, l_true, l_turned)
+
+
+def test_length_sorted_chunks_give_the_one_batch_estimates():
+    """Inference in length-sorted chunks (each trimmed to its longest pair) returns, for every
+    pair, the F of one forward pass over the whole padded batch; the chunks cover every pair once."""
+    from deepfepe.pose.deepf import length_chunks
+    from deepfepe.train.deepf import PairSet, predict_fundamentals
+
+    b = make_batch(seed=5, batch=12, n=64)
+    n_valid = np.array([64, 12, 40, 9, 64, 30, 20, 55, 16, 64, 33, 8])
+    for i, n in enumerate(n_valid):
+        b["valid"][i, n:] = False
+    b["score"] = torch.rand(12, 64, generator=torch.Generator().manual_seed(1))
+    chunks = length_chunks(n_valid, size=5)
+    assert [len(c) for c in chunks] == [5, 5, 2]
+    np.testing.assert_array_equal(np.sort(np.concatenate(chunks)), np.arange(12))
+    assert all(n_valid[c].max() <= n_valid[d].min() for c, d in zip(chunks, chunks[1:]))  # by increasing length
+    torch.manual_seed(0)
+    model = DeepF(width=0.25, iterations=3, score_input=True, residual_features="log", detach_passes=True).eval()
+    with torch.no_grad():
+        whole = model(b["pts1"], b["pts2"], b["valid"], b["image_size"], score=b["score"])["F"][:, -1].double().numpy()
+    K = b["K"].double()
+    pairs = PairSet(b["pts1"], b["pts2"], b["score"], b["valid"], K, K, b["R"].double(), b["t"].double(), b["image_size"])
+    chunked = predict_fundamentals(model, pairs, torch.device("cpu"))
+    unit = lambda F: F / np.linalg.norm(F, axis=(1, 2), keepdims=True) * np.sign(F[:, 2:3, 2:3])  # noqa: E731
+    np.testing.assert_allclose(unit(chunked), unit(whole), atol=1e-4)

@@ -273,3 +273,26 @@ def test_validation_describes_each_frame_once_and_scores_like_per_pair_matching(
     assert got.keys() == want.keys()
     for k in want:
         assert got[k] == pytest.approx(want[k], rel=1e-4, abs=1e-6), k
+
+
+def test_fe_lr_factor_scales_superpoint_steps_only(pairs, inits, ci_params, tmp_path):
+    """Adam's first step moves every parameter with a gradient by about its learning rate: with
+    e2e.train.fe_lr_factor f, SuperPoint's largest change is f * lr, DeepF's stays lr, and f = 0
+    leaves SuperPoint exactly as it started."""
+    train, val = pairs
+    ev = ci_params["evaluation"]
+    start_sp = torch.load(inits[0], weights_only=True)["model"]
+    start_df = torch.load(inits[1], weights_only=True)["model"]
+    moves = {}
+    for f in (0.0, 0.1, 1.0):
+        cfg = _cfg(ci_params, iterations=1, val_every=10, checkpoint_every=1, lr=1.0e-3, fe_lr_factor=f, validate_start=False)
+        train_end_to_end(cfg, train, val, ev, *inits, tmp_path / str(f), progress=False)
+        model = EndToEnd(SuperPoint(width=0.25), make_model(cfg), cfg["extract"])
+        load_checkpoint(tmp_path / str(f) / "last.pt", model)
+        sp, df = model.superpoint.state_dict(), model.deepf.state_dict()
+        moves[f] = (max(float((sp[k] - start_sp[k]).abs().max()) for k in start_sp if start_sp[k].is_floating_point() and "running" not in k),
+                    max(float((df[k] - start_df[k]).abs().max()) for k in start_df if start_df[k].is_floating_point()))
+    assert moves[0.0][0] == 0.0
+    assert moves[1.0][0] == pytest.approx(1.0e-3, rel=0.05) and moves[0.1][0] == pytest.approx(1.0e-4, rel=0.05), moves
+    for f in moves:
+        assert moves[f][1] == pytest.approx(1.0e-3, rel=0.05), moves

@@ -71,6 +71,8 @@ pe:
     lr_schedule: {kind: constant, final_fraction: 1.0}
     val_every: 200
     checkpoint_every: 200
+  f_loss:
+    points: lattice                     # the reference's snapped lattice of virtual matches
   pose_loss:
     schedule: [{from_step: 3000, c_r: 0.01, c_t: 0.3}, {from_step: 6000, c_r: 0.001, c_t: 0.1}]
 e2e:
