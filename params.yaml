@@ -282,9 +282,9 @@ e2e:
   train_pe: true                  # false freezes DeepF (the paper's Fig. 5 experiment: only FE learns)
   softargmax: true                # the only gradient path into SuperPoint (matching is not differentiable)
   train:
-    # At the 2x extraction scale a step costs ~3x what it did at 1x. In every default run with 100
-    # steps (and with DeepF at 1e-3, SuperPoint at 0.01-0.1 of it) validation was worse at steps 50
-    # and 100 than at the start, and the start was published; 50 steps keep the stage's cost down.
+    # At the 2x extraction scale a step costs ~3x what it did at 1x. From the lattice-F-loss Sp-Df-f
+    # (and with DeepF at 1e-3, SuperPoint at 0.01-0.1 of it) validation was worse at steps 50 and 100
+    # than at the start; 50 steps keep the stage's cost down (docs/learned-pipeline.md).
     iterations: 50
     batch_size: 2                 # image pairs per step
     lr: 1.0e-4                    # the reference's rate for every PE and end-to-end stage
