@@ -110,6 +110,17 @@ def _homog(x: Tensor) -> Tensor:
     return torch.cat([x, torch.ones_like(x[..., :1])], -1)
 
 
+def _cell_lattice(image_size: Tensor, grid: int, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+    """Float64 h (B,), w (B,) and the cell centres ``((i + 1/2) w / grid, (j + 1/2) h / grid)``
+    (B, grid**2, 2), row-major (x fastest)."""
+    hw = image_size.to(device=device, dtype=torch.float64)
+    h, w = hw[:, 0], hw[:, 1]
+    c = (torch.arange(grid, dtype=torch.float64, device=device) + 0.5) / grid
+    gy, gx = torch.meshgrid(c, c, indexing="ij")
+    unit = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)  # (G, 2) in (0, 1)
+    return h, w, unit[None] * torch.stack([w, h], -1)[:, None, :]
+
+
 def _optimal_correction(F: Tensor, x1: Tensor, x2: Tensor, steps: int) -> tuple[Tensor, Tensor, Tensor]:
     """Kanatani's iterated correction; F (B,3,3), x (B,M,2) -> p1, p2 (B,M,2), last step length (B,M)."""
     p1, p2 = x1, x2
@@ -150,12 +161,7 @@ def virtual_correspondences(K1: Tensor, K2: Tensor, R: Tensor, t: Tensor, image_
     out_dtype = R.dtype if R.is_floating_point() else torch.float32
     F = fundamental_from_pose(R.to(dt), t.to(dt), K1.to(dt), K2.to(dt))
     F = F / torch.linalg.matrix_norm(F, keepdim=True).clamp_min(torch.finfo(dt).tiny)
-    hw = image_size.to(device=R.device, dtype=dt)
-    h, w = hw[:, 0], hw[:, 1]
-    c = (torch.arange(grid, dtype=dt, device=R.device) + 0.5) / grid
-    gy, gx = torch.meshgrid(c, c, indexing="ij")
-    unit = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)  # (M, 2) in (0, 1)
-    lattice = unit[None] * torch.stack([w, h], -1)[:, None, :]  # (B, M, 2)
+    h, w, lattice = _cell_lattice(image_size, grid, R.device)
     p1, p2, step = _optimal_correction(F, lattice, lattice, CORRECTION_STEPS)
     dist = symmetric_epipolar_distance(F, p1, p2)
 
@@ -200,12 +206,7 @@ def depth_virtual_correspondences(K1: Tensor, K2: Tensor, R: Tensor, t: Tensor, 
     dt = torch.float64
     out_dtype = R.dtype if R.is_floating_point() else torch.float32
     K1, K2, R, t = K1.to(dt), K2.to(dt), R.to(dt), t.to(dt)
-    hw = image_size.to(device=R.device, dtype=dt)
-    h, w = hw[:, 0], hw[:, 1]
-    c = (torch.arange(grid, dtype=dt, device=R.device) + 0.5) / grid
-    gy, gx = torch.meshgrid(c, c, indexing="ij")
-    unit = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)  # (G, 2) in (0, 1)
-    lattice = unit[None] * torch.stack([w, h], -1)[:, None, :]  # (B, G, 2)
+    h, w, lattice = _cell_lattice(image_size, grid, R.device)
     s = (torch.arange(levels, dtype=dt, device=R.device) + 0.5) / levels
     depth = 1.0 / (1.0 / far + s * (1.0 / near - 1.0 / far))  # (L,) inverse-depth strata
     rays = _homog(lattice) @ torch.linalg.inv(K1).transpose(-1, -2)  # (B, G, 3), z = 1
