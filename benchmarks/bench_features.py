@@ -76,38 +76,38 @@ def main() -> None:
     print(f"shapes: {len(shapes[0]) / (time.perf_counter() - t0):.0f} images/s")
 
     mp_cfg = trainer_config(p, "magicpoint")
-    model = SuperPoint(width=float(fe["width"])).train()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    step = [0]
-
-    def mp_step():
-        xb, lb, vb = make_batch(shapes[0], shapes[1], mp_cfg, step[0], torch.device("cpu"))
-        loss = detector_loss(model(xb)["logits"], lb, vb)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        step[0] += 1
-
-    dt = timed(mp_step, args.repeat)
-    print(f"MagicPoint training: {1 / dt:.2f} steps/s (batch {mp_cfg['batch_size']}) -> "
-          f"{mp_cfg['iterations'] * dt / 60:.1f} min for {mp_cfg['iterations']} steps")
-
     frames = (np.random.default_rng(0).random((8, h, w)) * 255).astype(np.uint8)
     kps = [np.random.default_rng(i).random((200, 2)).astype(np.float32) * [w - 1, h - 1] for i in range(8)]
     sp_cfg = trainer_config(p, "superpoint")
+    for layout, channels_last in (("channels-last", True), ("channels-first", False)):
+        model = SuperPoint(width=float(fe["width"]), channels_last=channels_last).train()
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        step = [0]
 
-    def sp_step():
-        xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(frames, kps, sp_cfg, step[0], torch.device("cpu"))
-        total, _ = superpoint_loss(model(xa), model(xb), la, lb, va, vb, Hs, g, lambda_desc=1.0,
-                                   **{k: sp_cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")})
-        opt.zero_grad()
-        total.backward()
-        opt.step()
-        step[0] += 1
+        def mp_step():
+            xb, lb, vb = make_batch(shapes[0], shapes[1], mp_cfg, step[0], torch.device("cpu"))
+            loss = detector_loss(model(xb)["logits"], lb, vb)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            step[0] += 1
 
-    dt = timed(sp_step, args.repeat)
-    print(f"SuperPoint training: {1 / dt:.2f} steps/s (batch {sp_cfg['batch_size']} pairs at {w}x{h}) -> "
-          f"{sp_cfg['iterations'] * dt / 60:.1f} min for {sp_cfg['iterations']} steps")
+        dt = timed(mp_step, args.repeat)
+        print(f"MagicPoint training ({layout}): {1 / dt:.2f} steps/s (batch {mp_cfg['batch_size']}) -> "
+              f"{mp_cfg['iterations'] * dt / 60:.1f} min for {mp_cfg['iterations']} steps")
+
+        def sp_step():
+            xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(frames, kps, sp_cfg, step[0], torch.device("cpu"))
+            total, _ = superpoint_loss(model(xa), model(xb), la, lb, va, vb, Hs, g, lambda_desc=1.0,
+                                       **{k: sp_cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")})
+            opt.zero_grad()
+            total.backward()
+            opt.step()
+            step[0] += 1
+
+        dt = timed(sp_step, args.repeat)
+        print(f"SuperPoint training ({layout}): {1 / dt:.2f} steps/s (batch {sp_cfg['batch_size']} pairs at {w}x{h}) -> "
+              f"{sp_cfg['iterations'] * dt / 60:.1f} min for {sp_cfg['iterations']} steps")
 
     ha = fe["adaptation"]
     net.eval()

@@ -80,8 +80,10 @@ class Renderer:
         self.max_depth = float(max_depth)
         self.hi = camera.upsampled(self.s)
         v, u = np.mgrid[0 : self.hi.height, 0 : self.hi.width].astype(np.float64)
-        # Rays with unit z: the ray parameter equals the z-depth.
-        self.rays = np.stack([(u - self.hi.cx) / self.hi.fx, (v - self.hi.cy) / self.hi.fy, np.ones_like(u)], -1)
+        # Rays with unit z: the ray parameter equals the z-depth. Per-pixel work runs in float32
+        # (1.7x faster than float64; 1e-7 relative is micrometres at the far plane).
+        self.rays = np.stack([(u - self.hi.cx) / self.hi.fx, (v - self.hi.cy) / self.hi.fy, np.ones_like(u)], -1).astype(np.float32)
+        self.ray_norm = np.linalg.norm(self.rays, axis=-1)
         el = np.deg2rad(appearance.sun_elevation_deg)
         sun = np.array([0.45 * np.cos(el), -np.sin(el), 0.9 * np.cos(el)])  # y is down: the sun is above
         self.sun = sun / np.linalg.norm(sun)
@@ -90,6 +92,10 @@ class Renderer:
         self.shade = 0.45 + 0.55 * np.abs(normals @ self.sun)
         self.ground_shade = 0.45 + 0.55 * abs(self.sun[1])
         self.centres = scene.origin + 0.5 * (scene.U + scene.V)
+        # View-independent per-quad terms of the ray-quad intersection.
+        self.uxv = np.cross(scene.U, scene.V) if len(scene.origin) else np.zeros((0, 3))
+        self.u2 = (scene.U * scene.U).sum(1) if len(scene.origin) else np.zeros(0)
+        self.v2 = (scene.V * scene.V).sum(1) if len(scene.origin) else np.zeros(0)
         self.radii = 0.5 * np.linalg.norm(scene.U + scene.V, axis=1) + 0.5 * np.linalg.norm(scene.U - scene.V, axis=1)
 
     # --- geometry -----------------------------------------------------------------------
@@ -135,55 +141,58 @@ class Renderer:
             tex_u, tex_v (H, W) texture coordinates in metres, footprint (H, W) metres per pixel.
         """
         H, W = self.hi.height, self.hi.width
+        f32 = np.float32
         R_wc, c = pose[:3, :3], pose[:3, 3]
         R_cw = R_wc.T
-        depth = np.full((H, W), np.inf)
+        depth = np.full((H, W), np.inf, f32)
         sid = np.full((H, W), -2, np.int64)
-        tu = np.zeros((H, W))
-        tv = np.zeros((H, W))
+        tu = np.zeros((H, W), f32)
+        tv = np.zeros((H, W), f32)
         # Ground plane y = ground_y: world ray direction y-component decides the hit.
-        dy = self.rays @ R_wc[1]
+        dy = self.rays @ R_wc[1].astype(f32)
         with np.errstate(divide="ignore", invalid="ignore"):
-            tg = (self.scene.ground_y - c[1]) / dy
+            tg = f32(self.scene.ground_y - c[1]) / dy
         hit = (dy > 1e-9) & (tg > NEAR) & (tg < self.max_depth)
         depth[hit] = tg[hit]
         sid[hit] = -1
-        pw = c + tg[hit][:, None] * (self.rays[hit] @ R_wc.T)
+        pw = c + tg[hit][:, None].astype(np.float64) * (self.rays[hit] @ R_wc.T.astype(f32))
         tu[hit], tv[hit] = pw[:, 0], pw[:, 2]
         sc = self.scene
-        for q in self._visible_quads(R_cw, c):
-            o = R_cw @ (sc.origin[q] - c)
-            U = R_cw @ sc.U[q]
-            V = R_cw @ sc.V[q]
+        qs = self._visible_quads(R_cw, c)
+        # Every visible quad in camera coordinates at once: origin o, edges U, V, normal n = U x V.
+        O, Us, Vs = (sc.origin[qs] - c) @ R_wc, sc.U[qs] @ R_wc, sc.V[qs] @ R_wc
+        Ns = self.uxv[qs] @ R_wc
+        on, ou, ov = (O * Ns).sum(1), (O * Us).sum(1) / self.u2[qs], (O * Vs).sum(1) / self.v2[qs]
+        for k, q in enumerate(qs):
+            o, U, V = O[k], Us[k], Vs[k]
             box = self._bbox(np.stack([o, o + U, o + U + V, o + V]))
             if box is None:
                 continue
             r0, r1, c0, c1 = box
             d = self.rays[r0:r1, c0:c1]
-            n = np.cross(U, V)
             # One matmul gives d.n, d.U, d.V per ray; then t = (o.n)/(d.n), a = t d.U/|U|^2 - o.U/|U|^2.
-            dots = d @ np.stack([n, U / (U @ U), V / (V @ V)], axis=1)
+            dots = d @ np.stack([Ns[k], U / self.u2[q], V / self.v2[q]], axis=1).astype(f32)
             with np.errstate(divide="ignore", invalid="ignore"):
-                t = (o @ n) / dots[..., 0]
-                a = t * dots[..., 1] - (o @ U) / (U @ U)
-                b = t * dots[..., 2] - (o @ V) / (V @ V)
+                t = f32(on[k]) / dots[..., 0]
+                a = t * dots[..., 1] - f32(ou[k])
+                b = t * dots[..., 2] - f32(ov[k])
             m = (t > NEAR) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (t < depth[r0:r1, c0:c1]) & (t < self.max_depth)
             if not m.any():
                 continue
             depth[r0:r1, c0:c1][m] = t[m]
             sid[r0:r1, c0:c1][m] = q
-            tu[r0:r1, c0:c1][m] = a[m] * np.sqrt(sc.U[q] @ sc.U[q]) + sc.u_offset[q]
+            tu[r0:r1, c0:c1][m] = a[m] * f32(np.sqrt(self.u2[q])) + f32(sc.u_offset[q])
             # Texture rows run top-down, b runs along V (upwards on facades): hence the sign.
-            tv[r0:r1, c0:c1][m] = -b[m] * np.sqrt(sc.V[q] @ sc.V[q])
+            tv[r0:r1, c0:c1][m] = -b[m] * f32(np.sqrt(self.v2[q]))
         # Footprint of a pixel on the surface (metres), for mip selection: grows with depth and
         # with grazing incidence (capped so grazing road pixels do not blur to nothing).
-        normals_c = np.zeros((H, W, 3))
+        normals_c = np.zeros((H, W, 3), f32)
         normals_c[sid == -1] = R_cw[:, 1]
         qm = sid >= 0
         if qm.any():
             normals_c[qm] = sc.normal[sid[qm]] @ R_cw.T
-        cosang = np.abs((self.rays * normals_c).sum(-1)) / np.linalg.norm(self.rays, axis=-1)
-        footprint = depth * np.linalg.norm(self.rays, axis=-1) / self.hi.fx / np.maximum(cosang, 0.25)
+        cosang = np.abs((self.rays * normals_c).sum(-1)) / self.ray_norm
+        footprint = depth * self.ray_norm / f32(self.hi.fx) / np.maximum(cosang, f32(0.25))
         return depth, sid, tu, tv, footprint
 
     # --- appearance ---------------------------------------------------------------------
@@ -198,11 +207,12 @@ class Renderer:
             elev = -dw[:, 1] / np.linalg.norm(dw, axis=1)
             t = np.clip(elev, 0, 1)[:, None]
             img[sky] = (1 - t) * np.array([0.86, 0.88, 0.92]) + t * np.array([0.45, 0.62, 0.9])
+        f32 = np.float32
         tex_of = np.where(sid == -1, sc.ground_texture, -1)
-        tile_u = np.where(sid == -1, sc.ground_tile_m, 1.0)
+        tile_u = np.where(sid == -1, f32(sc.ground_tile_m), f32(1.0))
         tile_v = tile_u.copy()
-        tint = np.ones((H, W, 3))
-        shade = np.where(sid == -1, self.ground_shade * 0.8, 1.0)
+        tint = np.ones((H, W, 3), f32)
+        shade = np.where(sid == -1, f32(self.ground_shade * 0.8), f32(1.0))
         qm = sid >= 0
         if qm.any():
             q = sid[qm]
@@ -210,8 +220,8 @@ class Renderer:
             tile_u[qm], tile_v[qm] = sc.tile_m[q, 0], sc.tile_m[q, 1]
             tint[qm] = sc.tint[q]
             shade[qm] = self.shade[q]
-        texels_per_m = textures.TILE / tile_u
-        level = np.floor(np.log2(np.maximum(footprint * texels_per_m, 1.0)))
+        texels_per_m = f32(textures.TILE) / tile_u
+        level = np.floor(np.log2(np.maximum(footprint * texels_per_m, f32(1.0))))
         level = np.clip(np.nan_to_num(level, nan=0.0, posinf=0.0), 0, textures.MIP_LEVELS - 1).astype(np.int64)
         surf = sid != -2
         keys = tex_of[surf] * textures.MIP_LEVELS + level[surf]

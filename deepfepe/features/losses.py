@@ -326,7 +326,10 @@ def descriptor_loss(
         db = sample_descriptors(desc_b[b], p_b)
         pos_s.append((da * db).sum(dim=1))
         idx, ok = sample_negative_cells(p_b, hc, wc, n_neg, neg_min_dist, generator)
-        neg_s.append(torch.einsum("pd,pkd->pk", da, flat_b[b][idx]))
+        # Similarities to every cell of B, then the drawn ones: the same values as gathering the
+        # (P, k, D) negative descriptors first, whose backward (an index_put over P k D entries)
+        # was a third of a SuperPoint training step.
+        neg_s.append((da @ flat_b[b].t()).gather(1, idx))
         neg_ok.append(ok)
 
     if not pos_s:

@@ -56,9 +56,11 @@ class SuperPoint(nn.Module):
         width: multiplier of every hidden width (encoder and head hidden layers), each rounded to
             the nearest integer and at least 8. The 65 logits and ``descriptor_dim`` are not scaled.
         descriptor_dim: D, the descriptor size.
+        channels_last: run weights and activations channels-last (the outputs are channels-first
+            either way; the same values up to float rounding). False only for benchmarks.
     """
 
-    def __init__(self, width: float = 1.0, descriptor_dim: int = 256):
+    def __init__(self, width: float = 1.0, descriptor_dim: int = 256, channels_last: bool = True):
         super().__init__()
         if width <= 0:
             raise ValueError(f"width must be positive, got {width}")
@@ -75,6 +77,11 @@ class SuperPoint(nn.Module):
         )
         self.detector = nn.Sequential(conv_bn(c4, ch, 3), nn.Conv2d(ch, N_CELL + 1, 1))
         self.descriptor = nn.Sequential(conv_bn(c4, ch, 3), conv_bn(ch, self.descriptor_dim, 1, relu=False))
+        # Channels-last weights and activations: oneDNN's CPU convolutions are fastest in that layout,
+        # and torch's channels-first CPU max-pool is about 10x slower than its channels-last one
+        # (a training step of MagicPoint or SuperPoint costs 25-30 % less; benchmarks/bench_features.py).
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        self.to(memory_format=self.memory_format)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """x (B, 1, H, W) grey in [0, 1] -> dict(logits (B, 65, Hc, Wc), desc_coarse (B, D, Hc, Wc))."""
@@ -82,19 +89,19 @@ class SuperPoint(nn.Module):
             raise ValueError(f"expected a (B, 1, H, W) image batch, got shape {tuple(x.shape)}")
         if x.shape[2] % CELL or x.shape[3] % CELL:
             raise ValueError(f"H and W must be divisible by {CELL}, got {tuple(x.shape[2:])}")
-        feat = self.encoder(x)
+        feat = self.encoder(x.contiguous(memory_format=self.memory_format))
         logits = self.detector(feat)
         desc = F.normalize(self.descriptor(feat), p=2, dim=1)
-        return {"logits": logits, "desc_coarse": desc}
+        return {"logits": logits.contiguous(), "desc_coarse": desc.contiguous()}
 
 
 class InferenceSuperPoint(nn.Module):
     """A frozen, faster copy of a SuperPoint for extraction (same outputs up to float rounding).
 
     Every ``Conv2d - BatchNorm2d`` pair is folded into one convolution with the BatchNorm's running
-    statistics (``torch.nn.utils.fusion.fuse_conv_bn_eval``: eval-mode BatchNorm is an affine map),
-    and weights and activations are channels-last, the layout oneDNN's CPU convolutions are fastest
-    in. ``benchmarks/bench_features.py`` measures both.
+    statistics (``torch.nn.utils.fusion.fuse_conv_bn_eval``: eval-mode BatchNorm is an affine map);
+    weights and activations stay channels-last, as in :class:`SuperPoint`.
+    ``benchmarks/bench_features.py`` measures both.
     """
 
     def __init__(self, model: SuperPoint) -> None:
@@ -106,6 +113,7 @@ class InferenceSuperPoint(nn.Module):
                     if isinstance(mod[i], nn.Conv2d) and isinstance(mod[i + 1], nn.BatchNorm2d):
                         mod[i] = fuse_conv_bn_eval(mod[i], mod[i + 1])
                         mod[i + 1] = nn.Identity()
+        net.memory_format = torch.channels_last
         self.net = net.to(memory_format=torch.channels_last).requires_grad_(False)
 
     def train(self, mode: bool = True) -> "InferenceSuperPoint":
@@ -115,8 +123,7 @@ class InferenceSuperPoint(nn.Module):
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """As :meth:`SuperPoint.forward`; outputs are contiguous (channels-first)."""
-        out = self.net(x.contiguous(memory_format=torch.channels_last))
-        return {k: v.contiguous() for k, v in out.items()}
+        return self.net(x)
 
 
 def heatmap_from_logits(logits: torch.Tensor) -> torch.Tensor:
