@@ -574,7 +574,9 @@ stages:
   e2e_cache_Sp-Df-f-end_0_synth-apollo_test:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
     deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/superpoint.pt
+    - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -622,7 +624,9 @@ stages:
   e2e_cache_Sp-Df-f-end_0_synth-kitti_test:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
     deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/superpoint.pt
+    - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -670,7 +674,9 @@ stages:
   e2e_cache_Sp-Df-fp-end_0_synth-apollo_test:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
     deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt
+    - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -718,7 +724,9 @@ stages:
   e2e_cache_Sp-Df-fp-end_0_synth-kitti_test:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt
+    - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt
@@ -766,7 +774,9 @@ stages:
   e2e_cache_Sp-Df-p-end_0_synth-apollo_test:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
     deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/superpoint.pt
+    - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-apollo/poses/00.txt
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -814,7 +824,9 @@ stages:
   e2e_cache_Sp-Df-p-end_0_synth-kitti_test:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_cache -- data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
     deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/superpoint.pt
+    - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/scenes/synth-kitti/poses/09.txt
     - data/default/scenes/synth-kitti/poses/10.txt

@@ -100,7 +100,7 @@ def cmd_render(args: argparse.Namespace) -> None:
 
 
 def cmd_cache(args: argparse.Namespace) -> None:
-    from deepfepe.features.correspondences import FEATURES, build_cache
+    from deepfepe.features.correspondences import FEATURES, build_cache, reuse_cache
 
     p = _params(args)
     _check_choice(args.features, list(FEATURES), "features")
@@ -108,9 +108,17 @@ def cmd_cache(args: argparse.Namespace) -> None:
     _check_choice(args.split, ["train", "val", "test"], "split")
     if args.features == "superpoint" and not args.model:
         raise UserError("--model is required for --features superpoint (the trained SuperPoint checkpoint)")
+    if bool(args.reuse_cache) != bool(args.reuse_model) or (args.reuse_cache and args.features != "superpoint"):
+        raise UserError("--reuse-cache and --reuse-model go together, with --features superpoint")
     tag = _tag_variant(p, args, args.features)
     with _run(p, "cache", tag, args.domain, features=args.features, domain=args.domain, split=args.split, **_seed_tag(args)) as run:
-        out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet, model=args.model)
+        reused = bool(args.reuse_cache) and reuse_cache(p, args.domain, args.split, args.model, args.reuse_cache, args.reuse_model, args.out)
+        if reused:
+            print(f"{args.model} has the weights of {args.reuse_model}: copied {args.reuse_cache}")
+            out = Path(args.out)
+        else:
+            out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet, model=args.model)
+        run.log_metrics({"reused_base_cache": float(reused)})
         from deepfepe.data.cache import CorrespondenceCache
 
         with CorrespondenceCache(out) as c:
@@ -706,6 +714,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--model", default=None, help="SuperPoint checkpoint (features superpoint)")
     sp.add_argument("--variant", help="the end-to-end variant whose fine-tuned SuperPoint --model is (MLflow tag)")
     sp.add_argument("--seed", type=int, help="the run seed of that variant (MLflow tag)")
+    sp.add_argument("--reuse-cache", default=None,
+                    help="a cache built with --reuse-model: copied instead of extracting when --model has the same weights")
+    sp.add_argument("--reuse-model", default=None, help="the SuperPoint checkpoint --reuse-cache was built with")
 
     sp = stage("shapes", cmd_shapes, "generate one split of the synthetic-shapes dataset",
                "Reads: params fe.shapes.\nWrites: --out (HDF5: images, keypoints, primitive labels).")

@@ -685,3 +685,12 @@ def test_estimate_model_errors_are_one_line(images, registered, capsys):
         assert code == 2 and out == "" and words in err and "Traceback" not in err, err
     code, _, err = run(["estimate", *im["files"], "--intrinsics", im["K"], "--model", "models:/deepfepe@best", "--variant", "Si-Df-fp"], capsys)
     assert code == 2 and "is variant Sp-Df-fp-end" in err
+
+
+@pytest.mark.parametrize("extra", [["--reuse-cache", "base.h5"], ["--reuse-model", "base.pt"]])
+def test_cache_reuse_options_go_together(repo, tmp_path, capsys, monkeypatch, extra):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(["cache", "--configfile", str(repo / "params.yaml"), "--features", "superpoint", "--domain", "synth-kitti",
+                        "--split", "test", "--out", "o.h5", "--model", "m.pt", *extra], capsys)
+    assert code == 2 and "--reuse-cache and --reuse-model go together" in err, err
+    assert not (tmp_path / "o.h5").exists()

@@ -96,6 +96,12 @@ class Renderer:
         self.uxv = np.cross(scene.U, scene.V) if len(scene.origin) else np.zeros((0, 3))
         self.u2 = (scene.U * scene.U).sum(1) if len(scene.origin) else np.zeros(0)
         self.v2 = (scene.V * scene.V).sum(1) if len(scene.origin) else np.zeros(0)
+        # Appearance per surface: row 0 the ground, row q + 1 quad q.
+        n_q = len(scene.origin)
+        self.surf_texture = np.concatenate([[scene.ground_texture], np.asarray(scene.texture, np.int64)[:n_q]]).astype(np.int64)
+        self.surf_tile = np.concatenate([[[scene.ground_tile_m] * 2], np.reshape(scene.tile_m, (-1, 2))[:n_q]]).astype(np.float32)
+        self.surf_tint = np.concatenate([[[1.0, 1.0, 1.0]], np.reshape(scene.tint, (-1, 3))[:n_q]]).astype(np.float32)
+        self.surf_shade = np.concatenate([[self.ground_shade * 0.8], self.shade]).astype(np.float32)
         self.radii = 0.5 * np.linalg.norm(scene.U + scene.V, axis=1) + 0.5 * np.linalg.norm(scene.U - scene.V, axis=1)
 
     # --- geometry -----------------------------------------------------------------------
@@ -208,32 +214,24 @@ class Renderer:
             t = np.clip(elev, 0, 1)[:, None]
             img[sky] = (1 - t) * np.array([0.86, 0.88, 0.92]) + t * np.array([0.45, 0.62, 0.9])
         f32 = np.float32
-        tex_of = np.where(sid == -1, sc.ground_texture, -1)
-        tile_u = np.where(sid == -1, f32(sc.ground_tile_m), f32(1.0))
-        tile_v = tile_u.copy()
-        tint = np.ones((H, W, 3), f32)
-        shade = np.where(sid == -1, f32(self.ground_shade * 0.8), f32(1.0))
-        qm = sid >= 0
-        if qm.any():
-            q = sid[qm]
-            tex_of[qm] = sc.texture[q]
-            tile_u[qm], tile_v[qm] = sc.tile_m[q, 0], sc.tile_m[q, 1]
-            tint[qm] = sc.tint[q]
-            shade[qm] = self.shade[q]
+        # Surface pixels only (ground and quads), their attributes gathered from per-surface tables.
+        surf_idx = np.flatnonzero(sid.ravel() != -2)
+        s = sid.ravel()[surf_idx] + 1  # 0: ground, q + 1: quad q
+        tile_u, tile_v = self.surf_tile[s, 0], self.surf_tile[s, 1]
         texels_per_m = f32(textures.TILE) / tile_u
-        level = np.floor(np.log2(np.maximum(footprint * texels_per_m, f32(1.0))))
+        level = np.floor(np.log2(np.maximum(footprint.ravel()[surf_idx] * texels_per_m, f32(1.0))))
         level = np.clip(np.nan_to_num(level, nan=0.0, posinf=0.0), 0, textures.MIP_LEVELS - 1).astype(np.int64)
-        surf = sid != -2
-        keys = tex_of[surf] * textures.MIP_LEVELS + level[surf]
-        flat_idx = np.flatnonzero(surf)
-        u_all, v_all = (tu / tile_u).ravel()[flat_idx], (tv / tile_v).ravel()[flat_idx]
-        cols = np.zeros((len(flat_idx), 3), np.float32)
-        for key in np.unique(keys):
-            sel = keys == key
-            name = sc.texture_names[int(key) // textures.MIP_LEVELS]
-            cols[sel] = textures.sample(name, int(key) % textures.MIP_LEVELS, u_all[sel], v_all[sel])
+        keys = self.surf_texture[s] * textures.MIP_LEVELS + level
+        u_all, v_all = tu.ravel()[surf_idx] / tile_u, tv.ravel()[surf_idx] / tile_v
+        cols = np.zeros((len(surf_idx), 3), np.float32)
+        # One texture lookup per (texture, mip level): the pixels of each key, in raster order.
+        order = np.argsort(keys, kind="stable")
+        for sel in np.split(order, np.flatnonzero(np.diff(keys[order])) + 1) if len(order) else []:
+            key = int(keys[sel[0]])
+            name = sc.texture_names[key // textures.MIP_LEVELS]
+            cols[sel] = textures.sample(name, key % textures.MIP_LEVELS, u_all[sel], v_all[sel])
         flat = img.reshape(-1, 3)
-        flat[flat_idx] = cols * (tint.reshape(-1, 3)[flat_idx] * shade.ravel()[flat_idx, None])
+        flat[surf_idx] = cols * (self.surf_tint[s] * self.surf_shade[s, None])
         return img
 
     def render(self, pose: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:

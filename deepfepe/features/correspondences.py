@@ -1,6 +1,8 @@
 """The `cache` stage: match consecutive frames of a split and store them in the HDF5 cache."""
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -69,3 +71,42 @@ def build_cache(params: Mapping[str, Any], features: str, domain: str, split: st
                 bar.update(1)
         bar.close()
     return Path(out)
+
+
+def same_superpoint(a: str | Path, b: str | Path, width: float) -> bool:
+    """Whether two SuperPoint checkpoints hold bit-identical weights and BatchNorm statistics."""
+    import torch
+
+    from deepfepe.train.fe_stages import load_model
+
+    sa, sb = load_model(a, width).state_dict(), load_model(b, width).state_dict()
+    return sa.keys() == sb.keys() and all(sa[k].dtype == sb[k].dtype and torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def reuse_cache(params: Mapping[str, Any], domain: str, split: str, model: str | Path, base_cache: str | Path,
+                base_model: str | Path, out: str | Path) -> bool:
+    """Copy ``base_cache`` to ``out`` instead of extracting again, when that gives the same file.
+
+    An end-to-end run whose fine-tuning only made validation worse publishes its starting point, so
+    its SuperPoint ``model`` is the ``superpoint`` stage's ``base_model`` and its cache would equal
+    the base cache built from it (same frames, same ``fe.extract`` settings, deterministic
+    extraction). Copies (atomically) and returns True only when the weights are bit-identical and
+    the base cache was written for this domain, split and these extraction settings; returns False
+    and leaves ``out`` alone otherwise.
+    """
+    from deepfepe.data.cache import CorrespondenceCache
+    from deepfepe.io import atomic_path
+
+    fp = feature_params(params, "superpoint")
+    if not same_superpoint(model, base_model, float(fp["width"])):
+        return False
+    with CorrespondenceCache(base_cache) as c:
+        a = c.attrs
+        stored = json.loads(a["feature_params"]) if isinstance(a.get("feature_params"), str) else None
+        matches = (str(a.get("features")) == "superpoint" and str(a.get("domain")) == domain and str(a.get("split")) == split
+                   and stored == json.loads(json.dumps(dict(fp))))
+    if not matches:
+        return False
+    with atomic_path(out) as tmp:
+        shutil.copyfile(base_cache, tmp)
+    return True

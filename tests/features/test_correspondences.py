@@ -112,3 +112,40 @@ def test_make_extractor():
     assert isinstance(make_extractor(p, "sift"), Sift)
     with pytest.raises(ValueError, match="unknown features"):
         make_extractor(p, "orb")
+
+
+def test_reuse_cache_copies_only_for_identical_weights(tiny, tmp_path):
+    """An end-to-end SuperPoint with the stage's exact weights gets a copy of the base cache (the
+    file a fresh extraction writes, byte for byte in its datasets); one changed weight, or a base
+    cache of another split or other extraction settings, is not reused and ``out`` is not touched."""
+    import torch
+
+    from deepfepe.features.correspondences import reuse_cache
+    from deepfepe.features.superpoint import SuperPoint
+    from deepfepe.train.checkpoint import TrainState, save_checkpoint
+
+    params = copy.deepcopy(tiny[0])
+    params["fe"]["extract"].update(scale=1.0, top_k=200)  # a random network: keep the extraction small
+    torch.manual_seed(0)
+    sp = SuperPoint(width=params["fe"]["width"])
+    save_checkpoint(tmp_path / "base.pt", sp, None, TrainState(), "x")
+    save_checkpoint(tmp_path / "same.pt", sp, None, TrainState(step=5), "y")
+    with torch.no_grad():
+        sp.detector[1].bias[3] += 1e-6
+    save_checkpoint(tmp_path / "moved.pt", sp, None, TrainState(), "x")
+    base = build_cache(params, "superpoint", "tiny", "test", tmp_path / "base.h5", progress=False, model=tmp_path / "base.pt")
+
+    out = tmp_path / "e2e.h5"
+    assert reuse_cache(params, "tiny", "test", tmp_path / "same.pt", base, tmp_path / "base.pt", out)
+    fresh = build_cache(params, "superpoint", "tiny", "test", tmp_path / "fresh.h5", progress=False, model=tmp_path / "same.pt")
+    with CorrespondenceCache(out) as a, CorrespondenceCache(fresh) as b:
+        ra, rb = a.read(), b.read()
+        assert ra.keys() == rb.keys() and all(np.array_equal(ra[k], rb[k]) for k in ra)
+        assert a.attrs == b.attrs
+
+    assert not reuse_cache(params, "tiny", "test", tmp_path / "moved.pt", base, tmp_path / "base.pt", tmp_path / "no1.h5")
+    assert not reuse_cache(params, "tiny", "val", tmp_path / "same.pt", base, tmp_path / "base.pt", tmp_path / "no2.h5")
+    other = copy.deepcopy(params)
+    other["fe"]["extract"]["threshold"] = 0.01
+    assert not reuse_cache(other, "tiny", "test", tmp_path / "same.pt", base, tmp_path / "base.pt", tmp_path / "no3.h5")
+    assert not any((tmp_path / f"no{i}.h5").exists() for i in (1, 2, 3))

@@ -46,6 +46,9 @@ rule e2e_cache:
         poses=split_pose_files,
         images=split_sequence_dirs,
         model=P("e2e_superpoint"),
+        # A run that published its start has the stage's SuperPoint: its cache is then a copy of these.
+        base_cache=P("cache", features="superpoint"),
+        base_model=P("superpoint"),
         tracking=P("mlflow_init"),
     output:
         P("e2e_cache"),
@@ -61,7 +64,8 @@ rule e2e_cache:
     priority: 30
     shell:
         "deepfepe cache --configfile {CFG} --threads {threads} --features superpoint --variant {wildcards.variant} --seed {wildcards.seed} "
-        "--domain {wildcards.domain} --split {wildcards.split} --out {output} --model {input.model} > {log} 2>&1"
+        "--domain {wildcards.domain} --split {wildcards.split} --out {output} --model {input.model} "
+        "--reuse-cache {input.base_cache} --reuse-model {input.base_model} > {log} 2>&1"
 
 
 rule e2e_correspondences:
