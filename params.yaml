@@ -248,6 +248,11 @@ pe:
     val_every: 100
     checkpoint_every: 100
     max_grad_norm: 10.0
+    # The starting weights (a variant's `init`, e.g. Si-Df-f for Si-Df-fp) are validated too and
+    # compete for best.pt, as in e2e.train: pose-loss fine-tuning of Si-Df-f seed 1 fell from a
+    # validation score of 0.648 to 0.40 at step 100 and recovered only to 0.538 by step 600 (test:
+    # 0.204 / 2.12 deg, against its start's 0.132 / 1.34). Paper: the last step.
+    validate_start: true
   f_loss:
     grid: 10                      # virtual correspondences on a grid x grid lattice
     clamp: 0.02                   # in [-1, 1]-normalised image coordinates (the reference)

@@ -356,7 +356,7 @@ properties:
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
@@ -366,6 +366,7 @@ properties:
           val_every: {type: integer, minimum: 1}
           checkpoint_every: {type: integer, minimum: 1}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
+          validate_start: {type: boolean}
       inlier_loss:
         description: binary cross-entropy of every pass's logits against true inliers, added to the variant's loss (0 = the paper)
         type: object

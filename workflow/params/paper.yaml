@@ -70,6 +70,7 @@ pe:
     lr: 1.0e-4
     lr_schedule: {kind: constant, final_fraction: 1.0}
     val_every: 200
+    validate_start: false               # the paper keeps the last step
     checkpoint_every: 200
   f_loss:
     points: lattice                     # the reference's snapped lattice of virtual matches
