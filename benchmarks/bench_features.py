@@ -84,13 +84,15 @@ def main() -> None:
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
         step = [0]
 
-        def mp_step():
-            xb, lb, vb = make_batch(shapes[0], shapes[1], mp_cfg, step[0], torch.device("cpu"))
-            loss = detector_loss(model(xb)["logits"], lb, vb)
+        def descend(loss: torch.Tensor) -> None:
             opt.zero_grad()
             loss.backward()
             opt.step()
             step[0] += 1
+
+        def mp_step():
+            xb, lb, vb = make_batch(shapes[0], shapes[1], mp_cfg, step[0], torch.device("cpu"))
+            descend(detector_loss(model(xb)["logits"], lb, vb))
 
         dt = timed(mp_step, args.repeat)
         print(f"MagicPoint training ({layout}): {1 / dt:.2f} steps/s (batch {mp_cfg['batch_size']}) -> "
@@ -100,10 +102,7 @@ def main() -> None:
             xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(frames, kps, sp_cfg, step[0], torch.device("cpu"))
             total, _ = superpoint_loss(model(xa), model(xb), la, lb, va, vb, Hs, g, lambda_desc=1.0,
                                        **{k: sp_cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")})
-            opt.zero_grad()
-            total.backward()
-            opt.step()
-            step[0] += 1
+            descend(total)
 
         dt = timed(sp_step, args.repeat)
         print(f"SuperPoint training ({layout}): {1 / dt:.2f} steps/s (batch {sp_cfg['batch_size']} pairs at {w}x{h}) -> "

@@ -93,14 +93,13 @@ class Renderer:
         self.ground_shade = 0.45 + 0.55 * abs(self.sun[1])
         self.centres = scene.origin + 0.5 * (scene.U + scene.V)
         # View-independent per-quad terms of the ray-quad intersection.
-        self.uxv = np.cross(scene.U, scene.V) if len(scene.origin) else np.zeros((0, 3))
-        self.u2 = (scene.U * scene.U).sum(1) if len(scene.origin) else np.zeros(0)
-        self.v2 = (scene.V * scene.V).sum(1) if len(scene.origin) else np.zeros(0)
+        self.uxv = np.cross(scene.U, scene.V)
+        self.u2 = (scene.U * scene.U).sum(1)
+        self.v2 = (scene.V * scene.V).sum(1)
         # Appearance per surface: row 0 the ground, row q + 1 quad q.
-        n_q = len(scene.origin)
-        self.surf_texture = np.concatenate([[scene.ground_texture], np.asarray(scene.texture, np.int64)[:n_q]]).astype(np.int64)
-        self.surf_tile = np.concatenate([[[scene.ground_tile_m] * 2], np.reshape(scene.tile_m, (-1, 2))[:n_q]]).astype(np.float32)
-        self.surf_tint = np.concatenate([[[1.0, 1.0, 1.0]], np.reshape(scene.tint, (-1, 3))[:n_q]]).astype(np.float32)
+        self.surf_texture = np.concatenate([[scene.ground_texture], scene.texture]).astype(np.int64)
+        self.surf_tile = np.concatenate([[[scene.ground_tile_m] * 2], scene.tile_m]).astype(np.float32)
+        self.surf_tint = np.concatenate([[[1.0, 1.0, 1.0]], scene.tint]).astype(np.float32)
         self.surf_shade = np.concatenate([[self.ground_shade * 0.8], self.shade]).astype(np.float32)
         self.radii = 0.5 * np.linalg.norm(scene.U + scene.V, axis=1) + 0.5 * np.linalg.norm(scene.U - scene.V, axis=1)
 
