@@ -740,7 +740,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = stage("superpoint", cmd_superpoint, "train SuperPoint (detector + descriptor) on pseudo-labelled frame pairs",
                "Reads: --train / --val pseudo-label files (and their frames), --init (MagicPoint), params fe.superpoint.\n"
-               "Writes: --out-dir/best.pt (best validation matching accuracy), last.pt (resume), metrics.json.")
+               "Writes: --out-dir/best.pt (best validation fe.superpoint.select_by), last.pt (resume), metrics.json.")
     sp.add_argument("--train", nargs="+", required=True)
     sp.add_argument("--val", nargs="*", default=[])
     sp.add_argument("--init", required=True)

@@ -265,16 +265,20 @@ $defs:
       superpoint:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, seed, val_every, checkpoint_every, val_frames, photometric_probability, max_grad_norm, sigma_fe, lambda_desc, n_pos, n_neg, pos_margin, neg_margin, nms_radius, threshold, border, top_k, match_px, max_distance, scale]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, val_frames, select_by, photometric_probability, max_grad_norm, sigma_fe, lambda_desc, n_pos, n_neg, pos_margin, neg_margin, nms_radius, threshold, border, top_k, match_px, max_distance, scale]
         properties:
           scale: {$ref: "#/$defs/scale"}
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
           lr: {type: number, exclusiveMinimum: 0, maximum: 1}
+          lr_schedule: {$ref: "#/$defs/lr_schedule"}
           seed: {type: integer, minimum: 0}
           val_every: {type: integer, minimum: 1}
           checkpoint_every: {type: integer, minimum: 1}
           val_frames: {type: integer, minimum: 1}
+          select_by:
+            description: the validation metric that picks best.pt
+            enum: [matching_accuracy, correct_matches]
           photometric_probability: {$ref: "#/$defs/prob"}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
           sigma_fe: {type: number, minimum: 0, maximum: 10}
@@ -356,7 +360,7 @@ properties:
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start, max_matches]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
@@ -367,6 +371,10 @@ properties:
           checkpoint_every: {type: integer, minimum: 1}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
           validate_start: {type: boolean}
+          max_matches:
+            description: each training pair keeps a random this many of its valid matches per step (null = all of them)
+            type: [integer, "null"]
+            minimum: 8
       inlier_loss:
         description: binary cross-entropy of every pass's logits against true inliers, added to the variant's loss (0 = the paper)
         type: object

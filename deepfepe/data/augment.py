@@ -98,11 +98,6 @@ def additive_shade(
     """
     _, h, w = img.shape
     min_dim = min(h, w) / 4
-    ys, xs = torch.meshgrid(
-        torch.arange(h, dtype=torch.float64, device=img.device),
-        torch.arange(w, dtype=torch.float64, device=img.device),
-        indexing="ij",
-    )
     mask = torch.zeros(h, w, dtype=torch.bool, device=img.device)
     for _i in range(int(nb_ellipses)):
         ax = max(float(_uniform(g, 0, 1)) * min_dim, min_dim / 5)
@@ -111,10 +106,16 @@ def additive_shade(
         cx = _randint(g, r, max(w - r, r + 1))
         cy = _randint(g, r, max(h - r, r + 1))
         ang = math.radians(float(_uniform(g, 0, 90)))
-        dx, dy = xs - cx, ys - cy
+        # Only the ellipse's bounding square (half-side max(ax, ay), plus a pixel) can be inside it.
+        e = int(math.ceil(max(ax, ay))) + 1
+        y0, y1, x0, x1 = max(cy - e, 0), min(cy + e + 1, h), max(cx - e, 0), min(cx + e + 1, w)
+        if y0 >= y1 or x0 >= x1:
+            continue
+        dy = torch.arange(y0, y1, dtype=torch.float64, device=img.device)[:, None] - cy
+        dx = torch.arange(x0, x1, dtype=torch.float64, device=img.device)[None, :] - cx
         u = (dx * math.cos(ang) + dy * math.sin(ang)) / ax
         v = (-dx * math.sin(ang) + dy * math.cos(ang)) / ay
-        mask |= u * u + v * v <= 1.0
+        mask[y0:y1, x0:x1] |= u * u + v * v <= 1.0
     transparency = float(_uniform(g, *transparency_range))
     ksize = _randint(g, int(kernel_size_range[0]), int(kernel_size_range[1]))
     ksize += 1 - ksize % 2  # odd

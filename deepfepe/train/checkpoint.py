@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import sys
@@ -148,6 +149,19 @@ def finite_step(loss: torch.Tensor, model: torch.nn.Module, optimizer: torch.opt
         torch.nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
     optimizer.step()
     return True, float(norm)
+
+
+def learning_rate(cfg: Mapping[str, Any], step: int) -> float:
+    """The learning rate of step ``step`` (0-based): ``lr``, or with ``lr_schedule.kind: cosine`` a cosine
+    decay from ``lr`` at step 0 to ``final_fraction * lr`` at the last step. A function of the step
+    alone, so a resumed run takes the same steps."""
+    lr = float(cfg["lr"])
+    sch = cfg.get("lr_schedule") or {"kind": "constant"}
+    if sch["kind"] == "constant":
+        return lr
+    n = max(1, int(cfg["iterations"]) - 1)
+    f = float(sch["final_fraction"])
+    return lr * (f + (1.0 - f) * 0.5 * (1.0 + math.cos(math.pi * min(step, n) / n)))
 
 
 def end_of_step(state: TrainState, cfg: Mapping[str, Any], model: torch.nn.Module, optimizer: torch.optim.Optimizer,

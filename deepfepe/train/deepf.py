@@ -10,7 +10,6 @@ mean of the rotation and translation inlier ratios.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -23,7 +22,7 @@ from deepfepe.geometry import GeometryError
 from deepfepe.pose.deepf import DeepF, length_chunks
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_loss, make_virtual_correspondences, pose_loss
-from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, validate_start,
+from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, learning_rate, validate_start,
                                        load_checkpoint, start_or_resume, step_generators, summary)
 from deepfepe.evaluate.pose_eval import pose_errors
 from deepfepe.progress import progress_bar
@@ -51,11 +50,28 @@ class PairSet:
     def __len__(self) -> int:
         return int(self.pts1.shape[0])
 
-    def take(self, idx: torch.Tensor | np.ndarray, dev: torch.device) -> dict[str, torch.Tensor]:
+    def take(self, idx: torch.Tensor | np.ndarray, dev: torch.device, max_matches: int | None = None,
+             rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
         """The pairs ``idx`` (B,) as a dict of tensors on ``dev``, trailing all-padding columns cut
-        (DeepF is invariant to padding, and caches put the valid matches first: about 2x less work)."""
+        (DeepF is invariant to padding, and caches put the valid matches first: about 2x less work).
+
+        With ``max_matches`` M, each pair keeps a random M of its valid matches (drawn from ``rng``,
+        all of them where it has fewer), so the batch is at most M columns wide.
+        """
         idx = torch.as_tensor(idx, dtype=torch.long)
         b = {k: getattr(self, k)[idx] for k in FIELDS}
+        if max_matches is not None and b["valid"].shape[1] > max_matches:
+            if rng is None:
+                raise ValueError("take(max_matches=...) needs the step's rng")
+            # Random keys, padding last: the first M columns of the sort are a uniform sample of
+            # each row's valid matches.
+            keys = torch.from_numpy(rng.random(tuple(b["valid"].shape)))
+            keys[~b["valid"]] = 2.0
+            cols = torch.argsort(keys, dim=1)[:, :max_matches]
+            for k in ("pts1", "pts2"):
+                b[k] = torch.gather(b[k], 1, cols[..., None].expand(-1, -1, 2))
+            for k in ("score", "valid"):
+                b[k] = torch.gather(b[k], 1, cols)
         n = trimmed_length(b["valid"])
         for k in ("pts1", "pts2", "score", "valid"):
             b[k] = b[k][:, :n]
@@ -174,21 +190,15 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
     h = config_hash({**dict(cfg), "init": str(init) if init else None, "evaluation": dict(ev)})
 
     model, opt, state = start_or_resume(lambda: make_model(cfg).to(dev), cfg, out_dir / "last.pt", h, init)
-    return training_loop(model, opt, state, cfg, len(train), lambda idx, step: batch_loss(model, train.take(idx, dev), cfg, step),
+    m = cfg.get("max_matches")
+
+    def step_loss(idx: np.ndarray, step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        # Its own stream (seed, step, 1): the pair draw of training_loop stays as it was.
+        rng = np.random.default_rng([int(cfg["seed"]), step, 1]) if m else None
+        return batch_loss(model, train.take(idx, dev, int(m) if m else None, rng), cfg, step)
+
+    return training_loop(model, opt, state, cfg, len(train), step_loss,
                          lambda: validate(model, val, cfg, ev, dev), out_dir, h, f"deepf ({cfg['loss']}-loss)", log, progress)
-
-
-def learning_rate(cfg: Mapping[str, Any], step: int) -> float:
-    """The learning rate of step ``step`` (0-based): ``lr``, or with ``lr_schedule.kind: cosine`` a cosine
-    decay from ``lr`` at step 0 to ``final_fraction * lr`` at the last step. A function of the step
-    alone, so a resumed run takes the same steps."""
-    lr = float(cfg["lr"])
-    sch = cfg.get("lr_schedule") or {"kind": "constant"}
-    if sch["kind"] == "constant":
-        return lr
-    n = max(1, int(cfg["iterations"]) - 1)
-    f = float(sch["final_fraction"])
-    return lr * (f + (1.0 - f) * 0.5 * (1.0 + math.cos(math.pi * min(step, n) / n)))
 
 
 def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any, cfg: Mapping[str, Any], n_train: int,

@@ -12,7 +12,7 @@ Loss per pair: detector cross-entropy on the frame and on the warped frame (labe
 ``sigma_fe``, masked by the warp's valid region) plus ``lambda_desc`` times the sparse descriptor
 loss. Validation on held-out frames warped by random homographies: repeatability of detections
 and the fraction of mutual-nearest-neighbour matches that land within ``match_px`` of the true
-position; the checkpoint with the best matching accuracy is kept. Same per-step seeding and
+position, and their count per frame; the checkpoint with the best ``select_by`` of these is kept. Same per-step seeding and
 resume discipline as MagicPoint.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ from deepfepe.features.losses import keypoint_label_map, superpoint_loss
 from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.scaling import resize_images, scaled_size, to_scaled
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import (config_hash, device, finite_step, start_or_resume,
+from deepfepe.train.checkpoint import (config_hash, device, finite_step, learning_rate, start_or_resume,
                                        end_of_step, step_generators, summary)
 from deepfepe.train.magicpoint import MetricsLogger, _to_tensor, inside_image
 from deepfepe.progress import progress_bar
@@ -84,7 +84,8 @@ def make_pair_batch(images: np.ndarray, keypoints: list[np.ndarray], cfg: Mappin
 
 @torch.no_grad()
 def validate(model: SuperPoint, images: np.ndarray, cfg: Mapping[str, Any], dev: torch.device) -> dict[str, float]:
-    """Repeatability and matching accuracy on held-out frames under random homographies."""
+    """Repeatability, matching accuracy, matches and correct matches (within ``match_px``) per frame, on
+    held-out frames under random homographies."""
     model.eval()
     rng = np.random.default_rng(int(cfg["seed"]) + 20_011)
     (h, w), _ = training_size(images.shape[1:], cfg)
@@ -110,7 +111,9 @@ def validate(model: SuperPoint, images: np.ndarray, cfg: Mapping[str, Any], dev:
             match_ok += int((err <= cfg["match_px"]).sum())
             match_n += len(i1)
     model.train()
-    return {"repeatability": rep_hit / max(rep_n, 1), "matching_accuracy": match_ok / max(match_n, 1), "matches": match_n / max(len(images), 1)}
+    n = max(len(images), 1)
+    return {"repeatability": rep_hit / max(rep_n, 1), "matching_accuracy": match_ok / max(match_n, 1), "matches": match_n / n,
+            "correct_matches": match_ok / n}
 
 
 def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.ndarray]], val_images: np.ndarray, init: str | Path | None,
@@ -125,6 +128,9 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     desc_kw = {k: cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")}
     bar = progress_bar(int(cfg["iterations"]), "superpoint", enabled=progress, initial=state.step)
     while state.step < int(cfg["iterations"]):
+        lr = learning_rate(cfg, state.step)
+        for group in opt.param_groups:
+            group["lr"] = lr
         xa, xb, la, lb, va, vb, Hs, g = make_pair_batch(train[0], train[1], cfg, state.step, dev)
         if cfg.get("joint_batchnorm", False):
             both = model(torch.cat([xa, xb]))
@@ -138,8 +144,8 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
         bar.set_loss(float(total.detach()))
         bar.update(1)
         if log:
-            log({"loss": float(total.detach()), "grad_norm": gnorm, "lr": float(cfg["lr"]),
+            log({"loss": float(total.detach()), "grad_norm": gnorm, "lr": lr,
                  **{k: float(v) for k, v in parts.items() if isinstance(v, (int, float)) or (torch.is_tensor(v) and v.numel() == 1)}}, state.step)
-        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate(model, val_images, cfg, dev), "matching_accuracy", log)
+        end_of_step(state, cfg, model, opt, out_dir, h, lambda: validate(model, val_images, cfg, dev), str(cfg["select_by"]), log)
     bar.close()
     return summary(state)

@@ -246,3 +246,51 @@ def test_validate_start_lets_the_starting_weights_win(tmp_path, validate_start):
     else:
         assert out["best_step"] == 2
         assert not torch.equal(best.state_dict()["weight"], start["weight"])
+
+
+def test_max_matches_samples_each_pair_s_valid_matches(caches):
+    """`take(max_matches=M)`: every pair keeps min(M, its valid count) matches, all of them real
+    (valid) matches of that pair with their own scores, a different draw per rng and the same
+    draw for the same rng; over many draws every valid match is picked."""
+    pairs = read_pairs(caches[0])
+    idx = np.arange(6)
+    full = pairs.take(idx, torch.device("cpu"))
+    n_valid = full["valid"].sum(1)
+    a = pairs.take(idx, torch.device("cpu"), 50, np.random.default_rng(3))
+    assert a["pts1"].shape[1] == 50
+    assert torch.equal(a["valid"].sum(1), torch.clamp(n_valid, max=50))
+    for r in range(len(idx)):
+        rows = {tuple(v): s for v, s in zip(torch.cat([full["pts1"][r], full["pts2"][r]], 1)[full["valid"][r]].tolist(),
+                                           full["score"][r][full["valid"][r]].tolist())}
+        got = torch.cat([a["pts1"][r], a["pts2"][r]], 1)[a["valid"][r]].tolist()
+        assert len(set(map(tuple, got))) == len(got), "no match drawn twice"
+        assert all(rows[tuple(g)] == s for g, s in zip(got, a["score"][r][a["valid"][r]].tolist()))
+    same = pairs.take(idx, torch.device("cpu"), 50, np.random.default_rng(3))
+    other = pairs.take(idx, torch.device("cpu"), 50, np.random.default_rng(4))
+    assert torch.equal(a["pts1"], same["pts1"]) and not torch.equal(a["pts1"], other["pts1"])
+    seen = set()
+    for s in range(60):
+        b = pairs.take(idx[:1], torch.device("cpu"), 50, np.random.default_rng(s))
+        seen |= set(map(tuple, b["pts1"][0][b["valid"][0]].tolist()))
+    assert len(seen) == int(n_valid[0])
+    wide = pairs.take(idx, torch.device("cpu"), 10_000, np.random.default_rng(0))
+    assert torch.equal(wide["pts1"], full["pts1"]), "M above the width: the batch as it was"
+
+
+def test_max_matches_trains_on_the_sample(caches, ci_params, tmp_path):
+    """With pe.train.max_matches the steps see at most M columns, and the run is reproducible."""
+    import deepfepe.train.deepf as D
+
+    p = _params(ci_params, iterations=4, val_every=4, max_matches=32)
+    cfg = trainer_config(p, "Si-Df-f")
+    widths = []
+    orig = D.batch_loss
+    D.batch_loss = lambda model, b, cfg, step: (widths.append(b["pts1"].shape[1]), orig(model, b, cfg, step))[1]
+    try:
+        train_deepf(cfg, read_pairs(caches[0]), read_pairs(caches[1]), p["evaluation"], None, tmp_path / "a", progress=False)
+        train_deepf(cfg, read_pairs(caches[0]), read_pairs(caches[1]), p["evaluation"], None, tmp_path / "b", progress=False)
+    finally:
+        D.batch_loss = orig
+    assert widths == [32] * 8
+    for x, y in zip(_weights(tmp_path / "a" / "last.pt", cfg), _weights(tmp_path / "b" / "last.pt", cfg)):
+        assert torch.equal(x, y)

@@ -16,7 +16,8 @@ from deepfepe.features.superpoint import SuperPoint
 from deepfepe.train import magicpoint, superpoint
 
 COMMON = dict(width=0.25, batch_size=2, lr=1.0e-3, seed=1, homography={}, photometric=DEFAULT_PHOTOMETRIC,
-              photometric_probability=0.5, nms_radius=4, threshold=0.015, border=4, top_k=100, match_px=3.0, max_grad_norm=10.0)
+              photometric_probability=0.5, nms_radius=4, threshold=0.015, border=4, top_k=100, match_px=3.0, max_grad_norm=10.0,
+              select_by="matching_accuracy")
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +81,45 @@ def test_superpoint_trainer_runs_from_magicpoint_weights(shapes, tmp_path):
     keys = set().union(*(m for _, m in logged))
     assert {"loss", "det", "det_warp", "desc", "val_repeatability", "val_matching_accuracy"} <= keys
     assert all(np.isfinite(m["loss"]) for _, m in logged if "loss" in m)
+
+
+def test_superpoint_steps_follow_the_learning_rate_schedule(shapes, tmp_path):
+    """fe.superpoint.lr_schedule: each step runs at the cosine rate of its index (the optimiser's
+    rate is read back, not the logged one)."""
+    from deepfepe.train.checkpoint import learning_rate
+
+    torch.set_num_threads(1)
+    mp_cfg = dict(COMMON, iterations=1, val_every=1, checkpoint_every=1, warp_probability=0.0)
+    magicpoint.train_magicpoint(mp_cfg, *shapes, tmp_path / "mp", progress=False)
+    cfg = dict(COMMON, iterations=4, val_every=4, checkpoint_every=4, sigma_fe=0.2, lambda_desc=1.0, n_pos=50, n_neg=10,
+               pos_margin=1.0, neg_margin=0.2, max_distance=1.0, lr_schedule={"kind": "cosine", "final_fraction": 0.1})
+    used = []
+    orig = superpoint.finite_step
+    superpoint.finite_step = lambda loss, model, opt, g: (used.append(opt.param_groups[0]["lr"]), orig(loss, model, opt, g))[1]
+    try:
+        superpoint.train_superpoint(cfg, (shapes[0][0][:6], shapes[0][1][:6]), shapes[1][0], tmp_path / "mp/best.pt",
+                                    tmp_path / "sp", progress=False)
+    finally:
+        superpoint.finite_step = orig
+    assert used == pytest.approx([learning_rate(cfg, k) for k in range(4)])
+    assert used[0] == pytest.approx(1e-3) and used[-1] == pytest.approx(1e-4)
+
+
+@pytest.mark.parametrize("select_by", ["matching_accuracy", "correct_matches"])
+def test_superpoint_best_checkpoint_follows_select_by(shapes, tmp_path, select_by):
+    """best.pt is the validation step with the highest `select_by`; correct matches per frame are
+    matches per frame times matching accuracy."""
+    torch.set_num_threads(1)
+    mp_cfg = dict(COMMON, iterations=30, val_every=30, checkpoint_every=30, warp_probability=0.0)
+    magicpoint.train_magicpoint(mp_cfg, *shapes, tmp_path / "mp", progress=False)
+    cfg = dict(COMMON, iterations=6, val_every=1, checkpoint_every=6, sigma_fe=0.2, lambda_desc=1.0, n_pos=50, n_neg=10,
+               pos_margin=1.0, neg_margin=0.2, max_distance=1.0, threshold=0.001, lr=1.0e-2, select_by=select_by)
+    out = superpoint.train_superpoint(cfg, (shapes[0][0][:6], shapes[0][1][:6]), shapes[1][0], tmp_path / "mp/best.pt",
+                                      tmp_path / "sp", progress=False)
+    hist = torch.load(tmp_path / "sp/last.pt", weights_only=False)["state"]["history"]
+    for e in hist:
+        assert e["correct_matches"] == pytest.approx(e["matches"] * e["matching_accuracy"])
+    values = [e[select_by] for e in hist]
+    assert out["best_step"] == hist[int(np.argmax(values))]["step"]
+    # The two metrics disagree on this run, so the test tells them apart.
+    assert np.argmax([e["matching_accuracy"] for e in hist]) != np.argmax([e["correct_matches"] for e in hist])

@@ -48,6 +48,7 @@ fe:
     val_every: 2000
     checkpoint_every: 1000
     val_frames: 100
+    select_by: matching_accuracy
     threshold: 0.015
     joint_batchnorm: false              # frames and warps in separate forward passes, as the reference
     homography: {max_angle: 1.5707963}
@@ -71,6 +72,7 @@ pe:
     lr_schedule: {kind: constant, final_fraction: 1.0}
     val_every: 200
     validate_start: false               # the paper keeps the last step
+    max_matches: null                   # every match in every step
     checkpoint_every: 200
   f_loss:
     points: lattice                     # the reference's snapped lattice of virtual matches
