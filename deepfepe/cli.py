@@ -10,6 +10,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import signal
 import sys
 from pathlib import Path
@@ -629,6 +630,85 @@ def cmd_estimate(args: argparse.Namespace) -> None:
         sys.exit(3)
 
 
+def cmd_trajectory(args: argparse.Namespace) -> None:
+    from deepfepe.data.kitti_poses import KittiFormatError, read_kitti_poses, write_kitti_poses
+    from deepfepe.estimate import EstimateError
+    from deepfepe.evaluate.odometry import kitti_metric
+    from deepfepe.io import atomic_path
+    from deepfepe.trajectory import TrajectoryError, plot_trajectory, run_trajectory
+
+    project = _project_folder(args, ("source", "out", "plot", "pairs", "gt", "checkpoint", "superpoint"))
+    K = _parse_intrinsics(args.intrinsics)
+    lengths = _parse_lengths(args.lengths) if args.lengths else None
+    gt = None
+    if args.gt:
+        try:
+            gt = read_kitti_poses(args.gt)
+        except KittiFormatError as exc:
+            raise UserError(str(exc)) from None
+    with _in_folder(project):
+        p = _params(args)
+        _check_choice(args.variant, list(p["variants"]), "variant")
+        try:
+            res = run_trajectory(p, args.variant, args.source, K, superpoint=args.superpoint, deepf=args.checkpoint,
+                                 step_m=args.step_m, progress=not args.quiet)
+        except (TrajectoryError, EstimateError) as exc:
+            raise UserError(str(exc)) from None
+    vo = p["evaluation"]["vo"]
+    metric = None
+    if gt is not None:
+        if len(gt) != res["n_frames"]:
+            raise UserError(f"--gt {args.gt} has {len(gt)} poses, the sequence {res['n_frames']} frames")
+        try:
+            m = kitti_metric(gt, res["poses"], lengths=lengths or vo["lengths_m"], step=args.step or int(vo["step_frames"]), align=True)
+        except ValueError as exc:
+            raise UserError(f"KITTI metric: {exc} (shorter --lengths fit shorter sequences)") from None
+        metric = {"t_err_percent": float(m["t_err_percent"]), "r_err_deg_per_100m": float(m["r_err_deg_per_100m"]),
+                  "num_segments": int(m["num_segments"])}
+    write_kitti_poses(args.out, res["poses"])
+    pairs_path = args.pairs or str(Path(args.out).with_suffix(".pairs.csv"))
+    with atomic_path(pairs_path, suffix=".csv") as tmp:
+        res["pairs"].to_csv(tmp, index=False)
+    if args.plot:
+        plot_trajectory(res["poses"], args.plot, gt, title=f"{args.variant}: {res['n_frames']} frames")
+    inl = res["pairs"]["inliers"]
+    print(json.dumps({"variant": args.variant, "frames": res["n_frames"], "failed_pairs": res["n_failed"],
+                      "failed_rule": "a failed pair counts as no rotation and one step straight ahead (as the vo stage)",
+                      "step_m": args.step_m, "inliers": {"mean": float(inl.mean()), "min": int(inl.min())},
+                      "resolution": res["resolution"], "poses": args.out, "pairs": pairs_path, "plot": args.plot,
+                      "kitti_metric": metric}, indent=2))
+
+
+def _parse_resize(text: str) -> tuple[int, int]:
+    """``--resize`` "800x600" (width x height) -> (h, w)."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or int(m.group(1)) < 16 or int(m.group(2)) < 16:
+        raise UserError(f"--resize: expected WIDTHxHEIGHT in pixels (each at least 16), e.g. 800x600; got {text!r}")
+    return int(m.group(2)), int(m.group(1))
+
+
+def cmd_convert_apolloscape(args: argparse.Namespace) -> None:
+    from deepfepe.data.apolloscape import ApolloScapeError, convert
+    from deepfepe.progress import progress_bar
+
+    resize = _parse_resize(args.resize) if args.resize else None
+    bar = progress_bar(None, "convert-apolloscape", enabled=not args.quiet)
+    try:
+        mapping = convert(args.src, args.dst, camera=args.camera, records=args.records, resize=resize,
+                          progress=lambda n, rec: bar.update(1))
+    except ApolloScapeError as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        bar.close()
+    for seq, m in mapping.items():
+        if m["missing_poses"]:
+            print(f"sequence {seq} ({m['record']}): {len(m['missing_poses'])} image(s) without a pose left out, e.g. "
+                  f"{', '.join(m['missing_poses'][:3])}", file=sys.stderr)
+    print(json.dumps({"dst": args.dst, "sequences": {s: {k: m[k] for k in ("record", "frames", "size", "intrinsics")}
+                                                     for s, m in mapping.items()},
+                      "missing_poses": sum(len(m["missing_poses"]) for m in mapping.values())}, indent=2))
+
+
 def _parse_lengths(text: str) -> list[float]:
     """``--lengths`` "100,200" -> [100.0, 200.0]: positive numbers of metres."""
     try:
@@ -656,7 +736,7 @@ def cmd_kitti_metric(args: argparse.Namespace) -> None:
 
 # --- parser ---------------------------------------------------------------------------------
 # Commands a user runs by hand; every other one is a pipeline stage that Snakemake runs.
-USER_TOOLS = ("estimate", "kitti-metric", "runs", "dvc-yaml")
+USER_TOOLS = ("estimate", "trajectory", "convert-apolloscape", "kitti-metric", "runs", "dvc-yaml")
 
 
 
@@ -891,6 +971,42 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
     sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")
     sp.add_argument("--plot", help="write a PNG of the matches and epipolar lines here")
+
+    sp = stage("trajectory", cmd_trajectory, "visual odometry over a folder of images or a video",
+               "Reads: SOURCE, a folder of images (sorted by file name) or a video file OpenCV decodes, all frames of\n"
+               "one size from one camera; for learned variants the pipeline's checkpoints (or --checkpoint / --superpoint).\n"
+               "Each consecutive pair gets the variant's relative pose (as `deepfepe estimate`), and the poses are chained\n"
+               "with unit steps (--step-m metres); a failed pair counts as no rotation and one step straight ahead,\n"
+               "the rule of the vo stage.\n"
+               "Writes: --out (KITTI poses, camera-to-world, 12 numbers a row), --pairs (CSV: per-pair matches, inliers,\n"
+               "failed; default: --out with .pairs.csv), --plot (top view). Prints: JSON summary, and with --gt the\n"
+               "KITTI metric after Sim(3) alignment (segment lengths and step of evaluation.vo unless given).")
+    sp.add_argument("source", help="folder of images or a video file")
+    sp.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels of the frames")
+    sp.add_argument("--variant", default="Si-Ran", help="any variant of params.yaml (default: Si-Ran)")
+    sp.add_argument("--out", default="trajectory.txt", help="KITTI pose file to write (default: trajectory.txt)")
+    sp.add_argument("--pairs", help="per-pair CSV to write (default: --out with the suffix .pairs.csv)")
+    sp.add_argument("--plot", help="write a PNG top view here")
+    sp.add_argument("--step-m", type=float, default=1.0, help="metres per step (default 1: unit steps)")
+    sp.add_argument("--gt", help="ground-truth KITTI pose file of the same frames: print the KITTI metric")
+    sp.add_argument("--lengths", default="", help="with --gt: comma-separated segment lengths in metres")
+    sp.add_argument("--step", type=int, default=0, help="with --gt: frames between segment starts")
+    sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
+    sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")
+
+    sp = stage("convert-apolloscape", cmd_convert_apolloscape, "ApolloScape road folder to the KITTI odometry layout",
+               "Reads: SRC, one ApolloScape road folder: image/<day>/<Record>/Camera N/*.jpg with\n"
+               "pose/<day>/<Record>/Camera N.txt (self-localization; rows: name roll,pitch,yaw,x,y,z), or\n"
+               "ColorImage/<Record>/Camera N/*.jpg with Pose/<Record>/Camera N/pose.txt (rows: 4x4 camera-to-world, name).\n"
+               "Writes: DST/sequences/XX/image_2/NNNNNN.png, calib.txt (the camera's intrinsics, scaled to the written\n"
+               "size, as P0 and P2), times.txt; DST/poses/XX.txt (KITTI convention, relative to the first frame);\n"
+               "DST/mapping.json (sequence -> record). One sequence per record; images without a pose are reported\n"
+               "and left out.")
+    sp.add_argument("src", help="an ApolloScape road folder, e.g. .../Road11")
+    sp.add_argument("dst", help="the KITTI-layout root to write (point a disk domain's root at it)")
+    sp.add_argument("--camera", type=int, default=5, help="camera number (default 5, the paper's)")
+    sp.add_argument("--records", nargs="+", help="records to convert, e.g. Record001 Record002 (default: all)")
+    sp.add_argument("--resize", help="write the images at WIDTHxHEIGHT, e.g. 800x600 (default: their own size)")
 
     sp = sub.add_parser("kitti-metric", help="KITTI odometry metric between two KITTI pose files",
                         description="Reads: GT_POSES and EST_POSES (KITTI poses/XX.txt format, same number of rows).\n"

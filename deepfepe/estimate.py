@@ -86,6 +86,91 @@ def weight_summary(w: np.ndarray) -> dict[str, float]:
             "top10_mass": float(top.sum())}
 
 
+class PairEstimator:
+    """A variant's relative-pose estimator for images of one size, its networks loaded once.
+
+    Learned variants resize the images to :func:`working_size` and scale the intrinsics with them;
+    classical ones run at the images' own size. Matches are cut to the variant's ``max_matches``
+    best (:func:`deepfepe.features.sift.fixed_size`), as the pipeline's caches are.
+    """
+
+    def __init__(self, params: Mapping[str, Any], variant: str, src_hw: tuple[int, int], K: np.ndarray,
+                 superpoint: str | Path | None = None, deepf: str | Path | None = None, K2: np.ndarray | None = None):
+        """
+        Args:
+            src_hw: (h, w) of the images to come.
+            K: (3, 3) intrinsics at ``src_hw`` (of image 1 when ``K2`` is given).
+            superpoint, deepf: checkpoints overriding the pipeline's (:func:`default_checkpoints`).
+        Raises:
+            EstimateError: a missing checkpoint.
+        """
+        from deepfepe.features.correspondences import make_extractor
+
+        self.params, self.variant = params, variant
+        v = params["variants"][variant]
+        self.learned = v["features"] == "superpoint" or v["pose"] == "deepf"
+        self.pose = v["pose"]
+        ckpt = default_checkpoints(params, variant)
+        if superpoint is not None and "superpoint" in ckpt:
+            ckpt["superpoint"] = Path(superpoint)
+        if deepf is not None and "deepf" in ckpt:
+            ckpt["deepf"] = Path(deepf)
+        for role, f in ckpt.items():
+            if not Path(f).is_file():
+                flag = "--checkpoint" if role == "deepf" else "--superpoint"
+                raise EstimateError(f"{role} checkpoint {f} of variant {variant} not found: run the pipeline "
+                                    f"(snakemake -c2 reports/tables.tex) or pass {flag} PATH")
+        self.checkpoints = ckpt
+        self.src_hw = tuple(int(x) for x in src_hw)
+        self.hw = working_size(self.src_hw, model_resolution(params)) if self.learned else self.src_hw
+        self.K = scale_intrinsics(K, self.src_hw, self.hw)
+        self.K2 = scale_intrinsics(K if K2 is None else K2, self.src_hw, self.hw)
+        self.n_max = int(params["features"]["sift"]["max_matches"] if v["features"] == "sift" else params["fe"]["extract"]["max_matches"])
+        self.extractor = make_extractor(params, v["features"], ckpt.get("superpoint"))
+        self.model = None
+        if self.pose == "deepf":
+            from deepfepe.train.deepf import load_deepf
+
+            self.model, self.device = load_deepf(params, ckpt["deepf"])
+
+    def prepare(self, img: np.ndarray) -> np.ndarray:
+        """(H, W[, 3]) uint8 image at ``src_hw`` -> the image at the working size."""
+        if img.shape[:2] != self.src_hw:
+            raise EstimateError(f"image of {img.shape[1]}x{img.shape[0]} pixels, expected {self.src_hw[1]}x{self.src_hw[0]}")
+        return resize_image(img, self.hw)
+
+    def detect(self, img: np.ndarray):
+        """Keypoints and descriptors of an image at ``src_hw`` (coordinates at the working size)."""
+        return self.extractor.detect(self.prepare(img))
+
+    def estimate(self, k1, k2) -> dict[str, Any]:
+        """The pose of two detected images: {est (PoseEstimate), matches (count), pts1, pts2 (M, 2)
+        the correspondences used, weights (M,) DeepF's final weights or None, F (3, 3) or None}."""
+        import torch
+
+        from deepfepe.pose.classical import FAILED, get_estimator
+        from deepfepe.pose.deepf_pose import pose_from_fundamental
+
+        m: Matches = self.extractor.match(k1, k2)
+        p1, p2, score, valid = fixed_size(m, self.n_max)
+        k = int(valid.sum())
+        pts1, pts2 = p1[:k], p2[:k]
+        weights = F = None
+        if self.model is not None:
+            est = FAILED
+            if k >= 8:
+                t = lambda x: torch.from_numpy(np.ascontiguousarray(x[None, :k])).to(self.device)
+                with torch.no_grad():
+                    out = self.model(t(p1), t(p2), t(valid), torch.tensor([self.hw], dtype=torch.float32, device=self.device),
+                                     score=t(score))
+                F = out["F"][0, -1].double().cpu().numpy()
+                weights = out["weights"][0, -1].double().cpu().numpy()
+                est = pose_from_fundamental(F, pts1.astype(np.float64), pts2.astype(np.float64), self.K, self.K2)
+        else:
+            est = get_estimator(self.pose)(pts1, pts2, self.K, self.K2, self.params["estimators"][self.pose])
+        return {"est": est, "matches": int(len(m.ratio)), "pts1": pts1, "pts2": pts2, "weights": weights, "F": F}
+
+
 def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img2: np.ndarray, K: np.ndarray,
                   superpoint: str | Path | None = None, deepf: str | Path | None = None, K2: np.ndarray | None = None) -> dict[str, Any]:
     """Relative pose of (img1, img2) with ``variant`` (X2 = R X1 + t, unit t).
@@ -103,54 +188,15 @@ def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img
     """
     import torch
 
-    from deepfepe.features.correspondences import make_extractor
     from deepfepe.geometry import rotation_angle
-    from deepfepe.pose.classical import FAILED, get_estimator
-    from deepfepe.pose.deepf_pose import pose_from_fundamental
 
     if img1.shape[:2] != img2.shape[:2]:
         raise EstimateError(f"the two images differ in size: {img1.shape[1]}x{img1.shape[0]} and {img2.shape[1]}x{img2.shape[0]}")
-    v = params["variants"][variant]
-    learned = v["features"] == "superpoint" or v["pose"] == "deepf"
-    ckpt = default_checkpoints(params, variant)
-    if superpoint is not None and "superpoint" in ckpt:
-        ckpt["superpoint"] = Path(superpoint)
-    if deepf is not None and "deepf" in ckpt:
-        ckpt["deepf"] = Path(deepf)
-    for role, f in ckpt.items():
-        if not Path(f).is_file():
-            flag = "--checkpoint" if role == "deepf" else "--superpoint"
-            raise EstimateError(f"{role} checkpoint {f} of variant {variant} not found: run the pipeline "
-                                f"(snakemake -c2 reports/tables.tex) or pass {flag} PATH")
-    src_hw = tuple(int(s) for s in img1.shape[:2])
-    hw = working_size(src_hw, model_resolution(params)) if learned else src_hw
-    K_used = scale_intrinsics(K, src_hw, hw)
-    K2_used = scale_intrinsics(K if K2 is None else K2, src_hw, hw)
-    a, b = resize_image(img1, hw), resize_image(img2, hw)
-    ex = make_extractor(params, v["features"], ckpt.get("superpoint"))
-    k1, k2 = ex.detect(a), ex.detect(b)
-    m: Matches = ex.match(k1, k2)
-    weights = None
-    F = None
-    if v["pose"] == "deepf":
-        from deepfepe.train.deepf import load_deepf
-
-        n_max = int(params["features"]["sift"]["max_matches"] if v["features"] == "sift" else params["fe"]["extract"]["max_matches"])
-        p1, p2, score, valid = fixed_size(m, n_max)
-        k = int(valid.sum())
-        est = FAILED
-        if k >= 8:
-            model, dev = load_deepf(params, ckpt["deepf"])
-            t = lambda x: torch.from_numpy(np.ascontiguousarray(x[None, :k])).to(dev)
-            with torch.no_grad():
-                out = model(t(p1), t(p2), t(valid), torch.tensor([hw], dtype=torch.float32, device=dev), score=t(score))
-            F = out["F"][0, -1].double().cpu().numpy()
-            weights = out["weights"][0, -1].double().cpu().numpy()
-            est = pose_from_fundamental(F, p1[:k].astype(np.float64), p2[:k].astype(np.float64), K_used, K2_used)
-        pts1, pts2 = p1[:k], p2[:k]
-    else:
-        est = get_estimator(v["pose"])(m.pts1, m.pts2, K_used, K2_used, params["estimators"][v["pose"]])
-        pts1, pts2 = m.pts1, m.pts2
+    pe = PairEstimator(params, variant, img1.shape[:2], K, superpoint, deepf, K2)
+    a, b = pe.prepare(img1), pe.prepare(img2)
+    k1, k2 = pe.extractor.detect(a), pe.extractor.detect(b)
+    r = pe.estimate(k1, k2)
+    est, weights, F = r["est"], r["weights"], r["F"]
     # Rotation vector (axis times angle, degrees): the angle about each camera axis for small rotations.
     rvec = [float(np.degrees(x)) for x in cv2.Rodrigues(est.R)[0].ravel()] if est.ok else None
     result: dict[str, Any] = {
@@ -161,23 +207,23 @@ def estimate_pair(params: Mapping[str, Any], variant: str, img1: np.ndarray, img
         "rotation_angle_deg": float(rotation_angle(torch.as_tensor(est.R))) if est.ok else None,
         "rotation_vector_deg": rvec,
         "keypoints": [len(k1.xy), len(k2.xy)],
-        "matches": int(len(m.ratio)),
-        "correspondences": int(len(pts1)),
+        "matches": r["matches"],
+        "correspondences": int(len(r["pts1"])),
         "inliers": int(est.inliers),
-        "resolution": {"input": list(src_hw), "used": list(hw), "trained": list(model_resolution(params)) if learned else None,
-                       "rule": "same aspect ratio as the input, about the pixel count of the training frames" if learned
+        "resolution": {"input": list(pe.src_hw), "used": list(pe.hw), "trained": list(model_resolution(params)) if pe.learned else None,
+                       "rule": "same aspect ratio as the input, about the pixel count of the training frames" if pe.learned
                        else "the input's own"},
-        "intrinsics_used": [float(K_used[0, 0]), float(K_used[1, 1]), float(K_used[0, 2]), float(K_used[1, 2])],
-        **({"intrinsics2_used": [float(K2_used[0, 0]), float(K2_used[1, 1]), float(K2_used[0, 2]), float(K2_used[1, 2])]} if K2 is not None else {}),
+        "intrinsics_used": [float(pe.K[0, 0]), float(pe.K[1, 1]), float(pe.K[0, 2]), float(pe.K[1, 2])],
+        **({"intrinsics2_used": [float(pe.K2[0, 0]), float(pe.K2[1, 1]), float(pe.K2[0, 2]), float(pe.K2[1, 2])]} if K2 is not None else {}),
         "deepf_weights": weight_summary(weights) if weights is not None else None,
-        "checkpoints": {k: str(p) for k, p in ckpt.items()},
+        "checkpoints": {k: str(p) for k, p in pe.checkpoints.items()},
         "convention": "X2 = R X1 + t: R, t map camera-1 coordinates to camera-2 coordinates; t has unit norm",
     }
     if est.ok and F is None:
         from deepfepe.report.figures import fundamental
 
-        F = fundamental(est.R, est.t, K_used, K2_used)
-    result["_plot"] = {"img1": a, "img2": b, "pts1": pts1, "pts2": pts2, "weights": weights, "F": F}
+        F = fundamental(est.R, est.t, pe.K, pe.K2)
+    result["_plot"] = {"img1": a, "img2": b, "pts1": r["pts1"], "pts2": r["pts2"], "weights": weights, "F": F}
     return result
 
 

@@ -26,7 +26,7 @@ SCRIPT = Path(sys.executable).with_name("deepfepe")
 STAGES = {"render", "cache", "evaluate", "vo", "correspondences", "tables", "figures", "mlflow-init", "runs",
           "shapes", "magicpoint", "ha-labels", "superpoint", "keypoint-figure", "pe-train", "e2e-train", "diagnose", "summary",
           "paper-figures", "keypoint-distribution", "benchmarks-report",
-          "dvc-yaml", "estimate", "kitti-metric"}
+          "dvc-yaml", "estimate", "trajectory", "convert-apolloscape", "kitti-metric"}
 
 
 @pytest.fixture(autouse=True)
@@ -121,7 +121,7 @@ def test_top_level_help_groups_stages_apart_from_user_tools(capsys):
     listed = {line.split()[0]: i for i, line in enumerate(out.splitlines()) if line.startswith("  ") and line.split()}
     body = out.splitlines()
     tools_line = next(i for i, line in enumerate(body) if line.startswith("user tools:"))
-    assert set(USER_TOOLS) == {"estimate", "kitti-metric", "runs", "dvc-yaml"}
+    assert set(USER_TOOLS) == {"estimate", "trajectory", "convert-apolloscape", "kitti-metric", "runs", "dvc-yaml"}
     for name in STAGES:
         assert name in listed, name
         assert (listed[name] > tools_line) == (name in USER_TOOLS), name

@@ -18,7 +18,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
@@ -149,7 +149,8 @@ def load_sequence(root: str | Path, seq: str, check_images: bool = True) -> Kitt
     return KittiSequence(root, seq, K, poses0 @ T_c0_c2, paths, (int(size[0]), int(size[1])))
 
 
-def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: np.ndarray, poses: np.ndarray, fps: float = 10.0) -> None:
+def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: np.ndarray, poses: np.ndarray, fps: float = 10.0,
+                   times: Sequence[float] | None = None) -> None:
     """Write one sequence in KITTI layout, atomically.
 
     Images go to a temporary folder beside the target that is renamed into place only after
@@ -159,6 +160,7 @@ def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: 
     Args:
         images: iterable of (H, W, 3) uint8 RGB, one per pose.
         K: (3, 3) intrinsics; poses: (N, 4, 4) camera-to-world.
+        times: (N,) timestamps in seconds for times.txt; default ``i / fps``.
     """
     root = Path(root)
     sdir = root / "sequences" / seq
@@ -175,7 +177,10 @@ def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: 
         if n != len(poses):
             raise ValueError(f"sequence {seq}: {n} images for {len(poses)} poses")
         (tmp / "calib.txt").write_text(calib_lines(K))
-        (tmp / "times.txt").write_text("".join(f"{i / fps:.6e}\n" for i in range(n)))
+        stamps = [i / fps for i in range(n)] if times is None else list(times)
+        if len(stamps) != n:
+            raise ValueError(f"sequence {seq}: {len(stamps)} timestamps for {n} images")
+        (tmp / "times.txt").write_text("".join(f"{t:.6e}\n" for t in stamps))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -20,18 +20,26 @@ from deepfepe.evaluate.pose_eval import POSE_COLUMNS
 from deepfepe.paths import domain_root
 
 
+def chain_pairs(R: np.ndarray, t: np.ndarray, failed: np.ndarray) -> np.ndarray:
+    """(M + 1, 4, 4) camera-to-world trajectory of M consecutive relative poses R (M, 3, 3), unit t
+    (M, 3), X2 = R X1 + t. A failed pair (M,) bool counts as the identity rotation and one unit
+    step straight ahead (the constant-velocity guess)."""
+    R, t = np.array(R, np.float64), np.array(t, np.float64)
+    failed = np.asarray(failed, bool)
+    R[failed] = np.eye(3)
+    t[failed] = [0.0, 0.0, -1.0]  # X2 = X1 - (0, 0, 1): camera 2 one unit ahead along +z
+    return vo_trajectory(R, t)
+
+
 def sequence_trajectory(pairs: pd.DataFrame, seq: str, n_frames: int) -> tuple[np.ndarray, int]:
     """Chained (n_frames, 4, 4) camera-to-world trajectory of one sequence and its failure count."""
     df = pairs[pairs["seq"].astype(str) == seq].sort_values("frame1")
     expected = np.arange(n_frames - 1)
     if len(df) != n_frames - 1 or not np.array_equal(df["frame1"].to_numpy(), expected) or not np.array_equal(df["frame2"].to_numpy(), expected + 1):
         raise ValueError(f"sequence {seq}: per-pair file has {len(df)} consecutive pairs, expected {n_frames - 1} (frames 0..{n_frames - 1})")
-    R = df[POSE_COLUMNS[:9]].to_numpy().reshape(-1, 3, 3).copy()
-    t = df[POSE_COLUMNS[9:]].to_numpy().copy()
     failed = df["failed"].to_numpy() == 1
-    R[failed] = np.eye(3)
-    t[failed] = [0.0, 0.0, -1.0]  # X2 = X1 - (0, 0, 1): camera 2 one unit ahead along +z
-    return vo_trajectory(R, t), int(failed.sum())
+    R = df[POSE_COLUMNS[:9]].to_numpy().reshape(-1, 3, 3)
+    return chain_pairs(R, df[POSE_COLUMNS[9:]].to_numpy(), failed), int(failed.sum())
 
 
 def evaluate_vo(params: Mapping[str, Any], pairs_csv: str | Path, out_dir: str | Path) -> dict[str, Any]:

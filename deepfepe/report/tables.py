@@ -91,8 +91,19 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     e2e = [v for v in variants if var[v]["end_to_end"]]
     if e2e:
         t = params["e2e"]["train"]
-        parts.append(f"{', '.join(e2e)} fine-tuned end to end {t['iterations']} steps of {t['batch_size']} image pairs from their init variant")
+        parts.append(f"{', '.join(e2e)} fine-tuned end to end {t['iterations']} steps of {t['batch_size']} image pairs from their "
+                     f"init variant on the {params['pe']['domain']} train split")
+    if any(var[v]["features"] == "superpoint" for v in variants):
+        ha = params["fe"]["adaptation"]
+        parts.append(f"SuperPoint trained on homography-adaptation labels of the {ha['domain']} {' and '.join(ha['splits'])} frames")
     return "; ".join(parts) + "." if parts else ""
+
+
+def trained_on(params: Mapping[str, Any]) -> str:
+    """The domain(s) the learned models trained on, for a table's 'models' heading: pe.domain, and
+    fe.adaptation.domain where SuperPoint's differs."""
+    pe, fe = params["pe"]["domain"], params["fe"]["adaptation"]["domain"]
+    return pe if pe == fe else f"{pe} / {fe}"
 
 
 def _caption(params: Mapping[str, Any], title: str, domain: str, variants: Sequence[str], n_pairs: int | None, extra: str = "") -> str:
@@ -129,7 +140,7 @@ def pose_table(params: Mapping[str, Any], metrics: Mapping[str, Mapping[str, Any
         stds.append([m["std"]["headline"][k] for k in keys] if "std" in m else None)
     better = ["max", "min", "min", "max", "min", "min"]
     out = [r"\begin{table}[ht]", r"    \scriptsize", r"    \centering",
-           POSE_HEADER.format(models=_tex(f"{params['report']['source_domain']} models"), dataset=_tex(domain), rt=rt, tt=tt).rstrip("\n")]
+           POSE_HEADER.format(models=_tex(f"{trained_on(params)} models"), dataset=_tex(domain), rt=rt, tt=tt).rstrip("\n")]
     out.append(_body(rows, better, 7, "no variant of this table is defined in params.yaml yet", stds=stds).rstrip("\n"))
     out += [r"        \bottomrule", r"    \end{tabular}",
             rf"\caption{{\label{{{label}}} {_caption(params, title, domain, names, _n_pairs({v: metrics[v] for v in names}, domain))}}}",

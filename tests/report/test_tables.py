@@ -189,6 +189,22 @@ def test_pose_table_real_data_caption(repo):
     m = {"Si-Ran": {"kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0, n_pairs=1200)}}
     cap = caption(pose_table(p, m, "sift", "kitti", "T.", "tab:x"))
     assert "kitti (real data from /data/kitti/odometry/dataset)" in cap and "1200 test pairs" in cap
+    # The learned models trained on KITTI, and the caption and heading say so.
+    m = {v: {"apollo": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0, n_pairs=300)} for v in ("Sp-Ran", "Sp-Df-f", "Sp-Df-fp-end")}
+    t = pose_table(p, m, "learned", "apollo", "T.", "tab:x")
+    cap = caption(t)
+    assert "DeepF (Sp-Df-f) trained" in cap and "on the kitti train split, checkpoint chosen on its val split" in cap
+    assert "Sp-Df-fp-end fine-tuned end to end" in cap and "from their init variant on the kitti train split" in cap
+    assert "SuperPoint trained on homography-adaptation labels of the kitti train and val frames" in cap
+    assert "kitti models" in t and "synth" not in t
+
+
+def test_pose_table_heading_names_both_training_domains_when_they_differ(params, pose):
+    p = copy.deepcopy(params)
+    p["domains"]["other"] = copy.deepcopy(p["domains"]["synth-kitti"])
+    p["fe"]["adaptation"]["domain"] = "other"
+    t = pose_table(validate(p), pose, "sift", "synth-kitti", "T.", "tab:x")
+    assert "synth-kitti / other models" in t
 
 
 # --- VO table -----------------------------------------------------------------------------

@@ -1,7 +1,10 @@
 # Real data: KITTI odometry (and ApolloScape converted to the KITTI layout) already on disk.
 # Use after a profile, e.g.
 #   snakemake -c8 reports/tables.tex --configfile workflow/params/paper.yaml workflow/params/real-kitti.yaml
-# Edit the two roots to where the datasets live. The rendered domains stay defined but unused.
+# Edit the two roots to where the datasets live. The rendered domains stay defined but unused:
+# every stage reads KITTI or ApolloScape, the learned models included (SuperPoint's homography
+# adaptation, DeepF and end-to-end training and their checkpoint selection run on KITTI's train and
+# val sequences).
 domains:
   kitti:
     source: disk
@@ -24,3 +27,8 @@ evaluation:
   domains: [kitti, apollo]
   vo:
     domain: kitti
+fe:
+  adaptation:
+    domain: kitti         # SuperPoint's pseudo-labels from KITTI's train (and val) frames
+pe:
+  domain: kitti           # DeepF and the end-to-end variants train on KITTI's train split, validate on val
