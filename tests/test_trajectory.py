@@ -117,7 +117,7 @@ def test_empty_folder_is_a_clear_error(rendered, tmp_path, capsys):
     empty.mkdir()
     (empty / "notes.txt").write_text("not an image")
     code, out, err = _trajectory(rendered, capsys, empty, tmp_path / "out.txt")
-    assert code == 2 and f"no images" in err and str(empty) in err and "Traceback" not in err
+    assert code == 2 and "no images" in err and str(empty) in err and "Traceback" not in err
     assert _no_output(tmp_path)
 
 

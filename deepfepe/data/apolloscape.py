@@ -24,7 +24,6 @@ and left out, never paired with another image's pose.
 """
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass, field
