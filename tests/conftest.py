@@ -64,3 +64,25 @@ def ci_run(tmp_path_factory) -> Path:
 
         record_in_dvc(["params.yaml", "workflow/params/ci.yaml"], root=work)
     return work
+
+
+@pytest.fixture
+def keep_thread_settings():
+    """deepfepe.cli.main() sets torch / OpenCV thread counts (and OMP/MKL_NUM_THREADS) for the
+    process; restore them for the tests that follow (some compare float32 results that depend on
+    the thread count). Modules that call main() use it for every test."""
+    import os
+
+    import cv2
+    import torch
+
+    n_torch, n_cv = torch.get_num_threads(), cv2.getNumThreads()
+    env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    yield
+    torch.set_num_threads(n_torch)
+    cv2.setNumThreads(n_cv)
+    for k, v in env.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v

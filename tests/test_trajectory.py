@@ -27,24 +27,7 @@ PARAMS = str(REPO / "params.yaml")
 CI = str(REPO / "workflow" / "params" / "ci.yaml")
 
 
-@pytest.fixture(autouse=True)
-def _keep_thread_settings():
-    """main() sets torch / OpenCV thread counts (and OMP/MKL_NUM_THREADS) for the process; restore
-    them for the tests that follow (some compare float32 results that depend on the thread count)."""
-    import os
-
-    import torch
-
-    n_torch, n_cv = torch.get_num_threads(), cv2.getNumThreads()
-    env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    yield
-    torch.set_num_threads(n_torch)
-    cv2.setNumThreads(n_cv)
-    for k, v in env.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+pytestmark = pytest.mark.usefixtures("keep_thread_settings")
 
 
 def run(argv, capsys) -> tuple[int, str, str]:
