@@ -754,6 +754,12 @@ def _grouped_help(summaries: dict[str, str]) -> str:
     return "\n".join(lines)
 
 
+def _checkpoint_flags(sp: argparse.ArgumentParser) -> None:
+    """--checkpoint / --superpoint of the user tools that run a variant's networks."""
+    sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
+    sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="deepfepe", description="DeepFEPE ablation pipeline: stage commands and user tools.",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -968,8 +974,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--variant", default=None, help=f"any variant of params.yaml (default: {DEFAULT_ESTIMATE_VARIANT})")
     sp.add_argument("--model", help="a registered model instead of the pipeline's checkpoints, e.g. models:/deepfepe@best "
                                     "or models:/deepfepe@default-Sp-Df-fp-end-seed0 (deepfepe/registry.py)")
-    sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
-    sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")
+    _checkpoint_flags(sp)
     sp.add_argument("--plot", help="write a PNG of the matches and epipolar lines here")
 
     sp = stage("trajectory", cmd_trajectory, "visual odometry over a folder of images or a video",
@@ -991,8 +996,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--gt", help="ground-truth KITTI pose file of the same frames: print the KITTI metric")
     sp.add_argument("--lengths", default="", help="with --gt: comma-separated segment lengths in metres")
     sp.add_argument("--step", type=int, default=0, help="with --gt: frames between segment starts")
-    sp.add_argument("--checkpoint", help="DeepF checkpoint (default: the pipeline's for the variant)")
-    sp.add_argument("--superpoint", help="SuperPoint checkpoint (default: the pipeline's for the variant)")
+    _checkpoint_flags(sp)
 
     sp = stage("convert-apolloscape", cmd_convert_apolloscape, "ApolloScape road folder to the KITTI odometry layout",
                "Reads: SRC, one ApolloScape road folder: image/<day>/<Record>/Camera N/*.jpg with\n"

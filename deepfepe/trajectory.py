@@ -113,8 +113,8 @@ def run_trajectory(params: Mapping[str, Any], variant: str, source: str | Path, 
             e = r["est"]
             rows.append({"frame1": i - 1, "frame2": i, "name1": prev[0], "name2": name, "matches": r["matches"],
                          "correspondences": int(len(r["pts1"])), "inliers": int(e.inliers), "failed": int(not e.ok)})
-            Rs.append(e.R if e.ok else np.eye(3))
-            ts.append(e.t if e.ok else np.array([0.0, 0.0, -1.0]))
+            Rs.append(e.R)  # chain_pairs replaces failed pairs' estimates
+            ts.append(e.t)
         prev = cur
         bar.update(1)
     bar.close()

@@ -86,3 +86,16 @@ def keep_thread_settings():
             os.environ.pop(k, None)
         else:
             os.environ[k] = v
+
+
+def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    """Run the `deepfepe` CLI in-process; (exit status, stdout, stderr)."""
+    from deepfepe.cli import main
+
+    try:
+        main(argv)
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    out, err = capsys.readouterr()
+    return code, out, err

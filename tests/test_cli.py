@@ -14,10 +14,11 @@ import cv2
 import numpy as np
 import pytest
 
-from deepfepe.cli import build_parser, main
+from deepfepe.cli import build_parser
 from deepfepe.config import load_params
 from deepfepe.data.kitti_poses import write_kitti_poses
 from deepfepe.data.synth import make_renderer
+from tests.conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = str(REPO / "params.yaml")
@@ -56,15 +57,7 @@ def test_stages_without_networks_do_not_import_torch():
     assert _python(code) == "False"
 
 
-def run(argv: list[str], capsys) -> tuple[int, str, str]:
-    """Run the CLI in-process; (exit status, stdout, stderr)."""
-    try:
-        main(argv)
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 # --- help ---------------------------------------------------------------------------------

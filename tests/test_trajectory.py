@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 import yaml
 
-from deepfepe.cli import main
 from deepfepe.config import load_params
 from deepfepe.data.kitti import load_sequence
 from deepfepe.data.kitti_poses import read_kitti_poses
@@ -21,6 +20,7 @@ from deepfepe.data.synth import render_sequence
 from deepfepe.evaluate.pose_eval import estimate_pairs
 from deepfepe.evaluate.vo import evaluate_vo
 from deepfepe.features.correspondences import build_cache
+from tests.conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = str(REPO / "params.yaml")
@@ -30,14 +30,7 @@ CI = str(REPO / "workflow" / "params" / "ci.yaml")
 pytestmark = pytest.mark.usefixtures("keep_thread_settings")
 
 
-def run(argv, capsys) -> tuple[int, str, str]:
-    try:
-        main(argv)
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 @pytest.fixture(scope="module")

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from deepfepe.cli import main
 from deepfepe.config import load_params
 from deepfepe.data.apolloscape import CAMERAS, euler_to_rotation, read_pose_file
 from deepfepe.data.kitti import load_sequence
 from deepfepe.data.kitti_poses import relative_poses
 from deepfepe.data.synth import make_renderer
+from tests.conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -26,14 +26,7 @@ REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.usefixtures("keep_thread_settings")
 
 
-def run(argv, capsys) -> tuple[int, str, str]:
-    try:
-        main(argv)
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 def _euler(R: np.ndarray) -> tuple[float, float, float]:
