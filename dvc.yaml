@@ -9,36 +9,31 @@ stages:
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -55,36 +50,31 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -105,36 +95,31 @@ stages:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -149,36 +134,31 @@ stages:
     - data/default/scenes/synth-kitti/poses/04.txt
     - data/default/scenes/synth-kitti/sequences/04
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - features.sift
@@ -196,36 +176,31 @@ stages:
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -244,36 +219,31 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -296,36 +266,31 @@ stages:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -342,36 +307,31 @@ stages:
     - data/default/scenes/synth-kitti/poses/04.txt
     - data/default/scenes/synth-kitti/sequences/04
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/correspondences.smk
     params:
     - fe.extract
@@ -387,13 +347,16 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/correspondences.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -401,6 +364,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/correspondences.smk
@@ -415,13 +379,16 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/correspondences.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -429,6 +396,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/correspondences.smk
@@ -443,15 +411,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/diagnose.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -459,17 +430,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-fp
@@ -488,15 +456,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/diagnose.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -504,17 +475,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f
@@ -533,15 +501,18 @@ stages:
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/diagnose.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -549,17 +520,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-fp-end
@@ -583,36 +551,31 @@ stages:
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -633,36 +596,31 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -683,36 +641,31 @@ stages:
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -733,36 +686,31 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -783,36 +731,31 @@ stages:
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/sequences/01
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -833,36 +776,31 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/cache.py
+    - deepfepe/commands/common.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/end_to_end.smk
     params:
     - fe.extract
@@ -878,13 +816,16 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/correspondences.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -892,6 +833,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/end_to_end.smk
@@ -906,13 +848,16 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/correspondences.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -920,6 +865,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/end_to_end.smk
@@ -934,13 +880,16 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/correspondences.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/correspondence_quality.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -948,6 +897,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/end_to_end.smk
@@ -972,17 +922,17 @@ stages:
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/sequences/04
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/e2e_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/features/keypoints.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
@@ -996,6 +946,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1004,6 +955,9 @@ stages:
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/registry.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -1048,17 +1002,17 @@ stages:
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/sequences/04
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/e2e_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/features/keypoints.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
@@ -1072,6 +1026,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1080,6 +1035,9 @@ stages:
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/registry.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -1124,17 +1082,17 @@ stages:
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/sequences/04
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/e2e_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/features/keypoints.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
@@ -1148,6 +1106,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1156,6 +1115,9 @@ stages:
     - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/registry.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -1190,14 +1152,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-f/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1205,17 +1171,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-f
@@ -1234,14 +1197,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-f/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1249,17 +1216,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-f
@@ -1278,14 +1242,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1293,17 +1261,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-fp
@@ -1322,14 +1287,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1337,17 +1306,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-fp
@@ -1366,14 +1332,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-p/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1381,17 +1351,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-p
@@ -1410,14 +1377,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-p/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1425,17 +1396,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Df-p
@@ -1453,14 +1421,18 @@ stages:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1468,17 +1440,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-MAGSAC
@@ -1496,14 +1465,18 @@ stages:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1511,17 +1484,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-MAGSAC
@@ -1539,14 +1509,18 @@ stages:
     - data/default/cache/sift/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1554,17 +1528,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Ran
@@ -1582,14 +1553,18 @@ stages:
     - data/default/cache/sift/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1597,17 +1572,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Si-Ran
@@ -1626,14 +1598,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1641,17 +1617,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f
@@ -1670,14 +1643,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1685,17 +1662,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f
@@ -1714,14 +1688,18 @@ stages:
     - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1729,17 +1707,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f-end
@@ -1758,14 +1733,18 @@ stages:
     - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1773,17 +1752,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-f-end
@@ -1802,14 +1778,18 @@ stages:
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1817,17 +1797,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-fp-end
@@ -1846,14 +1823,18 @@ stages:
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1861,17 +1842,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-fp-end
@@ -1890,14 +1868,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-p/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1905,17 +1887,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p
@@ -1934,14 +1913,18 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-p/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1949,17 +1932,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p
@@ -1978,14 +1958,18 @@ stages:
     - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -1993,17 +1977,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p-end
@@ -2022,14 +2003,18 @@ stages:
     - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2037,17 +2022,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Df-p-end
@@ -2065,14 +2047,18 @@ stages:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2080,17 +2066,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Ran
@@ -2108,14 +2091,18 @@ stages:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2123,17 +2110,14 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - variants.Sp-Ran
@@ -2166,15 +2150,12 @@ stages:
     - data/default/scenes/synth-apollo/sequences/01
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/figures.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2182,22 +2163,20 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
     - deepfepe/report/__init__.py
     - deepfepe/report/figures.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
+    - seeds
     - variants
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.source
@@ -2231,15 +2210,12 @@ stages:
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/figures.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2247,22 +2223,20 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
     - deepfepe/report/__init__.py
     - deepfepe/report/figures.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
+    - seeds
     - variants
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.source
@@ -2289,16 +2263,19 @@ stages:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/sequences/03
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/ha_labels.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/augment.py
+    - deepfepe/fe_data/homography.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
     - deepfepe/features/adaptation.py
     - deepfepe/features/keypoints.py
@@ -2308,8 +2285,12 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2335,16 +2316,19 @@ stages:
     - data/default/scenes/synth-kitti/poses/04.txt
     - data/default/scenes/synth-kitti/sequences/04
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/ha_labels.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/augment.py
+    - deepfepe/fe_data/homography.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
     - deepfepe/features/adaptation.py
     - deepfepe/features/keypoints.py
@@ -2354,8 +2338,12 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2382,41 +2370,40 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/keypoint_distribution.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/odometry.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/alignment.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
     - deepfepe/geometry/errors.py
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
     - deepfepe/report/__init__.py
     - deepfepe/report/figures.py
     - deepfepe/report/paper_figures.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
+    - seeds
     - report.source_domain
     - variants.Sp-Df-fp-end
     - domains.synth-kitti.splits.test
@@ -2435,24 +2422,21 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/keypoint_figure.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
-    - deepfepe/features/adaptation.py
+    - deepfepe/features/cache.py
     - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
-    - deepfepe/features/losses.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
     - deepfepe/features/sift.py
@@ -2464,24 +2448,19 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
     - deepfepe/progress.py
     - deepfepe/report/__init__.py
     - deepfepe/report/figures.py
     - deepfepe/report/keypoints_figure.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
-    - deepfepe/train/fe_stages.py
-    - deepfepe/train/magicpoint.py
-    - deepfepe/train/superpoint.py
     - workflow/rules/report.smk
     params:
     - report.source_domain
@@ -2500,16 +2479,20 @@ stages:
     - data/default/fe/shapes/val.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/magicpoint.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/augment.py
+    - deepfepe/fe_data/homography.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
     - deepfepe/features/adaptation.py
     - deepfepe/features/keypoints.py
@@ -2520,9 +2503,13 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
     - deepfepe/registry.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -2544,6 +2531,8 @@ stages:
     deps:
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/mlflow_init.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
@@ -2587,42 +2576,41 @@ stages:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/sequences/10
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/paper_figures.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/odometry.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/alignment.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
     - deepfepe/geometry/errors.py
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
     - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
     - deepfepe/report/__init__.py
     - deepfepe/report/figures.py
     - deepfepe/report/paper_figures.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/report.smk
     params:
     - profile
+    - seeds
     - variants
     - report.source_domain
     - report.tables.vo
@@ -2652,14 +2640,17 @@ stages:
     - data/default/cache/sift/synth-kitti/val.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/pe_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2668,6 +2659,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2699,14 +2691,17 @@ stages:
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-f/seed0/best.pt
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/pe_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2715,6 +2710,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2745,14 +2741,17 @@ stages:
     - data/default/cache/sift/synth-kitti/val.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/pe_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2761,6 +2760,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2791,14 +2791,17 @@ stages:
     - data/default/cache/superpoint/synth-kitti/val.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/pe_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2807,6 +2810,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2837,14 +2841,17 @@ stages:
     - data/default/cache/superpoint/synth-kitti/val.h5
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/pe_train.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
     - deepfepe/errors.py
-    - deepfepe/evaluate/__init__.py
-    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
@@ -2853,6 +2860,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2882,19 +2890,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -2921,19 +2934,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -2960,19 +2978,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -2999,19 +3022,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -3038,19 +3066,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -3077,19 +3110,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -3116,19 +3154,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -3155,19 +3198,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -3194,19 +3242,24 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/render.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/render.py
-    - deepfepe/data/scene.py
-    - deepfepe/data/synth.py
-    - deepfepe/data/textures.py
-    - deepfepe/data/trajectory.py
     - deepfepe/errors.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/scenes/__init__.py
+    - deepfepe/scenes/render.py
+    - deepfepe/scenes/scene.py
+    - deepfepe/scenes/synth.py
+    - deepfepe/scenes/textures.py
+    - deepfepe/scenes/trajectory.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
@@ -3232,16 +3285,19 @@ stages:
     deps:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/shapes.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/augment.py
+    - deepfepe/fe_data/homography.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
     - deepfepe/features/adaptation.py
     - deepfepe/features/keypoints.py
@@ -3251,8 +3307,12 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -3270,16 +3330,19 @@ stages:
     deps:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/shapes.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/augment.py
+    - deepfepe/fe_data/homography.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
     - deepfepe/features/adaptation.py
     - deepfepe/features/keypoints.py
@@ -3289,8 +3352,12 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -3308,16 +3375,19 @@ stages:
     deps:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/shapes.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/augment.py
+    - deepfepe/fe_data/homography.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
     - deepfepe/features/adaptation.py
     - deepfepe/features/keypoints.py
@@ -3327,8 +3397,12 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -3404,11 +3478,15 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/summary.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/registry.py
     - deepfepe/report/__init__.py
@@ -3435,16 +3513,20 @@ stages:
     - data/default/fe/magicpoint/best.pt
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/superpoint.py
+    - deepfepe/commands/training_runs.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/augment.py
-    - deepfepe/data/homography.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
-    - deepfepe/data/shapes.py
     - deepfepe/errors.py
+    - deepfepe/fe_data/__init__.py
+    - deepfepe/fe_data/augment.py
+    - deepfepe/fe_data/homography.py
+    - deepfepe/fe_data/primitives.py
+    - deepfepe/fe_data/shapes.py
     - deepfepe/features/__init__.py
     - deepfepe/features/adaptation.py
     - deepfepe/features/keypoints.py
@@ -3455,9 +3537,13 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
     - deepfepe/registry.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
@@ -3471,6 +3557,8 @@ stages:
     - fe.homography
     - fe.photometric
     - fe.superpoint
+    - fe.adaptation.domain
+    - domains.synth-kitti.source
     outs:
     - data/default/fe/superpoint/best.pt
     - data/default/fe/superpoint/metrics.json
@@ -3512,10 +3600,14 @@ stages:
     - data/default/mlflow/init.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/tables.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/report/__init__.py
     - deepfepe/report/latex.py
@@ -3541,6 +3633,13 @@ stages:
     - report
     - evaluation
     - domains
+    - pe.domain
+    - pe.train.iterations
+    - pe.train.batch_size
+    - e2e.train.iterations
+    - e2e.train.batch_size
+    - fe.adaptation.domain
+    - fe.adaptation.splits
     outs:
     - reports/tables.tex
     metrics:
@@ -3555,36 +3654,32 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/vo.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/evaluate/vo.py
     - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/alignment.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
     - deepfepe/geometry/errors.py
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -3601,36 +3696,32 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/vo.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/evaluate/vo.py
     - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/alignment.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
     - deepfepe/geometry/errors.py
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -3647,36 +3738,32 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/vo.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/evaluate/vo.py
     - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/alignment.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
     - deepfepe/geometry/errors.py
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -3693,36 +3780,32 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/vo.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/evaluate/vo.py
     - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/alignment.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
     - deepfepe/geometry/errors.py
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo
@@ -3739,36 +3822,32 @@ stages:
     - data/default/scenes/synth-kitti/poses/10.txt
     - deepfepe/__init__.py
     - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/vo.py
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
-    - deepfepe/data/__init__.py
-    - deepfepe/data/cache.py
-    - deepfepe/data/kitti.py
-    - deepfepe/data/kitti_poses.py
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/odometry.py
-    - deepfepe/evaluate/pose_eval.py
     - deepfepe/evaluate/vo.py
     - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/alignment.py
     - deepfepe/geometry/eight_point.py
     - deepfepe/geometry/epipolar.py
     - deepfepe/geometry/errors.py
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
-    - deepfepe/pose/deepf.py
-    - deepfepe/pose/deepf_pose.py
-    - deepfepe/pose/losses.py
-    - deepfepe/progress.py
+    - deepfepe/sequences/__init__.py
+    - deepfepe/sequences/kitti.py
+    - deepfepe/sequences/kitti_poses.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
-    - deepfepe/train/__init__.py
-    - deepfepe/train/checkpoint.py
-    - deepfepe/train/deepf.py
     - workflow/rules/evaluate.smk
     params:
     - evaluation.vo

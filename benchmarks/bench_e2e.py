@@ -22,7 +22,8 @@ import torch
 from deepfepe.config import load_params
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
 from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
-from deepfepe.train.deepf import batch_loss, make_model
+from deepfepe.train.deepf import batch_loss
+from deepfepe.pose.deepf import make_model
 from deepfepe.train.end_to_end import EndToEnd, read_image_pairs, trainer_config, with_correspondences
 
 

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from deepfepe.config import load_params
-from deepfepe.data.homography import sample_homographies
-from deepfepe.data.shapes import generate_split
+from deepfepe.fe_data.homography import sample_homographies
+from deepfepe.fe_data.shapes import generate_split
 from deepfepe.features.adaptation import homography_adaptation
 from deepfepe.features.scaling import scaled_size
 from deepfepe.features.superpoint import InferenceSuperPoint, SuperPoint, flops_per_image, heatmap_from_logits

@@ -19,7 +19,8 @@ import torch
 
 from deepfepe import paths
 from deepfepe.config import load_params
-from deepfepe.train.deepf import batch_loss, make_model, predict_fundamentals, read_pairs, trainer_config
+from deepfepe.train.deepf import batch_loss, predict_fundamentals, read_pairs, trainer_config
+from deepfepe.pose.deepf import make_model
 
 
 def main() -> None:

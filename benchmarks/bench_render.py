@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from deepfepe.config import load_params
-from deepfepe.data.synth import make_renderer
+from deepfepe.scenes.synth import make_renderer
 
 
 def main() -> None:

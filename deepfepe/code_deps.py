@@ -1,18 +1,19 @@
 """The source files each pipeline stage runs, derived from the code (never listed by hand).
 
 Each Snakemake rule runs one ``deepfepe <command>`` (its ``shell:`` line in workflow/rules/*.smk).
-That command is ``cmd_<command>`` in deepfepe/cli.py, which imports what it needs inside its body.
-The files a stage depends on are therefore:
+That command is the module ``deepfepe.commands.<command>`` (deepfepe/cli.py dispatches to it),
+whose ``run`` imports what it needs. The files a stage depends on are therefore:
 
-1. ``deepfepe/cli.py`` and the package ``__init__`` files on the way to every module below;
-2. the deepfepe modules imported by ``cmd_<command>`` and by the cli.py helpers it calls;
-3. everything those modules import from deepfepe, transitively (imports anywhere in a file count,
+1. ``deepfepe/cli.py``, the command's module and the package ``__init__`` files on the way to
+   every module below;
+2. everything those modules import from deepfepe, transitively (imports anywhere in a file count,
    also those inside functions: a lazy import is still code the stage may run);
-4. the package data the code reads (the parameter schema, with :mod:`deepfepe.config`).
+3. the package data the code reads (the parameter schema, with :mod:`deepfepe.config`).
 
-Snakemake takes the list as each rule's ``code`` input and dvc.yaml as each stage's ``deps``, so an
-edit of deepfepe/report/tables.py reruns the tables job (and what reads its output) in both tools,
-and nothing else.
+The other command modules are imported to build the parser but only define arguments there, so
+they are not part of a stage. Snakemake takes the list as each rule's ``code`` input and dvc.yaml
+as each stage's ``deps``, so an edit of deepfepe/report/tables.py reruns the tables job (and what
+reads its output) in both tools, and nothing else.
 """
 from __future__ import annotations
 
@@ -71,9 +72,7 @@ def _module_imports(path: Path, module: str) -> frozenset[str]:
 
 
 def module_closure(modules: Iterable[str], root: Path = ROOT) -> set[str]:
-    """The deepfepe modules ``modules`` import, transitively, with the packages that hold them.
-    ``deepfepe.cli`` is kept but not followed: every command's lazy imports sit in it, and
-    :func:`command_modules` has already picked the command's own."""
+    """The deepfepe modules ``modules`` import, transitively, with the packages that hold them."""
     seen: set[str] = set()
     todo = list(modules)
     while todo:
@@ -81,40 +80,18 @@ def module_closure(modules: Iterable[str], root: Path = ROOT) -> set[str]:
         if m in seen or _module_file(m, root) is None:
             continue
         seen.add(m)
-        f = _module_file(m, root)
-        if m != f"{PACKAGE}.cli":
-            todo.extend(_module_imports(f, m))
+        todo.extend(_module_imports(_module_file(m, root), m))
         parts = m.split(".")
         todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))  # importing a.b.c runs a and a.b
     return seen
 
 
-def _cli_functions(root: Path) -> dict[str, ast.FunctionDef]:
-    tree = _parse(root / PACKAGE / "cli.py")
-    return {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
-
-
 def command_modules(command: str, root: Path = ROOT) -> set[str]:
-    """The deepfepe modules ``deepfepe <command>`` imports directly: those of ``cmd_<command>`` and
-    of the cli.py functions it calls (transitively), and cli.py's own module-level imports."""
-    funcs = _cli_functions(root)
-    name = "cmd_" + command.replace("-", "_")
-    if name not in funcs:
-        raise KeyError(f"deepfepe/cli.py has no {name} for the command {command!r}")
-    tree = _parse(root / PACKAGE / "cli.py")
-    mods = {"deepfepe.cli"} | _imports(ast.Module(body=[n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))],
-                                                  type_ignores=[]), "deepfepe.cli", False)
-    # main() runs around every command: its imports (the error types) are part of each stage.
-    todo, done = [name, "main"], set()
-    while todo:
-        fn = todo.pop()
-        if fn in done:
-            continue
-        done.add(fn)
-        mods |= _imports(funcs[fn], "deepfepe.cli", False)
-        todo.extend(n.func.id for n in ast.walk(funcs[fn]) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)
-                    and n.func.id in funcs)
-    return mods
+    """The modules ``deepfepe <command>`` starts from: deepfepe.cli and the command's own module."""
+    module = f"{PACKAGE}.commands.{command.replace('-', '_')}"
+    if _module_file(module, root) is None:
+        raise KeyError(f"deepfepe/commands/ has no module for the command {command!r}")
+    return {f"{PACKAGE}.cli", module}
 
 
 def command_sources(command: str, root: Path = ROOT) -> list[str]:

@@ -4,6 +4,10 @@ and without every stage's code depending on, say, the shapes generator (deepfepe
 from __future__ import annotations
 
 
+class UserError(Exception):
+    """An error the user can fix (a bad argument, a missing input); printed as one line without a traceback."""
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint file is unreadable or belongs to another configuration."""
 

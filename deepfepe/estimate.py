@@ -6,7 +6,7 @@ Classical SIFT variants run at the images' own resolution. Variants with learned
 (:func:`working_size`): SuperPoint is fully convolutional and DeepF works in coordinates
 normalised by the image size, so neither needs the training frame's shape, and squeezing a
 4:3 photograph into 128x416 would distort every structure in it. Both images are resized and
-the intrinsics scaled with them (:func:`scale_intrinsics`); the pose does not depend on the
+the intrinsics scaled with them (:func:`deepfepe.sequences.resize.scale_intrinsics`); the pose does not depend on the
 resizing, and the printed keypoint coordinates are those of the resized images.
 """
 from __future__ import annotations
@@ -19,18 +19,11 @@ import numpy as np
 
 from deepfepe import paths
 from deepfepe.features.sift import Matches, fixed_size
+from deepfepe.sequences.resize import resize_image, scale_intrinsics
 
 
 class EstimateError(ValueError):
     """Bad input to the estimate command (a missing checkpoint, images of different sizes, ...)."""
-
-
-def scale_intrinsics(K: np.ndarray, src_hw: tuple[int, int], dst_hw: tuple[int, int]) -> np.ndarray:
-    """K of an image resized from ``src_hw`` to ``dst_hw`` (h, w), pixel centres at integers:
-    x' = (x + 0.5) s_x - 0.5, so fx' = s_x fx and cx' = (cx + 0.5) s_x - 0.5 (likewise y)."""
-    sy, sx = dst_hw[0] / src_hw[0], dst_hw[1] / src_hw[1]
-    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
-    return S @ np.asarray(K, np.float64)
 
 
 def model_resolution(params: Mapping[str, Any]) -> tuple[int, int]:
@@ -39,7 +32,7 @@ def model_resolution(params: Mapping[str, Any]) -> tuple[int, int]:
     if dom["source"] == "render":
         h, w = dom["render"]["image_size"]
         return int(h), int(w)
-    from deepfepe.data.kitti import load_sequence
+    from deepfepe.sequences.kitti import load_sequence
 
     seq = load_sequence(paths.domain_root(params, params["pe"]["domain"]), dom["splits"]["train"][0])
     return tuple(int(v) for v in seq.image_size)  # type: ignore[return-value]
@@ -62,19 +55,6 @@ def default_checkpoints(params: Mapping[str, Any], variant: str) -> dict[str, Pa
     if v["pose"] == "deepf":
         out["deepf"] = paths.deepf_model(params, variant, seed)
     return out
-
-
-def resize_image(img: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """Resize to (h, w) with the pixel-centre mapping of :func:`scale_intrinsics`: a Gaussian
-    anti-aliasing blur along each axis shrunk by more than 1.5x, then bilinear interpolation
-    (cv2.INTER_AREA shifts content by about 0.06 px at non-integer factors)."""
-    if img.shape[:2] == tuple(hw):
-        return img
-    sy, sx = img.shape[0] / hw[0], img.shape[1] / hw[1]
-    sig = [0.5 * np.sqrt(s * s - 1.0) if s > 1.5 else 0.0 for s in (sx, sy)]
-    if max(sig) > 0:
-        img = cv2.GaussianBlur(img, (0, 0), sigmaX=max(sig[0], 1e-3), sigmaY=max(sig[1], 1e-3))
-    return cv2.resize(img, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
 
 
 def weight_summary(w: np.ndarray) -> dict[str, float]:
@@ -129,7 +109,7 @@ class PairEstimator:
         self.extractor = make_extractor(params, v["features"], ckpt.get("superpoint"))
         self.model = None
         if self.pose == "deepf":
-            from deepfepe.train.deepf import load_deepf
+            from deepfepe.pose.deepf import load_deepf
 
             self.model, self.device = load_deepf(params, ckpt["deepf"])
 

@@ -38,7 +38,7 @@ class DeepfepeModel(mlflow.pyfunc.PythonModel):
 
 def predict_pose(params: Mapping[str, Any], spec: Mapping[str, Any], files: Mapping[str, str], rows: pd.DataFrame) -> pd.DataFrame:
     """The pose model's predict: one output row per input pair (see deepfepe/mlflow_model.py)."""
-    from deepfepe.data.kitti import read_image
+    from deepfepe.sequences.kitti import read_image
     from deepfepe.estimate import estimate_pair
 
     out = []
@@ -58,7 +58,7 @@ def predict_pose(params: Mapping[str, Any], spec: Mapping[str, Any], files: Mapp
 
 def predict_detector(params: Mapping[str, Any], spec: Mapping[str, Any], files: Mapping[str, str], rows: pd.DataFrame) -> pd.DataFrame:
     """The detector model's predict: the keypoints of every input image, one row each."""
-    from deepfepe.data.kitti import read_image
+    from deepfepe.sequences.kitti import read_image
     from deepfepe.features.correspondences import make_extractor
 
     ex = make_extractor(params, "superpoint", files["detector_checkpoint"])

@@ -58,7 +58,7 @@ def _correspondences(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _figures(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
-    keys = ["variants", f"{d}.splits.test", f"{d}.source"]
+    keys = ["seeds", "variants", f"{d}.splits.test", f"{d}.source"]  # the first seed's per-pair files
     if p["domains"][w["domain"]]["source"] == "disk":
         keys.append(f"{d}.root")
     return keys
@@ -81,13 +81,22 @@ def _magicpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     return ["fe.width", "fe.homography", "fe.photometric", "fe.magicpoint"]
 
 
+def _domain_location(p: Mapping[str, Any], domain: str) -> list[str]:
+    """Where a domain's frames are: its source, and its root for a disk domain."""
+    d = f"domains.{domain}"
+    return [f"{d}.source"] + ([f"{d}.root"] if p["domains"][domain]["source"] == "disk" else [])
+
+
 def _ha_labels(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
-    return ["fe.width", "fe.homography", "fe.adaptation", "fe.magicpoint.seed", f"{d}.splits.{w['split']}", f"{d}.source"]
+    return ["fe.width", "fe.homography", "fe.adaptation", "fe.magicpoint.seed", f"{d}.splits.{w['split']}",
+            *_domain_location(p, w["domain"])]
 
 
 def _superpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
-    return ["fe.width", "fe.homography", "fe.photometric", "fe.superpoint"]
+    # The frames come from the adaptation domain (the labels files name their sequences).
+    dom = p["fe"]["adaptation"]["domain"]
+    return ["fe.width", "fe.homography", "fe.photometric", "fe.superpoint", "fe.adaptation.domain", *_domain_location(p, dom)]
 
 
 def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
@@ -115,7 +124,9 @@ def _none(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 
 def _tables(p: Mapping[str, Any], w: Wildcards) -> list[str]:
-    return ["profile", "seeds", "variants", "report", "evaluation", "domains"]
+    # The captions say how each learned variant was trained.
+    return ["profile", "seeds", "variants", "report", "evaluation", "domains", "pe.domain", "pe.train.iterations",
+            "pe.train.batch_size", "e2e.train.iterations", "e2e.train.batch_size", "fe.adaptation.domain", "fe.adaptation.splits"]
 
 
 def _summary(p: Mapping[str, Any], w: Wildcards) -> list[str]:
@@ -124,14 +135,15 @@ def _summary(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _paper_figures(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     src, vo = p["report"]["source_domain"], p["evaluation"]["vo"]["domain"]
-    keys = ["profile", "variants", "report.source_domain", "report.tables.vo", "evaluation.vo", "pe.model",
+    keys = ["profile", "seeds", "variants", "report.source_domain", "report.tables.vo", "evaluation.vo", "pe.model",
             f"domains.{src}.splits.test", f"domains.{src}.source", f"domains.{vo}.splits.test", f"domains.{vo}.source"]
     return keys + [f"domains.{d}.root" for d in {src, vo} if p["domains"][d]["source"] == "disk"]
 
 
 def _keypoint_distribution(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     src = p["report"]["source_domain"]
-    keys = ["report.source_domain", f"variants.{w['variant']}", f"domains.{src}.splits.test", f"domains.{src}.source"]
+    # The figure shows the first seed's caches.
+    keys = ["seeds", "report.source_domain", f"variants.{w['variant']}", f"domains.{src}.splits.test", f"domains.{src}.source"]
     return keys + ([f"domains.{src}.root"] if p["domains"][src]["source"] == "disk" else [])
 
 

@@ -256,7 +256,7 @@ def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, 
     The run ends FINISHED when the block succeeds and FAILED when it raises, so a crashed job
     never leaves a run that looks complete. Every call makes a new run (reruns never overwrite).
     """
-    from mlflow.entities import Param, RunTag
+    from mlflow.entities import Param
 
     client = _client()
     exp_id = init_store()

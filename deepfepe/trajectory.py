@@ -35,7 +35,7 @@ def frames(source: str | Path) -> tuple[int | None, Iterator[tuple[str, np.ndarr
         TrajectoryError: the source is missing, an empty folder, or a video OpenCV cannot open;
             while iterating, a frame that cannot be decoded (named).
     """
-    from deepfepe.data.kitti import KittiLayoutError, read_image
+    from deepfepe.sequences.kitti import KittiLayoutError, read_image
 
     src = Path(source)
     if src.is_dir():
@@ -135,7 +135,7 @@ def plot_trajectory(poses: np.ndarray, out: str | Path, gt: np.ndarray | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from deepfepe.evaluate.odometry import align_trajectory
+    from deepfepe.geometry.alignment import align_trajectory
     from deepfepe.io import atomic_path
 
     fig, ax = plt.subplots(figsize=(6, 5.5))

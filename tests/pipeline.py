@@ -22,10 +22,12 @@ PROJECT_FILES = ("Snakefile", "params.yaml", "workflow", "dvc.yaml")
 
 
 def env() -> dict[str, str]:
-    """This environment without tracking overrides, with the venv's executables first, telemetry off."""
+    """This environment without tracking overrides, with the venv's executables first, telemetry off,
+    undeclared parameter reads failing the stage."""
     e = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "DEEPFEPE_ROOT", "DEEPFEPE_FROM_DVC")}
     e["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{e.get('PATH', '')}"
-    e.update(DVC_NO_ANALYTICS="1", MLFLOW_DISABLE_TELEMETRY="true")
+    # A stage reading a parameter it does not declare fails the run (deepfepe/param_reads.py).
+    e.update(DVC_NO_ANALYTICS="1", MLFLOW_DISABLE_TELEMETRY="true", DEEPFEPE_STRICT_PARAMS="1")
     return e
 
 

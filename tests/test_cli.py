@@ -16,8 +16,8 @@ import pytest
 
 from deepfepe.cli import build_parser
 from deepfepe.config import load_params
-from deepfepe.data.kitti_poses import write_kitti_poses
-from deepfepe.data.synth import make_renderer
+from deepfepe.sequences.kitti_poses import write_kitti_poses
+from deepfepe.scenes.synth import make_renderer
 from tests.conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,7 +52,7 @@ def test_thread_budget_reaches_torch_in_every_command():
 def test_stages_without_networks_do_not_import_torch():
     """Importing torch costs ~2 s per job; the stage commands that never use it do not pay it."""
     code = ("import sys; from deepfepe import cli; cli._threads(1, 'tables'); import deepfepe.report.tables, deepfepe.report.claims, "
-            "deepfepe.data.synth, deepfepe.tracking, deepfepe.report.benchmarks, deepfepe.config, deepfepe.errors, "
+            "deepfepe.scenes.synth, deepfepe.tracking, deepfepe.report.benchmarks, deepfepe.config, deepfepe.errors, "
             "deepfepe.io, deepfepe.dvc_yaml; print('torch' in sys.modules)")
     assert _python(code) == "False"
 
@@ -88,8 +88,9 @@ def test_top_level_help_lists_stages(capsys):
 
 
 def test_top_level_help_groups_stages_apart_from_user_tools(capsys):
-    from deepfepe.cli import USER_TOOLS
+    from deepfepe.cli import user_tools
 
+    USER_TOOLS = user_tools()
     code, out, _ = run(["--help"], capsys)
     assert code == 0
     stages_at, tools_at = out.index("pipeline stages"), out.index("user tools:")
@@ -287,8 +288,8 @@ def test_estimate_restores_the_current_folder(images, capsys, tmp_path, monkeypa
 def random_checkpoints(tmp_path_factory) -> tuple[str, str]:
     """Untrained SuperPoint and DeepF at the default profile's widths, as the pipeline writes them."""
     from deepfepe.features.superpoint import SuperPoint
-    from deepfepe.train.checkpoint import TrainState, save_checkpoint
-    from deepfepe.train.deepf import make_model
+    from deepfepe.checkpoint_files import TrainState, save_checkpoint
+    from deepfepe.pose.deepf import make_model
 
     d = tmp_path_factory.mktemp("ckpt")
     p = load_params([PARAMS])
@@ -304,7 +305,7 @@ def random_checkpoints(tmp_path_factory) -> tuple[str, str]:
 def test_resized_image_content_lands_where_the_scaled_intrinsics_project(src):
     """A blob drawn at the projection of a ray, after resize_image to 128x416, has its centroid
     at the ray's projection under scale_intrinsics (up- and down-scaling, anti-aliased)."""
-    from deepfepe.estimate import resize_image, scale_intrinsics
+    from deepfepe.sequences.resize import resize_image, scale_intrinsics
 
     h, w = src
     K = np.array([[0.6 * w, 0, (w - 1) / 2], [0, 0.6 * w, (h - 1) / 2], [0, 0, 1]])
@@ -336,16 +337,24 @@ def test_working_size_keeps_the_aspect_ratio_and_the_pixel_count():
 @pytest.mark.parametrize("case", ["small", "grey"])
 def test_estimate_learned_variant_at_model_resolution(images, random_checkpoints, case, tmp_path, capsys):
     """Any size, colour or grey: resized to the training frames' pixel count with its own aspect ratio
-    (200x300 -> 188x283 for 128x416 training frames), intrinsics scaled, DeepF weights summarised, plot drawn."""
-    from deepfepe.estimate import scale_intrinsics, working_size
+    (200x300 -> 188x283 for 128x416 training frames), intrinsics scaled, DeepF weights summarised, plot drawn.
+
+    The outcome is success (status 0, a pose), not a failure (status 3): the untrained SuperPoint
+    still finds over 400 matches on these textured renders (8 are needed), and recoverPose on the
+    essential matrix of any finite F that DeepF predicts puts some of them in front of both
+    cameras. The pose itself is not checked (the networks are random), only that it is one.
+    """
+    from deepfepe.estimate import working_size
+    from deepfepe.sequences.resize import scale_intrinsics
 
     im = images[case]
     sp, df = random_checkpoints
     plot = tmp_path / "pair.png"
     code, out, err = _estimate(im["files"], im["K"], capsys, "--variant", "Sp-Df-fp-end", "--superpoint", sp,
                                "--checkpoint", df, "--plot", str(plot))
-    assert code in (0, 3), err
+    assert code == 0, err
     o = json.loads(out)
+    assert o["ok"] is True and o["variant"] == "Sp-Df-fp-end"
     h, w = im["shape"][:2]
     used = list(working_size((h, w), (128, 416)))
     assert o["resolution"]["input"] == [h, w] and o["resolution"]["used"] == used and o["resolution"]["trained"] == [128, 416]
@@ -356,15 +365,18 @@ def test_estimate_learned_variant_at_model_resolution(images, random_checkpoints
     np.testing.assert_allclose(o["intrinsics_used"], [K2[0, 0], K2[1, 1], K2[0, 2], K2[1, 2]])
     assert K2[0, 0] / K2[1, 1] == pytest.approx(fx / fy, rel=0.02), "no anisotropic squeeze"
     assert o["checkpoints"] == {"superpoint": sp, "deepf": df}
-    assert 8 <= o["correspondences"] <= o["matches"] <= min(o["keypoints"])
+    assert 100 <= o["correspondences"] <= o["matches"] <= min(o["keypoints"])  # far from the 8 needed
+    assert 1 <= o["inliers"] <= o["correspondences"]  # the matches recoverPose puts in front of both cameras
     wts = o["deepf_weights"]
     assert 1.0 / o["correspondences"] <= wts["max"] <= 1.0 and 1.0 <= wts["effective_points"] <= o["correspondences"]
     assert 0.1 <= wts["top10_mass"] <= 1.0
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    if code == 0:
-        R = np.array(o["R"])
-        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
-        assert np.linalg.norm(o["rotation_vector_deg"]) == pytest.approx(o["rotation_angle_deg"], abs=1e-6)
+    R, t = np.array(o["R"]), np.array(o["t"])
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-9)
+    assert t.shape == (3,) and np.linalg.norm(t) == pytest.approx(1.0, abs=1e-9)
+    assert o["rotation_angle_deg"] == pytest.approx(_rotation_error_deg(np.eye(3), R), abs=1e-6)
+    np.testing.assert_allclose(np.deg2rad(o["rotation_vector_deg"]), cv2.Rodrigues(R)[0].ravel(), atol=1e-9)
 
 
 def test_estimate_without_the_pipeline_checkpoints_says_what_to_do(images, tmp_path, capsys, monkeypatch):

@@ -39,8 +39,8 @@ def _modulefinder_sources(modules: set[str]) -> set[str]:
 
 def test_closure_equals_modulefinder_for_every_command():
     for rule, command in code_deps.rule_commands(REPO).items():
-        direct = code_deps.command_modules(command, REPO) - {"deepfepe.cli"}
-        ours = set(code_deps.command_sources(command, REPO)) - {"deepfepe/cli.py"} - {f for fs in code_deps.DATA_FILES.values() for f in fs}
+        direct = code_deps.command_modules(command, REPO)
+        ours = set(code_deps.command_sources(command, REPO)) - {f for fs in code_deps.DATA_FILES.values() for f in fs}
         assert ours == _modulefinder_sources(direct), rule
 
 
@@ -67,12 +67,16 @@ def test_stages_depend_on_what_they_run_and_not_on_the_rest():
     assert "deepfepe/config/params.schema.yaml" in src["render"], "the schema validates every stage's parameters"
     # Every job needs the tracking marker, so the marker's code must stay small: an edit of the
     # shapes generator (whose error type the CLI catches) must not rerun the whole pipeline.
-    assert src["mlflow_init"] == ["deepfepe/__init__.py", "deepfepe/cli.py", "deepfepe/config/__init__.py",
+    assert src["mlflow_init"] == ["deepfepe/__init__.py", "deepfepe/cli.py", "deepfepe/commands/__init__.py",
+                                  "deepfepe/commands/mlflow_init.py", "deepfepe/config/__init__.py",
                                   "deepfepe/config/params.schema.yaml", "deepfepe/errors.py", "deepfepe/io.py", "deepfepe/tracking.py"]
-    assert "deepfepe/data/shapes.py" not in src["render"] and "deepfepe/data/shapes.py" not in src["evaluate"]
-    # A lazy import inside a cmd_ function counts: evaluate imports the evaluator only in its body.
-    cli = ast.parse((REPO / "deepfepe/cli.py").read_text())
-    (fn,) = [n for n in cli.body if isinstance(n, ast.FunctionDef) and n.name == "cmd_evaluate"]
+    # The other commands' modules are not part of a stage: an edit of `deepfepe estimate` reruns nothing.
+    assert not any(f.startswith("deepfepe/commands/") and f != "deepfepe/commands/__init__.py" and not f.endswith(("/evaluate.py", "/common.py"))
+                   for f in src["evaluate"]), src["evaluate"]
+    assert "deepfepe/fe_data/shapes.py" not in src["render"] and "deepfepe/fe_data/shapes.py" not in src["evaluate"]
+    # A lazy import inside a command's run counts: evaluate imports the evaluator only in its body.
+    cmd = ast.parse((REPO / "deepfepe/commands/evaluate.py").read_text())
+    (fn,) = [n for n in cmd.body if isinstance(n, ast.FunctionDef) and n.name == "run"]
     assert any(isinstance(n, ast.ImportFrom) and n.module == "deepfepe.evaluate.pose_eval" for n in ast.walk(fn))
     assert "deepfepe/evaluate/pose_eval.py" in src["evaluate"]
 

@@ -277,3 +277,31 @@ def test_sequences_unknown_domain_is_a_config_error(default_params):
 def test_a_single_path_is_one_file_not_its_characters():
     as_str = load_params(str(PARAMS))
     assert as_str == load_params(PARAMS) == load_params([PARAMS])
+
+
+# --- snakemake --config ---------------------------------------------------------------------
+def test_snakemake_refuses_config_key_value_and_takes_the_same_value_from_an_overlay(tmp_path):
+    """`snakemake --config key=value` stops before any job with a message that names the problem
+    (the stage commands read only params.yaml and the --configfile overlays, so they would not see
+    the value); the same value in an overlay file passed with --configfile is accepted."""
+    import subprocess
+    import sys
+
+    from tests.pipeline import copy_project, env
+
+    work = copy_project(tmp_path / "work")
+    (work / "other.yaml").write_text("profile: other\n")
+
+    def dry_run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "snakemake", "-n", "-c1", "--configfile", "workflow/params/ci.yaml", *args],
+                              cwd=work, env=env(), capture_output=True, text=True, timeout=120)
+
+    r = dry_run("--config", "profile=other")
+    out = r.stdout + r.stderr
+    assert r.returncode != 0, out[-3000:]
+    assert "deepfepe: parameters given with --config key=value are not seen by the stage commands" in out, out[-3000:]
+    assert "--configfile" in out.split("--config key=value", 1)[1]  # and says what to do instead
+    assert "This was a dry-run" not in out and not (work / "data").exists() and not (work / "reports").exists()
+    ok = dry_run("other.yaml")  # --configfile workflow/params/ci.yaml other.yaml
+    assert ok.returncode == 0 and "This was a dry-run" in ok.stdout + ok.stderr, (ok.stdout + ok.stderr)[-3000:]
+    assert "data/other/" in ok.stdout + ok.stderr  # the overlay's profile names the data folder

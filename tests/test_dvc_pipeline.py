@@ -131,7 +131,21 @@ def test_evaluation_parameter_reruns_evaluation_only(repo):
     out = sh(repo, "dvc", "repro")
     ran = ran_stages(out)
     assert {"evaluate_Si-MAGSAC_synth-kitti_0", "evaluate_Si-MAGSAC_synth-apollo_0", "tables"} <= ran
-    assert not any(s.startswith(("render", "cache", "evaluate_Si-Ran", "evaluate_Sp-Ran", "correspondences", "mlflow", "shapes", "magicpoint", "ha_labels", "superpoint")) for s in ran), ran
+    # estimators.magsac is a `params` entry of the MAGSAC evaluations only (dvc.yaml); what reads
+    # their outputs (pairs.csv, metrics.json) may rerun too: that variant's VO (vo_Si-MAGSAC_*
+    # reads its pairs.csv), the figures, the paper figures (its vo.json), tables and summary.
+    # Nothing else may: not the data, feature or training stages (render, cache, shapes,
+    # magicpoint, ha_labels, superpoint, correspondences, mlflow_init, pe_train, e2e_train /
+    # e2e_cache / e2e_correspondences), not the other variants' evaluations (RANSAC and every
+    # DeepF one), their VO and diagnoses, nor the keypoint figures.
+    may_rerun = ("evaluate_Si-MAGSAC_", "vo_Si-MAGSAC_", "figures_", "paper_figures", "tables", "summary")
+    must_not = ("render", "cache", "shapes", "magicpoint", "ha_labels", "superpoint", "correspondences", "mlflow",
+                "pe_train", "e2e_", "evaluate_Si-Ran", "evaluate_Sp-Ran", "evaluate_Si-Df", "evaluate_Sp-Df", "diagnose",
+                "keypoint", "vo_")
+    stages = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    # Every stage is classified (a new rule or variant must be sorted into one of the two lists).
+    assert all(s.startswith(may_rerun + must_not) for s in stages), [s for s in stages if not s.startswith(may_rerun + must_not)]
+    assert not any(s.startswith(must_not) and not s.startswith(may_rerun) for s in ran), ran
     after = lock_hashes(repo)
     for name in before:
         if name.startswith(("render", "cache")):

@@ -26,7 +26,8 @@ def fe_run(ci_run):
 
 
 def test_shapes_cover_every_primitive(fe_run):
-    from deepfepe.data.shapes import PRIMITIVES, read_shapes_h5
+    from deepfepe.fe_data.primitives import PRIMITIVES
+    from deepfepe.fe_data.shapes import read_shapes_h5
 
     images, kps, labels, attrs = read_shapes_h5(fe_run / "data/ci/fe/shapes/train.h5")
     assert sorted(set(labels.tolist())) == list(range(len(PRIMITIVES)))
@@ -37,7 +38,7 @@ def test_training_stages_write_checkpoints_and_metrics(fe_run, ci_params):
     import torch
 
     from deepfepe.features.superpoint import SuperPoint
-    from deepfepe.train.checkpoint import load_checkpoint
+    from deepfepe.checkpoint_files import load_checkpoint
 
     for stage, key in (("magicpoint", "f1"), ("superpoint", "matching_accuracy")):
         steps = ci_params["fe"][stage]["iterations"]
@@ -59,7 +60,7 @@ def test_pseudo_labels_cover_every_training_frame(fe_run):
 
 
 def test_superpoint_cache_has_the_foundation_format(fe_run):
-    from deepfepe.data.cache import CorrespondenceCache
+    from deepfepe.features.cache import CorrespondenceCache
 
     with CorrespondenceCache(fe_run / TARGET) as c:
         d = c.read()
@@ -86,7 +87,7 @@ def _homography_check(model, params):
     """Matching accuracy (fraction of mutual-NN matches within match_px of the true position) and
     matches per frame, on source-domain test frames each warped by a random homography."""
     from deepfepe import paths
-    from deepfepe.data.kitti import load_sequence
+    from deepfepe.sequences.kitti import load_sequence
     from deepfepe.features.sift import to_gray
     from deepfepe.train.fe_stages import trainer_config
     from deepfepe.train.superpoint import validate
@@ -102,10 +103,10 @@ def test_trained_superpoint_matches_a_warped_test_frame_and_an_untrained_one_doe
     import torch
 
     from deepfepe.features.superpoint import SuperPoint
-    from deepfepe.train.fe_stages import load_model
+    from deepfepe.features.superpoint import load_superpoint
 
     monkeypatch.chdir(fe_run)  # the rendered test frames of the run
-    trained = _homography_check(load_model(fe_run / "data/ci/fe/superpoint/best.pt", ci_params["fe"]["width"]).cpu(), ci_params)
+    trained = _homography_check(load_superpoint(fe_run / "data/ci/fe/superpoint/best.pt", ci_params["fe"]["width"]).cpu(), ci_params)
     torch.manual_seed(0)
     untrained = _homography_check(SuperPoint(width=ci_params["fe"]["width"]).eval(), ci_params)
     assert trained["matches"] >= 20, trained

@@ -13,7 +13,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from deepfepe.geometry import decompose_essential, fundamental_from_pose
+from deepfepe.geometry import fundamental_from_pose
 from deepfepe.pose.losses import (
     REFERENCE_CLAMP_SCHEDULE,
     _candidates_from_svd,
@@ -317,7 +317,9 @@ def test_f_loss_gradcheck(virtual):
 # ----------------------------------------------------------------------------- candidates / SVD
 
 
-def test_pose_candidates_match_opencv_and_decompose_essential():
+def test_pose_candidates_match_opencv_and_kornia():
+    import kornia.geometry.epipolar as KE
+
     rng = np.random.default_rng(0)
     for R, t in POSES:
         F = np_F(R, t) * rng.choice([-1, 1]) * rng.uniform(0.1, 10)
@@ -329,8 +331,9 @@ def test_pose_candidates_match_opencv_and_decompose_essential():
         ours = {(tuple(np.round(Rc[k].numpy(), 8).ravel()), tuple(np.round(tc[k].numpy(), 8))) for k in range(4)}
         ref = {(tuple(np.round(Rx, 8).ravel()), tuple(np.round(s * t_cv, 8))) for Rx in (R1, R2) for s in (1, -1)}
         assert ours == ref
-        Rd, td = decompose_essential(torch.tensor(E))
-        ref2 = {(tuple(np.round(Rd[k].numpy(), 8).ravel()), tuple(np.round(td[k].numpy(), 8))) for k in range(4)}
+        R1k, R2k, tk = KE.decompose_essential_matrix(torch.tensor(E))
+        tk = tk.numpy().ravel()
+        ref2 = {(tuple(np.round(Rx.numpy(), 8).ravel()), tuple(np.round(s * tk, 8))) for Rx in (R1k, R2k) for s in (1, -1)}
         assert ours == ref2
         # Canonical order: Ra (index 0, 1) is the rotation of the smaller angle, here the true one.
         np.testing.assert_allclose(Rc[0].numpy(), R, atol=1e-9)

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from deepfepe.features.superpoint import SuperPoint
-from deepfepe.train.checkpoint import CheckpointError, TrainState, load_checkpoint, save_checkpoint
+from deepfepe.errors import CheckpointError
+from deepfepe.checkpoint_files import TrainState, load_checkpoint, save_checkpoint
 from tests.conftest import REPO
 
 SOURCES = [p for d in ("deepfepe", "benchmarks", "workflow") for p in (REPO / d).rglob("*") if p.suffix in (".py", ".smk")] + [REPO / "Snakefile"]

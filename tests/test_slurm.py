@@ -5,8 +5,11 @@ The cluster: Debian's slurm-wlm and munge (installed when missing; needs root an
 private munge socket and a slurm.conf written under a temporary folder, slurmctld and slurmd in the
 foreground, stopped by PID at the end. Facts behind the configuration: ../shared/SLURM.md.
 
-Skipped where Slurm cannot be set up (not root, no apt-get); DEEPFEPE_TEST_SLURM=1 (set by
-.ci/run) turns that skip into a failure.
+Skipped where Slurm cannot be set up (not root, no apt-get, apt-get failing, a real slurm.conf in
+the way); DEEPFEPE_TEST_SLURM=1 (set by .ci/run) turns every such skip into a failure. This run from
+clean is also the determinism check's second run: tests/test_determinism.py leaves the comparison
+to it only with DEEPFEPE_TEST_SLURM=1 and this test selected, so that check never vanishes through
+a skip here.
 """
 from __future__ import annotations
 
@@ -39,14 +42,6 @@ def _unavailable(why: str) -> None:
     if os.environ.get("DEEPFEPE_TEST_SLURM") == "1":
         pytest.fail(f"Slurm test required (DEEPFEPE_TEST_SLURM=1) but {why}")
     pytest.skip(why)
-
-
-def setup_possible() -> bool:
-    """Whether this machine can run the cluster below (Slurm installed or installable, and no
-    real Slurm configuration in the way); the determinism test leaves its run to this one then."""
-    can_install = all(_which(n) for n in ("slurmctld", "slurmd", "munged")) or (os.geteuid() == 0 and shutil.which("apt-get"))
-    stale = SYSTEM_CONF.is_symlink() and "pytest-of-" in os.readlink(SYSTEM_CONF)
-    return bool(can_install) and os.geteuid() == 0 and (stale or not SYSTEM_CONF.exists())
 
 
 def _which(name: str) -> str | None:
@@ -254,6 +249,7 @@ def test_ci_profile_through_slurm_equals_the_local_run(cluster, ci_run, tmp_path
     assert sorted(d.split("_")[1] for d in logs if d.startswith("group_")) == sorted(set(groups.values()))
     assert sum(local.values()) > 50 and sum(local[r] for r in groups) > 10
     # Also the determinism check: a second full run from clean writes the same bytes (see
-    # tests/test_determinism.py, which runs a local second run where this test cannot run).
+    # tests/test_determinism.py, which makes a local second run unless DEEPFEPE_TEST_SLURM=1 is
+    # set and this test is selected).
     for name in REPORTS:
         assert (work / name).read_bytes() == (ci_run / name).read_bytes(), name

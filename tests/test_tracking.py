@@ -145,7 +145,6 @@ def test_feature_training_commands_log_steps_in_batches(monkeypatch):
     SQLite transaction per step made the store the bottleneck of a short run)."""
     import argparse
 
-    from deepfepe import cli
     from deepfepe.train import fe_stages
 
     seen = {}
@@ -179,14 +178,17 @@ def test_feature_training_commands_log_steps_in_batches(monkeypatch):
             return {"best": {}, "skipped_steps": 0, "best_step": 100}
         return train
 
-    monkeypatch.setattr(cli, "_run", lambda *a, **k: Ctx())
-    monkeypatch.setattr(cli, "_params", lambda args: {"fe": {"adaptation": {"domain": "synth-kitti"}}})
-    monkeypatch.setattr(cli, "_register_detector", lambda *a: seen.setdefault("registered", []).append(a[2]))
+    from deepfepe.commands import magicpoint, superpoint
+
+    for mod in (magicpoint, superpoint):
+        monkeypatch.setattr(mod, "stage_run", lambda *a, **k: Ctx())
+        monkeypatch.setattr(mod, "load_params", lambda args: {"fe": {"adaptation": {"domain": "synth-kitti"}}})
+        monkeypatch.setattr(mod, "register_detector", lambda *a: seen.setdefault("registered", []).append(a[2]))
     monkeypatch.setattr(fe_stages, "run_magicpoint", fake_train("magicpoint"))
     monkeypatch.setattr(fe_stages, "run_superpoint", fake_train("superpoint"))
     ns = argparse.Namespace(train="t", val="v", init="i", out_dir="o", quiet=True)
-    cli.cmd_magicpoint(ns)
-    cli.cmd_superpoint(ns)
+    magicpoint.run(ns)
+    superpoint.run(ns)
     assert seen["magicpoint"] is tracking.StepLogger and seen["superpoint"] is tracking.StepLogger
     assert seen["writes"] == [50, 50, 50, 50]
     assert seen["registered"] == ["magicpoint", "superpoint"]

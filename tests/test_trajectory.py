@@ -14,9 +14,9 @@ import pytest
 import yaml
 
 from deepfepe.config import load_params
-from deepfepe.data.kitti import load_sequence
-from deepfepe.data.kitti_poses import read_kitti_poses
-from deepfepe.data.synth import render_sequence
+from deepfepe.sequences.kitti import load_sequence
+from deepfepe.sequences.kitti_poses import read_kitti_poses
+from deepfepe.scenes.synth import render_sequence
 from deepfepe.evaluate.pose_eval import estimate_pairs
 from deepfepe.evaluate.vo import evaluate_vo
 from deepfepe.features.correspondences import build_cache

@@ -12,7 +12,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from deepfepe.data.cache import CorrespondenceCache
+from deepfepe.features.cache import CorrespondenceCache
 from deepfepe.geometry import fundamental_from_pose, symmetric_epipolar_distance
 
 

@@ -28,8 +28,8 @@ import cv2
 import numpy as np
 import torch
 
-from deepfepe.data.cache import CorrespondenceCache
-from deepfepe.geometry import fundamental_from_pose, symmetric_epipolar_distance, weighted_eight_point
+from deepfepe.features.cache import CorrespondenceCache
+from deepfepe.geometry import fundamental_from_pose, pose_errors, symmetric_epipolar_distance, weighted_eight_point
 from deepfepe.pose.classical import MIN_MATCHES
 from deepfepe.pose.deepf import length_chunks
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
@@ -80,13 +80,9 @@ def solve(pts1: np.ndarray, pts2: np.ndarray, weights: np.ndarray) -> tuple[np.n
 
 def _errors(F: np.ndarray, ok: np.ndarray, d: Mapping[str, np.ndarray], fail: float) -> tuple[np.ndarray, np.ndarray]:
     """Rotation and translation errors (deg) of F (P, 3, 3) as the evaluation scores DeepF; ``fail`` where not ok."""
-    from deepfepe.evaluate.pose_eval import pose_errors
-
     Fs = np.where(ok[:, None, None], F, np.eye(3))
     R, t, rec = poses_from_fundamentals(Fs, d["pts1"], d["pts2"], d["valid"], d["K1"], d["K2"])
-    r, tr = pose_errors(R, t, d["R"], d["t"])
-    good = ok & rec
-    return np.where(good, r, fail), np.where(good, tr, fail)
+    return pose_errors(R, t, d["R"], d["t"], ok=ok & rec, failure_error_deg=fail)
 
 
 def row(name: str, r: np.ndarray, tr: np.ndarray, mass: np.ndarray, ev: Mapping[str, Any]) -> dict[str, Any]:
@@ -105,7 +101,7 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
         {"n_pairs", "oracle_px", "true_inlier_fraction" (mean over pairs), "rows": [row, ...]} with
         rows uniform, oracle, ransac_inliers, pass_1 .. pass_D.
     """
-    from deepfepe.train.deepf import load_deepf
+    from deepfepe.pose.deepf import load_deepf
 
     ev = params["evaluation"]
     thr = float(ev["diagnose"]["oracle_px"])

@@ -13,20 +13,11 @@ import numpy as np
 import pandas as pd
 import torch
 
-from deepfepe.data.cache import CorrespondenceCache
-from deepfepe.geometry import rotation_error_deg, translation_error_deg
-from deepfepe.pose.classical import FAILED, MIN_MATCHES, PoseEstimate, get_estimator
+from deepfepe.features.cache import CorrespondenceCache
+from deepfepe.geometry import pose_errors
+from deepfepe.pose.classical import FAILED, MIN_MATCHES, POSE_COLUMNS, PoseEstimate, get_estimator
 from deepfepe.progress import progress_bar
 
-POSE_COLUMNS = [f"R{i}{j}" for i in range(3) for j in range(3)] + ["t0", "t1", "t2"]
-
-
-def pose_errors(R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and translation-direction errors in degrees. (P,3,3),(P,3) x2 -> (P,), (P,)."""
-    as_t = lambda a: torch.from_numpy(np.array(a, np.float64))
-    r = rotation_error_deg(as_t(R_est), as_t(R_gt)).numpy()
-    t = translation_error_deg(as_t(t_est), as_t(t_gt)).numpy()
-    return r, t
 
 
 def classical_batch_estimator(params: Mapping[str, Any], variant: str) -> Callable[[Mapping[str, np.ndarray]], list[PoseEstimate]]:
@@ -44,9 +35,8 @@ def classical_batch_estimator(params: Mapping[str, Any], variant: str) -> Callab
 def deepf_batch_estimator(params: Mapping[str, Any], model_path: str | Path) -> Callable[[Mapping[str, np.ndarray]], list[PoseEstimate]]:
     """Per-batch pose estimates of a trained DeepF: its final F of each pair, then E = K2^T F K1 and
     cv2.recoverPose on all valid matches. Pairs with fewer than 8 valid matches fail."""
-    from deepfepe.pose.deepf import length_chunks
+    from deepfepe.pose.deepf import length_chunks, load_deepf, trimmed_length
     from deepfepe.pose.deepf_pose import pose_from_fundamental
-    from deepfepe.train.deepf import load_deepf, trimmed_length
 
     model, dev = load_deepf(params, model_path)
 
@@ -103,11 +93,10 @@ def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Pa
         raise ValueError(f"{cache_path}: no pairs to evaluate")
     R_est = df[POSE_COLUMNS[:9]].to_numpy().reshape(-1, 3, 3)
     t_est = df[POSE_COLUMNS[9:]].to_numpy()
-    r, t = pose_errors(R_est, t_est, np.stack(df["_R_gt"]), np.stack(df["_t_gt"]))
-    fail = df["failed"].to_numpy() == 1
-    fe = float(params["evaluation"]["failure_error_deg"])
-    df["rot_err_deg"] = np.where(fail, fe, r)
-    df["trans_err_deg"] = np.where(fail, fe, t)
+    r, t = pose_errors(R_est, t_est, np.stack(df["_R_gt"]), np.stack(df["_t_gt"]), ok=df["failed"].to_numpy() == 0,
+                       failure_error_deg=float(params["evaluation"]["failure_error_deg"]))
+    df["rot_err_deg"] = r
+    df["trans_err_deg"] = t
     return df.drop(columns=["_R_gt", "_t_gt"])
 
 

@@ -13,10 +13,10 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
-from deepfepe.data.kitti import load_sequence
-from deepfepe.data.kitti_poses import write_kitti_poses
+from deepfepe.sequences.kitti import load_sequence
+from deepfepe.sequences.kitti_poses import write_kitti_poses
 from deepfepe.evaluate.odometry import kitti_metric, vo_trajectory
-from deepfepe.evaluate.pose_eval import POSE_COLUMNS
+from deepfepe.pose.classical import POSE_COLUMNS
 from deepfepe.paths import domain_root
 
 

@@ -3,7 +3,7 @@
 The detector runs on K warped copies of the image; each heatmap is masked to the part of the warped image
 that shows the source, warped back with H^-1 and averaged per pixel over the warps that saw that pixel.
 Detections that are not covariant with the warps (noise, orientation-dependent responses) average out;
-repeatable ones add up. Warps follow :mod:`deepfepe.data.homography` (x_B ~ H x_A, pixel centres at integers).
+repeatable ones add up. Warps follow :mod:`deepfepe.fe_data.homography` (x_B ~ H x_A, pixel centres at integers).
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from deepfepe.data.homography import valid_mask, warp_images
+from deepfepe.fe_data.homography import valid_mask, warp_images
 from deepfepe.features.keypoints import extract_keypoints
 
 __all__ = ["homography_adaptation", "pseudo_labels"]

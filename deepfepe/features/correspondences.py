@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Any, Mapping
 
 
-from deepfepe.data.cache import CacheWriter, PairRecord
-from deepfepe.data.kitti import load_sequence
-from deepfepe.data.kitti_poses import relative_poses
+from deepfepe.features.cache import CacheWriter, PairRecord
+from deepfepe.sequences.kitti import load_sequence
+from deepfepe.sequences.kitti_poses import relative_poses
 from deepfepe.features.sift import Sift, fixed_size
 from deepfepe.paths import domain_root
 from deepfepe.progress import progress_bar
@@ -34,9 +34,9 @@ def make_extractor(params: Mapping[str, Any], features: str, model: str | Path |
     if model is None:
         raise ValueError("superpoint features need a trained model checkpoint (--model)")
     from deepfepe.features.matching import SuperPointExtractor
-    from deepfepe.train.fe_stages import load_model
+    from deepfepe.features.superpoint import load_superpoint
 
-    net = load_model(model, float(fp["width"]))
+    net = load_superpoint(model, float(fp["width"]))
     return SuperPointExtractor(net, {**fp, "device": str(next(net.parameters()).device)})
 
 
@@ -77,9 +77,9 @@ def same_superpoint(a: str | Path, b: str | Path, width: float) -> bool:
     """Whether two SuperPoint checkpoints hold bit-identical weights and BatchNorm statistics."""
     import torch
 
-    from deepfepe.train.fe_stages import load_model
+    from deepfepe.features.superpoint import load_superpoint
 
-    sa, sb = load_model(a, width).state_dict(), load_model(b, width).state_dict()
+    sa, sb = load_superpoint(a, width).state_dict(), load_superpoint(b, width).state_dict()
     return sa.keys() == sb.keys() and all(sa[k].dtype == sb[k].dtype and torch.equal(sa[k], sb[k]) for k in sa)
 
 
@@ -94,7 +94,7 @@ def reuse_cache(params: Mapping[str, Any], domain: str, split: str, model: str |
     the base cache was written for this domain, split and these extraction settings; returns False
     and leaves ``out`` alone otherwise.
     """
-    from deepfepe.data.cache import CorrespondenceCache
+    from deepfepe.features.cache import CorrespondenceCache
     from deepfepe.io import atomic_path
 
     fp = feature_params(params, "superpoint")

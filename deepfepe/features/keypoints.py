@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import Optional, Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -221,3 +222,13 @@ def sample_descriptors(
         )  # (1, D, 1, K)
         out.append(F.normalize(s[0, :, 0].t(), p=2, dim=1))
     return out
+
+
+def detection_scores(pred: np.ndarray, truth: np.ndarray, tol: float) -> tuple[int, int, int]:
+    """(true positives, predictions, truths): a prediction is correct within ``tol`` px of a true point."""
+    if len(pred) == 0 or len(truth) == 0:
+        return 0, len(pred), len(truth)
+    d = np.linalg.norm(pred[:, None] - truth[None], axis=-1)
+    tp_pred = int((d.min(1) <= tol).sum())
+    found = int((d.min(0) <= tol).sum())
+    return min(tp_pred, found), len(pred), len(truth)

@@ -46,6 +46,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from deepfepe.fe_data.augment import gaussian_kernel1d
+from deepfepe.fe_data.homography import warp_points
+
 __all__ = [
     "CELL",
     "keypoint_label_map",
@@ -62,14 +65,6 @@ CELL = 8
 """Side of a detector/descriptor cell in pixels."""
 
 _CENTRE = (CELL - 1) / 2  # 3.5: pixel coordinate of a cell's centre within the cell
-
-
-def _gaussian_kernel1d(sigma: float, dtype: torch.dtype, device: torch.device) -> Tensor:
-    """Sum-normalised 1-D Gaussian taps ``(2 r + 1,)``, ``r = int(4 sigma + 0.5)`` (scipy's truncation)."""
-    r = int(4.0 * sigma + 0.5)
-    x = torch.arange(-r, r + 1, dtype=torch.float64, device=device)
-    k = torch.exp(-0.5 * (x / sigma) ** 2)
-    return (k / k.sum()).to(dtype)
 
 
 def keypoint_label_map(keypoints: Sequence[Tensor], height: int, width: int, sigma: float = 0.2) -> Tensor:
@@ -108,21 +103,12 @@ def keypoint_label_map(keypoints: Sequence[Tensor], height: int, width: int, sig
             out[b].index_put_((idx,), w[keep].float(), accumulate=True)
     out = out.clamp_(0.0, 1.0).view(len(keypoints), 1, height, width)
     if sigma > 0:
-        k = _gaussian_kernel1d(sigma, out.dtype, device)
-        r = (k.numel() - 1) // 2
+        r = int(4.0 * sigma + 0.5)  # scipy's truncation
+        k = gaussian_kernel1d(2 * r + 1, sigma, torch.float64, device).to(out.dtype)
         out = F.conv2d(out, k.view(1, 1, 1, -1), padding=(0, r))  # along x
         out = F.conv2d(out, k.view(1, 1, -1, 1), padding=(r, 0))  # along y
         out = out.clamp_(0.0, 1.0)  # only removes float round-off
     return out
-
-
-def _space_to_depth(x: Tensor) -> Tensor:
-    """``(B, C, H, W)`` -> ``(B, C * 64, Hc, Wc)`` with channel ``c * 64 + dy * 8 + dx``."""
-    b, c, h, w = x.shape
-    if h % CELL or w % CELL:
-        raise ValueError(f"H and W must be divisible by {CELL}, got {h}x{w}")
-    x = x.view(b, c, h // CELL, CELL, w // CELL, CELL)
-    return x.permute(0, 1, 3, 5, 2, 4).reshape(b, c * CELL * CELL, h // CELL, w // CELL)
 
 
 def detector_targets(label_map: Tensor) -> Tensor:
@@ -136,7 +122,7 @@ def detector_targets(label_map: Tensor) -> Tensor:
         cell, channel 64 the dustbin ``max(0, 1 - cell mass)``; each cell sums to 1
         (an empty cell is the pure dustbin).
     """
-    cells = _space_to_depth(label_map.float())
+    cells = F.pixel_unshuffle(label_map.float(), CELL)  # (B, 64, Hc, Wc), channel dy * 8 + dx
     dustbin = (1.0 - cells.sum(dim=1, keepdim=True)).clamp_min(0.0)
     t = torch.cat([cells, dustbin], dim=1)
     return t / t.sum(dim=1, keepdim=True)  # the sum is max(mass, 1) >= 1: never a division by 0
@@ -144,7 +130,7 @@ def detector_targets(label_map: Tensor) -> Tensor:
 
 def _valid_cells(valid: Tensor, rule: Literal["all", "any"]) -> Tensor:
     """``(B, 1, H, W)`` pixel mask -> ``(B, Hc, Wc)`` bool cell mask (pixel valid iff ``> 0.5``)."""
-    px = _space_to_depth((valid > 0.5).float())
+    px = F.pixel_unshuffle((valid > 0.5).float(), CELL)
     if rule == "all":
         return px.amin(dim=1) > 0
     if rule == "any":
@@ -249,20 +235,6 @@ def sample_negative_cells(
     return idx, top >= 0
 
 
-def _warp_points(H: Tensor, pts: Tensor) -> tuple[Tensor, Tensor]:
-    """``(3, 3)`` homography applied to ``(N, 2)`` points -> ``(N, 2)`` warped points, ``(N,)`` finite mask.
-
-    The sign of the third coordinate is not tested: ``H`` and ``-H`` are the same
-    warp, and an inverse-mapped warped image pairs ``x_B`` with ``H^-1 x_B``
-    whatever that sign is. Only points sent to infinity are flagged.
-    """
-    ph = torch.cat([pts, torch.ones_like(pts[:, :1])], dim=1) @ H.t()
-    z = ph[:, 2:]
-    finite = z[:, 0].abs() > 1e-12
-    out = ph[:, :2] / torch.where(finite.unsqueeze(1), z, torch.ones_like(z))
-    return out, finite & torch.isfinite(out).all(dim=1)
-
-
 def descriptor_loss(
     desc_a: Tensor,
     desc_b: Tensor,
@@ -306,7 +278,8 @@ def descriptor_loss(
     flat_b = desc_b.reshape(bsz, d, hc * wc).transpose(1, 2)
     pos_s, neg_s, neg_ok = [], [], []
     for b in range(bsz):
-        dst, inside = _warp_points(H[b].to(dev, torch.float64), src)
+        dst = warp_points(src, H[b].to(dev, torch.float64))  # (N, 2); inf / nan where sent to infinity
+        inside = torch.isfinite(dst).all(dim=1)
         lo = _CENTRE
         inside &= (dst[:, 0] >= lo) & (dst[:, 0] <= w - 1 - lo) & (dst[:, 1] >= lo) & (dst[:, 1] <= h - 1 - lo)
         if valid_b is not None:

@@ -6,11 +6,14 @@ Images are float32 (B, 1, H, W) grey in [0, 1].
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from deepfepe.checkpoint_files import device, load_checkpoint
 
 CELL = 8  # stride of the coarse grid; one cell covers CELL x CELL pixels
 N_CELL = CELL * CELL  # 64 position channels, plus one "no keypoint" dustbin = 65 logits
@@ -179,3 +182,10 @@ def flops_per_image(model: nn.Module, height: int, width: int) -> int:
             h.remove()
         model.train(was_training)
     return int(total)
+
+
+def load_superpoint(path: str | Path, width: float) -> SuperPoint:
+    """A SuperPoint/MagicPoint checkpoint on the training device, in eval mode."""
+    m = SuperPoint(width=width)
+    load_checkpoint(path, m)
+    return m.to(device()).eval()

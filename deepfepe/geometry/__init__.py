@@ -13,20 +13,16 @@ Conventions (see :mod:`deepfepe.geometry.epipolar` and
 from .eight_point import hartley_normalization, weighted_eight_point
 from .epipolar import (
     algebraic_residual,
-    essential_from_fundamental,
     essential_from_pose,
     fundamental_from_essential,
     fundamental_from_pose,
-    sampson_distance,
     skew,
     symmetric_epipolar_distance,
 )
 from .errors import GeometryError
 from .linalg import smallest_right_singular_vector
 from .pose import (
-    decompose_essential,
-    quaternion_to_rotation,
-    relative_pose,
+    pose_errors,
     rotation_angle,
     rotation_error_deg,
     rotation_to_quaternion,
@@ -39,18 +35,14 @@ __all__ = [
     "essential_from_pose",
     "fundamental_from_pose",
     "fundamental_from_essential",
-    "essential_from_fundamental",
     "algebraic_residual",
-    "sampson_distance",
     "symmetric_epipolar_distance",
     "hartley_normalization",
     "weighted_eight_point",
     "smallest_right_singular_vector",
-    "decompose_essential",
     "rotation_to_quaternion",
-    "quaternion_to_rotation",
     "rotation_angle",
     "rotation_error_deg",
     "translation_error_deg",
-    "relative_pose",
+    "pose_errors",
 ]

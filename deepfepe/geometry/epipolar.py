@@ -36,9 +36,7 @@ __all__ = [
     "essential_from_pose",
     "fundamental_from_pose",
     "fundamental_from_essential",
-    "essential_from_fundamental",
     "algebraic_residual",
-    "sampson_distance",
     "symmetric_epipolar_distance",
 ]
 
@@ -110,24 +108,6 @@ def fundamental_from_essential(E: Tensor, K1: Tensor, K2: Tensor) -> Tensor:
     return K2_inv.transpose(-1, -2) @ E @ K1_inv
 
 
-def essential_from_fundamental(F: Tensor, K1: Tensor, K2: Tensor) -> Tensor:
-    r"""Essential matrix :math:`E = K_2^\top F K_1` (inverse of
-    :func:`fundamental_from_essential`).
-
-    Args:
-        F: fundamental matrices, shape ``(B, 3, 3)``.
-        K1: intrinsics of camera 1, shape ``(B, 3, 3)`` (or broadcastable).
-        K2: intrinsics of camera 2, shape ``(B, 3, 3)`` (or broadcastable).
-
-    Returns:
-        essential matrices, shape ``(B, 3, 3)``, not rescaled nor projected onto
-        the essential manifold.
-    """
-    for name, m in (("F", F), ("K1", K1), ("K2", K2)):
-        _check_last(m, (3, 3), name, "essential_from_fundamental")
-    return K2.transpose(-1, -2) @ F @ K1
-
-
 def fundamental_from_pose(R: Tensor, t: Tensor, K1: Tensor, K2: Tensor) -> Tensor:
     r"""Fundamental matrix :math:`F = K_2^{-\top} [t]_\times R K_1^{-1}`.
 
@@ -177,36 +157,6 @@ def algebraic_residual(F: Tensor, x1: Tensor, x2: Tensor) -> Tensor:
     """
     _, _, r = _lines_and_residual(F, x1, x2, "algebraic_residual")
     return r.abs()
-
-
-def sampson_distance(F: Tensor, x1: Tensor, x2: Tensor, squared: bool = False, eps: float = 1e-12) -> Tensor:
-    r"""Sampson (first-order geometric) epipolar distance, in pixels.
-
-    .. math::
-
-        d^2 = \frac{(x_2^\top F x_1)^2}
-                   {(F x_1)_1^2 + (F x_1)_2^2 + (F^\top x_2)_1^2 + (F^\top x_2)_2^2}
-
-    Invariant to the scale and sign of ``F``.
-
-    Args:
-        F: fundamental matrices, shape ``(B, 3, 3)``.
-        x1: pixel points in image 1, shape ``(B, N, 2)``.
-        x2: pixel points in image 2, shape ``(B, N, 2)``.
-        squared: return :math:`d^2` (pixels squared) instead of :math:`d`.
-        eps: absolute lower clamp of the denominator, to avoid a division by
-            zero for a point lying on both epipoles; inactive elsewhere.
-
-    Returns:
-        distances, shape ``(B, N)``. The unsquared distance is computed as
-        :math:`|r| / \sqrt{den}` (not as the square root of :math:`d^2`), so its
-        gradient stays finite when the residual is exactly zero.
-    """
-    l1, l2, r = _lines_and_residual(F, x1, x2, "sampson_distance")
-    den = (l2[..., :2].square().sum(-1) + l1[..., :2].square().sum(-1)).clamp_min(eps)
-    if squared:
-        return r.square() / den
-    return r.abs() / den.sqrt()
 
 
 def symmetric_epipolar_distance(F: Tensor, x1: Tensor, x2: Tensor, eps: float = 1e-12) -> Tensor:

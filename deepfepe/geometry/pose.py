@@ -1,11 +1,9 @@
-r"""Rotations, quaternions, relative poses and pose errors.
+r"""Rotations, quaternions and pose errors.
 
 Conventions:
 
 * Relative pose ``(R, t)`` maps camera-1 coordinates to camera-2 coordinates,
   :math:`X_2 = R X_1 + t` (as in :mod:`deepfepe.geometry.epipolar`).
-* Absolute poses ``T_w_c`` given to :func:`relative_pose` are **camera-to-world**
-  rigid transforms ``(..., 4, 4)``: :math:`X_w = T_{wc} X_c`.
 * Quaternions are ``(w, x, y, z)`` (scalar first; scipy uses ``(x, y, z, w)``),
   unit norm, canonicalised to ``w >= 0``.
 * Angles are returned in **degrees**.
@@ -15,19 +13,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import Tensor
 
-from .errors import GeometryError, _check_finite, _raise_if_any
+from .errors import GeometryError
 
 __all__ = [
-    "decompose_essential",
     "rotation_to_quaternion",
-    "quaternion_to_rotation",
     "rotation_angle",
     "rotation_error_deg",
     "translation_error_deg",
-    "relative_pose",
+    "pose_errors",
 ]
 
 _RAD2DEG = 180.0 / math.pi
@@ -46,50 +43,6 @@ def _safe_norm(v: Tensor) -> Tensor:
     sq = v.square().sum(-1)
     n = sq.clamp_min(torch.finfo(v.dtype).tiny).sqrt()
     return torch.where(sq > 0, n, torch.zeros_like(n))
-
-
-def decompose_essential(E: Tensor) -> tuple[Tensor, Tensor]:
-    r"""The four candidate relative poses of an essential matrix.
-
-    With :math:`E = U \mathrm{diag}(s_1, s_2, s_3) V^\top` (``U``, ``V`` taken
-    with determinant +1, which only flips the irrelevant sign of ``E``) and
-    :math:`W = [[0,-1,0],[1,0,0],[0,0,1]]`:
-    :math:`R_1 = U W V^\top`, :math:`R_2 = U W^\top V^\top`, :math:`t = u_3`
-    (third column of ``U``, unit norm). The candidates are, in this order,
-    ``(R1, t), (R1, -t), (R2, t), (R2, -t)``; exactly one of them puts the
-    scene points in front of both cameras (cheirality is not tested here).
-    ``E`` may have any scale or sign; it is assumed to follow
-    :math:`E = [t]_\times R` with :math:`X_2 = R X_1 + t`.
-
-    Not meant to be differentiated (plain SVD; gradients are unstable because
-    :math:`s_1 = s_2` for an exact essential matrix).
-
-    Args:
-        E: essential matrices, shape ``(B, 3, 3)`` (any leading dims).
-
-    Returns:
-        ``(R, t)`` with ``R`` of shape ``(B, 4, 3, 3)`` (all with det +1) and
-        ``t`` of shape ``(B, 4, 3)`` (unit norm).
-
-    Raises:
-        GeometryError: (a ``ValueError``) for non-finite or all-zero ``E``.
-    """
-    func = "decompose_essential"
-    _check_last(E, (3, 3), "E", func)
-    batch = E.shape[:-2]
-    Ef = E.reshape(-1, 3, 3)
-    _check_finite(Ef, "E", func)
-    _raise_if_any(Ef.abs().amax((-1, -2)) == 0, func, "E is all zeros")
-    U, _, Vh = torch.linalg.svd(Ef)
-    U = U * torch.sign(torch.linalg.det(U))[:, None, None]
-    Vh = Vh * torch.sign(torch.linalg.det(Vh))[:, None, None]
-    W = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=E.dtype, device=E.device)
-    R1 = U @ W @ Vh
-    R2 = U @ W.T @ Vh
-    t = U[..., :, 2]
-    R = torch.stack([R1, R1, R2, R2], dim=1)
-    T = torch.stack([t, -t, t, -t], dim=1)
-    return R.reshape(*batch, 4, 3, 3), T.reshape(*batch, 4, 3)
 
 
 def rotation_to_quaternion(R: Tensor) -> Tensor:
@@ -141,38 +94,6 @@ def rotation_to_quaternion(R: Tensor) -> Tensor:
     q = q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
     sign = torch.where(q[..., :1] < 0, -torch.ones_like(q[..., :1]), torch.ones_like(q[..., :1]))
     return q * sign
-
-
-def quaternion_to_rotation(q: Tensor) -> Tensor:
-    r"""Quaternion ``(w, x, y, z)`` to rotation matrix.
-
-    ``q`` is normalised first (any non-zero scale and either sign give the
-    same rotation). Differentiable.
-
-    Args:
-        q: quaternions, shape ``(..., 4)``, scalar first.
-
-    Returns:
-        rotation matrices, shape ``(..., 3, 3)``.
-
-    Raises:
-        GeometryError: (a ``ValueError``) if some quaternion has zero norm or
-            non-finite entries.
-    """
-    func = "quaternion_to_rotation"
-    _check_last(q, (4,), "q", func)
-    n = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
-    if not bool(torch.isfinite(q).all()):
-        raise GeometryError(f"{func}: q contains non-finite values (NaN or inf)")
-    if bool((n == 0).any()):
-        raise GeometryError(f"{func}: q has zero norm and does not represent a rotation")
-    w, x, y, z = (q / n).unbind(-1)
-    rows = [
-        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ]
-    return torch.stack(rows, -2)
 
 
 def rotation_angle(R: Tensor) -> Tensor:
@@ -252,26 +173,19 @@ def translation_error_deg(t_est: Tensor, t_gt: Tensor) -> Tensor:
     return torch.atan2(sin, cos) * _RAD2DEG
 
 
-def relative_pose(T1: Tensor, T2: Tensor) -> tuple[Tensor, Tensor]:
-    r"""Relative pose camera 1 -> camera 2 from camera-to-world poses.
+def pose_errors(R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, ok: np.ndarray | None = None,
+                failure_error_deg: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation-direction errors in degrees of estimated poses, the one scoring of
+    evaluation, validation and the diagnostic: R (P, 3, 3), t (P, 3) against R_gt, t_gt -> (P,), (P,).
 
-    :math:`T_{c_2 c_1} = T_{w c_2}^{-1} T_{w c_1}`, i.e. ``R = R2^T R1`` and
-    ``t = R2^T (t1 - t2)``, so that :math:`X_2 = R X_1 + t`. The inverse of
-    ``T2`` is the rigid-transform inverse (``T1``, ``T2`` must be rigid:
-    orthonormal rotation block, last row ``[0, 0, 0, 1]``).
-
-    Args:
-        T1: camera-1-to-world poses ``T_w_c1``, shape ``(..., 4, 4)``.
-        T2: camera-2-to-world poses ``T_w_c2``, shape ``(..., 4, 4)``.
-
-    Returns:
-        ``(R, t)``: shapes ``(..., 3, 3)`` and ``(..., 3)``.
+    With ``ok`` (P,) bool, pairs that are not ok (no pose was recovered) score ``failure_error_deg``.
     """
-    _check_last(T1, (4, 4), "T1", "relative_pose")
-    _check_last(T2, (4, 4), "T2", "relative_pose")
-    R1, t1 = T1[..., :3, :3], T1[..., :3, 3]
-    R2, t2 = T2[..., :3, :3], T2[..., :3, 3]
-    R2t = R2.transpose(-1, -2)
-    R = R2t @ R1
-    t = (R2t @ (t1 - t2).unsqueeze(-1)).squeeze(-1)
-    return R, t
+    as_t = lambda a: torch.from_numpy(np.array(a, np.float64))
+    r = rotation_error_deg(as_t(R_est), as_t(R_gt)).numpy()
+    t = translation_error_deg(as_t(t_est), as_t(t_gt)).numpy()
+    if ok is not None:
+        if failure_error_deg is None:
+            raise ValueError("pose_errors(ok=...) needs failure_error_deg, the error a failed pair scores")
+        ok = np.asarray(ok, bool)
+        r, t = np.where(ok, r, float(failure_error_deg)), np.where(ok, t, float(failure_error_deg))
+    return r, t

@@ -19,6 +19,8 @@ import numpy as np
 
 ESTIMATORS = ("ransac", "magsac")
 MIN_MATCHES = 8
+# A PoseEstimate's R (row-major) and t as the columns of the per-pair CSV files.
+POSE_COLUMNS = [f"R{i}{j}" for i in range(3) for j in range(3)] + ["t0", "t1", "t2"]
 
 
 @dataclass(frozen=True)

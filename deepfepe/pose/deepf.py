@@ -84,13 +84,15 @@ Solver
 """
 from __future__ import annotations
 
-from typing import Sequence
+from pathlib import Path
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as nnf
 from torch import Tensor, nn
 
+from deepfepe.checkpoint_files import device, load_checkpoint
 from deepfepe.geometry import algebraic_residual, symmetric_epipolar_distance, weighted_eight_point
 
 __all__ = [
@@ -404,3 +406,26 @@ class DeepF(nn.Module):
             Ws.append(weights.to(dtype))
             Ls.append(logits)
         return {"F": torch.stack(Fs, 1), "weights": torch.stack(Ws, 1), "logits": torch.stack(Ls, 1)}
+
+
+def trimmed_length(valid: torch.Tensor | np.ndarray) -> int:
+    """Length N' such that columns N'.. of ``valid`` (B, N) are invalid in every row (at least 1)."""
+    any_valid = np.asarray(valid).any(axis=0)
+    idx = np.flatnonzero(any_valid)
+    return int(idx[-1]) + 1 if len(idx) else 1
+
+
+def make_model(cfg: Mapping[str, Any]) -> DeepF:
+    """DeepF with the ``pe.model`` settings (width, passes, residual_clamp, score_input, residual_features)."""
+    m = cfg["model"]
+    return DeepF(width=float(m["width"]), iterations=int(m["passes"]), residual_clamp=float(m["residual_clamp"]),
+                 score_input=bool(m["score_input"]), residual_features=str(m["residual_features"]),
+                 detach_passes=bool(m["detach_passes"]))
+
+
+def load_deepf(params: Mapping[str, Any], path: str | Path) -> tuple[DeepF, torch.device]:
+    """A trained DeepF checkpoint (``pe.model`` settings) on the training device, in eval mode."""
+    dev = device()
+    m = make_model({"model": params["pe"]["model"]})
+    load_checkpoint(path, m)
+    return m.to(dev).eval(), dev

@@ -385,7 +385,7 @@ def pose_candidates(F: Tensor, K1: Tensor, K2: Tensor) -> tuple[Tensor, Tensor]:
     ``U W^T V^T`` and the translation direction is ``u_3``. Order: ``(Ra, t), (Ra, -t), (Rb, t),
     (Rb, -t)`` with ``Ra`` the rotation of the smaller angle and ``t`` signed so that its
     largest-magnitude component is positive (a canonical order, so the outputs are continuous in
-    ``F``; as a set they equal :func:`deepfepe.geometry.decompose_essential`'s). Computed in float64.
+    ``F``; as a set they equal OpenCV's ``cv2.decomposeEssentialMat``'s). Computed in float64.
 
     Args:
         F: ``(…, 3, 3)`` pixel fundamentals, any scale/sign.

@@ -13,8 +13,8 @@ import pandas as pd  # noqa: E402
 import torch  # noqa: E402
 
 from deepfepe import paths  # noqa: E402
-from deepfepe.data.kitti import load_sequence  # noqa: E402
-from deepfepe.evaluate.pose_eval import POSE_COLUMNS  # noqa: E402
+from deepfepe.sequences.kitti import load_sequence  # noqa: E402
+from deepfepe.pose.classical import POSE_COLUMNS  # noqa: E402
 from deepfepe.geometry import fundamental_from_pose  # noqa: E402
 
 COLOURS = ["tab:red", "tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray", "black"]

@@ -13,21 +13,21 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from deepfepe import paths  # noqa: E402
-from deepfepe.data.kitti import load_sequence  # noqa: E402
-from deepfepe.data.shapes import read_shapes_h5  # noqa: E402
+from deepfepe.sequences.kitti import load_sequence  # noqa: E402
+from deepfepe.fe_data.shapes import read_shapes_h5  # noqa: E402
 from deepfepe.features.correspondences import make_extractor  # noqa: E402
 from deepfepe.features.keypoints import extract_keypoints  # noqa: E402
 from deepfepe.features.sift import to_gray  # noqa: E402
 from deepfepe.features.superpoint import heatmap_from_logits  # noqa: E402
 from deepfepe.report.figures import _save  # noqa: E402
-from deepfepe.train.fe_stages import load_model  # noqa: E402
-from deepfepe.train.magicpoint import detection_scores  # noqa: E402
+from deepfepe.features.superpoint import load_superpoint  # noqa: E402
+from deepfepe.features.keypoints import detection_scores  # noqa: E402
 
 
 def magicpoint_detections(model_path: str | Path, image: np.ndarray, params: Mapping[str, Any]) -> np.ndarray:
     """MagicPoint keypoints (K, 2) (x, y) of one (H, W) uint8 grey image with ``fe.magicpoint`` settings."""
     mp = params["fe"]["magicpoint"]
-    model = load_model(model_path, float(params["fe"]["width"]))
+    model = load_superpoint(model_path, float(params["fe"]["width"]))
     x = torch.from_numpy(image.astype(np.float32) / 255.0)[None, None]
     with torch.no_grad():
         heat = heatmap_from_logits(model(x.to(next(model.parameters()).device))["logits"])
@@ -84,7 +84,7 @@ def keypoints_figure(params: Mapping[str, Any], superpoint: str | Path, magicpoi
 
 
 def _read_shapes(path: str | Path) -> tuple[np.ndarray, list[np.ndarray], np.ndarray, list[str]]:
-    from deepfepe.data.shapes import PRIMITIVES
+    from deepfepe.fe_data.primitives import PRIMITIVES
 
     images, kps, labels = read_shapes_h5(path)[:3]
     return images, kps, np.asarray(labels), list(PRIMITIVES)

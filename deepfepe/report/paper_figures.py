@@ -21,8 +21,8 @@ import numpy as np
 import pandas as pd
 
 from deepfepe import paths
-from deepfepe.data.cache import CorrespondenceCache
-from deepfepe.data.kitti import load_sequence
+from deepfepe.features.cache import CorrespondenceCache
+from deepfepe.sequences.kitti import load_sequence
 from deepfepe.report.figures import _line_segment, _save, fundamental
 
 COMPARED = ("Si-Ran", "Si-Df-fp", "Sp-Df-fp-end")
@@ -70,7 +70,7 @@ def _deepf_weights(params: Mapping[str, Any], model: str | Path, row: Mapping[st
     """Final-pass DeepF weights (M,) of one pair's matches."""
     import torch
 
-    from deepfepe.train.deepf import load_deepf
+    from deepfepe.pose.deepf import load_deepf
 
     net, dev = load_deepf(params, model)
     t = lambda a, dt: torch.as_tensor(np.ascontiguousarray(a), dtype=dt, device=dev)[None]
@@ -179,8 +179,8 @@ def keypoint_distribution_figure(params: Mapping[str, Any], variant: str, out: s
 
 def vo_trajectories_figure(params: Mapping[str, Any], out: str | Path) -> None:
     """Top view (x, z) of every test sequence of the VO domain: ground truth and each VO variant."""
-    from deepfepe.evaluate.odometry import align_trajectory
-    from deepfepe.data.kitti_poses import read_kitti_poses
+    from deepfepe.geometry.alignment import align_trajectory
+    from deepfepe.sequences.kitti_poses import read_kitti_poses
 
     plt = _plt()
     vo = params["evaluation"]["vo"]

@@ -13,19 +13,14 @@ import math
 import os
 import shutil
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import torch
 
+from deepfepe.checkpoint_files import TrainState, load_checkpoint, save_checkpoint
 from deepfepe.errors import CheckpointError  # noqa: F401  (raised here; defined apart for the CLI)
-
-
-def device() -> torch.device:
-    """``cuda`` when available, else the CPU (the paper profile runs on a GPU unchanged)."""
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
 def step_generators(seed: int, step: int, dev: torch.device | None = None) -> tuple[np.random.Generator, torch.Generator]:
@@ -44,53 +39,6 @@ RUNNING_BEST = "running_best.pt"
 def config_hash(cfg: Mapping[str, Any]) -> str:
     """Stable hash of the parameters a training run depends on (guards resuming across edits)."""
     return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-@dataclass
-class TrainState:
-    """Counters saved with a checkpoint."""
-
-    step: int = 0
-    best_metric: float = float("-inf")
-    best_step: int = -1
-    skipped_steps: int = 0
-    history: list[dict[str, float]] = field(default_factory=list)
-
-
-def save_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, state: TrainState, cfg_hash: str) -> None:
-    """Write model/optimiser state dicts and counters atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    payload = {
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict() if optimizer is not None else None,
-        "state": state.__dict__,
-        "config_hash": cfg_hash,
-    }
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None, cfg_hash: str | None = None) -> TrainState:
-    """Load a checkpoint written by :func:`save_checkpoint` (``weights_only=True``: tensors and plain data only).
-
-    Raises:
-        CheckpointError: naming the file, when it is unreadable or was written for other parameters.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} not found; run the stage that writes it (snakemake makes it when asked for it)")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        model.load_state_dict(payload["model"])
-    except Exception as exc:  # torch raises many types for truncated / foreign files
-        raise CheckpointError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); delete it and rerun the stage") from None
-    if cfg_hash is not None and payload.get("config_hash") != cfg_hash:
-        raise CheckpointError(f"checkpoint {path} was written for other parameters; delete it to start over")
-    if optimizer is not None and payload.get("optimizer") is not None:
-        optimizer.load_state_dict(payload["optimizer"])
-    return TrainState(**payload["state"])
 
 
 def start_or_resume(build, cfg: Mapping[str, Any], last: str | Path, cfg_hash: str,

@@ -17,14 +17,14 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import torch
 
-from deepfepe.data.cache import CorrespondenceCache
+from deepfepe.features.cache import CorrespondenceCache
 from deepfepe.geometry import GeometryError
-from deepfepe.pose.deepf import DeepF, length_chunks
+from deepfepe.pose.deepf import DeepF, length_chunks, make_model, trimmed_length
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_loss, make_virtual_correspondences, pose_loss
-from deepfepe.train.checkpoint import (config_hash, device, end_of_step, finite_step, learning_rate, validate_start,
-                                       load_checkpoint, start_or_resume, step_generators, summary)
-from deepfepe.evaluate.pose_eval import pose_errors
+from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, learning_rate, validate_start, start_or_resume, step_generators, summary
+from deepfepe.checkpoint_files import device
+from deepfepe.geometry import pose_errors
 from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
@@ -78,13 +78,6 @@ class PairSet:
         return {k: v.to(dev) for k, v in b.items()}
 
 
-def trimmed_length(valid: torch.Tensor | np.ndarray) -> int:
-    """Length N' such that columns N'.. of ``valid`` (B, N) are invalid in every row (at least 1)."""
-    any_valid = np.asarray(valid).any(axis=0)
-    idx = np.flatnonzero(any_valid)
-    return int(idx[-1]) + 1 if len(idx) else 1
-
-
 def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8) -> PairSet:
     """Read every pair of a cache with at least ``min_valid`` valid matches (the 8-point needs 8)."""
     parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
@@ -100,14 +93,6 @@ def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8) -> P
     f64 = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float64))
     return PairSet(f32(arrays["pts1"]), f32(arrays["pts2"]), f32(arrays["score"]), torch.from_numpy(arrays["valid"].astype(bool)),
                    f64(arrays["K1"]), f64(arrays["K2"]), f64(arrays["R"]), f64(arrays["t"]), f32(arrays["image_size"]))
-
-
-def make_model(cfg: Mapping[str, Any]) -> DeepF:
-    """DeepF with the ``pe.model`` settings (width, passes, residual_clamp, score_input, residual_features)."""
-    m = cfg["model"]
-    return DeepF(width=float(m["width"]), iterations=int(m["passes"]), residual_clamp=float(m["residual_clamp"]),
-                 score_input=bool(m["score_input"]), residual_features=str(m["residual_features"]),
-                 detach_passes=bool(m["detach_passes"]))
 
 
 def batch_loss(model: DeepF, b: Mapping[str, torch.Tensor], cfg: Mapping[str, Any], step: int) -> tuple[torch.Tensor, dict[str, float]]:
@@ -161,9 +146,7 @@ def pose_scores(R: np.ndarray, t: np.ndarray, ok: np.ndarray, R_gt: np.ndarray, 
     """Validation metrics of estimated poses R (P, 3, 3), t (P, 3), ok (P,) against R_gt, t_gt: the
     headline inlier ratios, their mean (``score``), mean / median errors; failed pairs get
     ``ev['failure_error_deg']``, as in the evaluation stage."""
-    r, tr = pose_errors(R, t, R_gt, t_gt)
-    fail = float(ev["failure_error_deg"])
-    r, tr = np.where(ok, r, fail), np.where(ok, tr, fail)
+    r, tr = pose_errors(R, t, R_gt, t_gt, ok=ok, failure_error_deg=float(ev["failure_error_deg"]))
     rot_in = float(np.mean(r < float(ev["rotation_threshold_deg"])))
     trans_in = float(np.mean(tr < float(ev["translation_threshold_deg"])))
     return {"rot_inlier": rot_in, "trans_inlier": trans_in, "score": 0.5 * (rot_in + trans_in),
@@ -250,9 +233,3 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
             "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": params["variants"][variant]["loss"]}
 
 
-def load_deepf(params: Mapping[str, Any], path: str | Path) -> tuple[DeepF, torch.device]:
-    """A trained DeepF checkpoint (``pe.model`` settings) on the training device, in eval mode."""
-    dev = device()
-    m = make_model({"model": params["pe"]["model"]})
-    load_checkpoint(path, m)
-    return m.to(dev).eval(), dev

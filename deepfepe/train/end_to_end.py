@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from deepfepe.data.kitti import load_sequence
-from deepfepe.data.kitti_poses import relative_poses
+from deepfepe.sequences.kitti import load_sequence
+from deepfepe.sequences.kitti_poses import relative_poses
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
 from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
@@ -35,8 +35,10 @@ from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint, 
 from deepfepe.paths import domain_root
 from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
-from deepfepe.train.checkpoint import config_hash, device, load_checkpoint, save_checkpoint, start_or_resume
-from deepfepe.train.deepf import batch_loss, make_model, pose_scores, training_loop
+from deepfepe.train.checkpoint import config_hash, start_or_resume
+from deepfepe.checkpoint_files import device, load_checkpoint, save_checkpoint
+from deepfepe.train.deepf import batch_loss, pose_scores, training_loop
+from deepfepe.pose.deepf import make_model
 from deepfepe.progress import progress_iter
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]

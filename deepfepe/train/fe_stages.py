@@ -1,7 +1,7 @@
 """Feature-extraction stages: shapes, MagicPoint, homography-adaptation labels, SuperPoint.
 
 Thin glue between the parameters, the files each stage reads and writes, and the library
-(deepfepe.data.shapes, deepfepe.train.magicpoint / superpoint, deepfepe.features.adaptation).
+(deepfepe.fe_data.shapes, deepfepe.train.magicpoint / superpoint, deepfepe.features.adaptation).
 """
 from __future__ import annotations
 
@@ -15,32 +15,35 @@ import numpy as np
 import torch
 
 from deepfepe import paths
-from deepfepe.data.homography import sample_homographies
-from deepfepe.data.kitti import load_sequence
-from deepfepe.data.shapes import generate_split, read_shapes_h5, write_shapes_h5
+from deepfepe.fe_data.homography import sample_homographies
+from deepfepe.sequences.kitti import load_sequence
+from deepfepe.fe_data.shapes import generate_split, read_shapes_h5, write_shapes_h5
 from deepfepe.errors import LabelsFileError  # noqa: F401  (raised here; defined apart for the CLI)
 from deepfepe.features.adaptation import homography_adaptation, pseudo_labels
 from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
 from deepfepe.features.sift import to_gray
-from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import device, load_checkpoint
+from deepfepe.features.superpoint import CELL, InferenceSuperPoint, heatmap_from_logits, load_superpoint
+from deepfepe.checkpoint_files import device
 from deepfepe.progress import progress_bar
 
 LABELS_FORMAT_VERSION = 1
 
 
-def stage_augmentation(fe: Mapping[str, Any], stage: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The homography sampler and photometric settings of an FE stage: ``fe.homography`` and
-    ``fe.photometric``, with the entries the stage overrides (``fe.<stage>.homography``,
-    ``fe.<stage>.photometric``: the driving frames want milder warps than synthetic shapes)."""
-    st = fe[stage]
-    return {**fe["homography"], **st.get("homography", {})}, {**fe["photometric"], **st.get("photometric", {})}
+def stage_homography(fe: Mapping[str, Any], stage: str) -> dict[str, Any]:
+    """The homography sampler of an FE stage: ``fe.homography`` with the entries the stage
+    overrides (``fe.<stage>.homography``: the driving frames want milder warps than synthetic shapes)."""
+    return {**fe["homography"], **fe[stage].get("homography", {})}
+
+
+def stage_photometric(fe: Mapping[str, Any], stage: str) -> dict[str, Any]:
+    """The photometric augmentation of an FE stage: ``fe.photometric`` with ``fe.<stage>.photometric``'s overrides."""
+    return {**fe["photometric"], **fe[stage].get("photometric", {})}
 
 
 def trainer_config(params: Mapping[str, Any], stage: str) -> dict[str, Any]:
     """``fe.<stage>`` plus the shared width and the stage's homography and photometric settings."""
     fe = params["fe"]
-    homography, photometric = stage_augmentation(fe, stage)
+    homography, photometric = stage_homography(fe, stage), stage_photometric(fe, stage)
     return {**fe[stage], "width": fe["width"], "homography": homography, "photometric": photometric}
 
 
@@ -50,13 +53,6 @@ def run_shapes(params: Mapping[str, Any], split: str, out: str | Path) -> int:
     images, kps, labels = generate_split(int(s["n_per_primitive"][split]), tuple(s["image_size"]), int(s["seed"]), split)
     write_shapes_h5(out, images, kps, labels, {"seed": int(s["seed"]), "split": split})
     return len(images)
-
-
-def load_model(path: str | Path, width: float) -> SuperPoint:
-    """A SuperPoint/MagicPoint checkpoint on the training device, in eval mode."""
-    m = SuperPoint(width=width)
-    load_checkpoint(path, m)
-    return m.to(device()).eval()
 
 
 def padded_heatmap(model: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
@@ -96,9 +92,9 @@ def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path
     """
     ha = params["fe"]["adaptation"]
     scale = float(ha["scale"])
-    homography, _ = stage_augmentation(params["fe"], "adaptation")
+    homography = stage_homography(params["fe"], "adaptation")
     # BatchNorm folded into the convolutions: 0.20 s instead of 0.30 s per frame at K = 8.
-    model = InferenceSuperPoint(load_model(model_path, float(params["fe"]["width"])))
+    model = InferenceSuperPoint(load_superpoint(model_path, float(params["fe"]["width"])))
     dev = device()
     detector = lambda x: padded_heatmap(model, x)
     root = paths.domain_root(params, domain)

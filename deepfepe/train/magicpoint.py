@@ -16,12 +16,13 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import torch
 
-from deepfepe.data.augment import photometric_augment
-from deepfepe.data.homography import sample_homography, valid_mask, warp_images, warp_points
-from deepfepe.features.keypoints import extract_keypoints
+from deepfepe.fe_data.augment import photometric_augment
+from deepfepe.fe_data.homography import sample_homography, valid_mask, warp_images, warp_points
+from deepfepe.features.keypoints import detection_scores, extract_keypoints
 from deepfepe.features.losses import detector_loss, keypoint_label_map
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import config_hash, device, end_of_step, finite_step, start_or_resume, step_generators, summary
+from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, start_or_resume, step_generators, summary
+from deepfepe.checkpoint_files import device
 from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
@@ -59,16 +60,6 @@ def make_batch(images: np.ndarray, keypoints: list[np.ndarray], cfg: Mapping[str
     x = photometric_augment(x, g, cfg["photometric"]) if cfg["photometric_probability"] > 0 and rng.random() < cfg["photometric_probability"] else x
     labels = keypoint_label_map(warped, h, w, sigma=0.0)
     return x, labels, valid
-
-
-def detection_scores(pred: np.ndarray, truth: np.ndarray, tol: float) -> tuple[int, int, int]:
-    """(true positives, predictions, truths): a prediction is correct within ``tol`` px of a true point."""
-    if len(pred) == 0 or len(truth) == 0:
-        return 0, len(pred), len(truth)
-    d = np.linalg.norm(pred[:, None] - truth[None], axis=-1)
-    tp_pred = int((d.min(1) <= tol).sum())
-    found = int((d.min(0) <= tol).sum())
-    return min(tp_pred, found), len(pred), len(truth)
 
 
 @torch.no_grad()

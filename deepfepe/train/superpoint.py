@@ -23,15 +23,15 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from deepfepe.data.augment import photometric_augment
-from deepfepe.data.homography import sample_homography, valid_mask, warp_images, warp_points
+from deepfepe.fe_data.augment import photometric_augment
+from deepfepe.fe_data.homography import sample_homography, valid_mask, warp_images, warp_points
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors
 from deepfepe.features.losses import keypoint_label_map, superpoint_loss
 from deepfepe.features.matching import mutual_nn_match
 from deepfepe.features.scaling import resize_images, scaled_size, to_scaled
 from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
-from deepfepe.train.checkpoint import (config_hash, device, finite_step, learning_rate, start_or_resume,
-                                       end_of_step, step_generators, summary)
+from deepfepe.train.checkpoint import config_hash, finite_step, learning_rate, start_or_resume, end_of_step, step_generators, summary
+from deepfepe.checkpoint_files import device
 from deepfepe.train.magicpoint import MetricsLogger, _to_tensor, inside_image
 from deepfepe.progress import progress_bar
 

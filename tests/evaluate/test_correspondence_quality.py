@@ -1,12 +1,11 @@
 """Tests for deepfepe.evaluate.correspondence_quality: epipolar inlier fractions of cached matches."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from deepfepe.data.cache import CacheWriter, PairRecord
+from deepfepe.features.cache import CacheWriter, PairRecord
 from deepfepe.evaluate.correspondence_quality import correspondence_quality
 from tests.pose import synthetic_two_view as S
 

@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from deepfepe.config import load_params
-from deepfepe.data.cache import CacheWriter, PairRecord
+from deepfepe.features.cache import CacheWriter, PairRecord
 from deepfepe.evaluate.diagnose import diagnose, true_distance
-from deepfepe.train.checkpoint import TrainState, save_checkpoint
-from deepfepe.train.deepf import make_model
+from deepfepe.checkpoint_files import TrainState, save_checkpoint
+from deepfepe.pose.deepf import make_model
 from tests.pose import synthetic_two_view as S
 
 PARAMS = load_params([Path(__file__).resolve().parents[2] / "params.yaml"])

@@ -9,17 +9,9 @@ import pytest
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from deepfepe.data.kitti_poses import relative_poses, write_kitti_poses
-from deepfepe.evaluate.odometry import (
-    KITTI_LENGTHS,
-    align_trajectory,
-    kitti_metric,
-    kitti_metric_files,
-    kitti_segment_errors,
-    trajectory_distances,
-    umeyama_alignment,
-    vo_trajectory,
-)
+from deepfepe.sequences.kitti_poses import relative_poses, write_kitti_poses
+from deepfepe.evaluate.odometry import KITTI_LENGTHS, kitti_metric, kitti_metric_files, kitti_segment_errors, trajectory_distances, vo_trajectory
+from deepfepe.geometry.alignment import align_trajectory, umeyama_alignment
 
 # --------------------------------------------------------------------- helpers
 

@@ -10,8 +10,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from deepfepe.config import load_params
-from deepfepe.data.cache import CacheWriter, PairRecord
-from deepfepe.evaluate.pose_eval import POSE_COLUMNS, estimate_pairs, pose_errors, summarize
+from deepfepe.features.cache import CacheWriter, PairRecord
+from deepfepe.evaluate.pose_eval import estimate_pairs, summarize
+from deepfepe.pose.classical import POSE_COLUMNS
+from deepfepe.geometry import pose_errors
 from deepfepe.pose.classical import get_estimator
 from tests.pose import synthetic_two_view as S
 

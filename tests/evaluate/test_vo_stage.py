@@ -10,10 +10,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from deepfepe.config import load_params, validate
-from deepfepe.data.kitti import write_sequence
-from deepfepe.data.kitti_poses import read_kitti_poses
+from deepfepe.sequences.kitti import write_sequence
+from deepfepe.sequences.kitti_poses import read_kitti_poses
 from deepfepe.evaluate.odometry import kitti_metric
-from deepfepe.evaluate.pose_eval import POSE_COLUMNS
+from deepfepe.pose.classical import POSE_COLUMNS
 from deepfepe.evaluate.vo import evaluate_vo, sequence_trajectory
 
 PARAMS_FILE = Path(__file__).resolve().parents[2] / "params.yaml"

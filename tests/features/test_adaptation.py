@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from deepfepe.data.homography import sample_homographies
+from deepfepe.fe_data.homography import sample_homographies
 from deepfepe.features.adaptation import homography_adaptation, pseudo_labels
 
 H, W = 120, 160

@@ -10,8 +10,8 @@ import pytest
 import skimage.data
 
 from deepfepe.config import load_params, validate
-from deepfepe.data.cache import CorrespondenceCache
-from deepfepe.data.kitti import write_sequence
+from deepfepe.features.cache import CorrespondenceCache
+from deepfepe.sequences.kitti import write_sequence
 from deepfepe.features.correspondences import build_cache, make_extractor
 from deepfepe.features.sift import Sift
 
@@ -122,7 +122,7 @@ def test_reuse_cache_copies_only_for_identical_weights(tiny, tmp_path):
 
     from deepfepe.features.correspondences import reuse_cache
     from deepfepe.features.superpoint import SuperPoint
-    from deepfepe.train.checkpoint import TrainState, save_checkpoint
+    from deepfepe.checkpoint_files import TrainState, save_checkpoint
 
     params = copy.deepcopy(tiny[0])
     params["fe"]["extract"].update(scale=1.0, top_k=200)  # a random network: keep the extraction small

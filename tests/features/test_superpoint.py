@@ -135,7 +135,12 @@ def test_inference_copy_folds_batchnorm_without_changing_outputs():
 def test_channels_last_training_matches_channels_first():
     """The channels-last layout (the default, for speed) is the same function with the same
     gradients as channels-first: outputs, loss and every parameter gradient agree after loading
-    the same weights, in training mode (batch statistics), and the outputs are channels-first."""
+    the same weights, in training mode (batch statistics), and the outputs are channels-first.
+
+    Gradients are compared in float64. In float32 the BatchNorm-in-training gradients of the early
+    layers are sums that nearly cancel (a BatchNorm input gradient sums to zero over each channel),
+    so two kernels that add in different orders disagree by a few per cent of their scale; which
+    layout lands closer to float64 depends on the CPU and on whether oneDNN is enabled."""
     torch.manual_seed(0)
     cf = SuperPoint(width=0.25, channels_last=False)
     cl = SuperPoint(width=0.25)
@@ -143,17 +148,22 @@ def test_channels_last_training_matches_channels_first():
     assert cl.encoder[0][0].weight.is_contiguous(memory_format=torch.channels_last)
     assert cf.encoder[0][0].weight.is_contiguous()
     x = torch.rand(3, 1, 40, 64)
-    outs = []
-    for net in (cf, cl):
+
+    def run(net: SuperPoint, x: torch.Tensor):
         net.train()
+        net.zero_grad(set_to_none=True)
         out = net(x)
-        loss = out["logits"].log_softmax(1)[:, 5].mean() + (out["desc_coarse"] * torch.linspace(-1, 1, 256)[:, None, None]).sum()
+        loss = out["logits"].log_softmax(1)[:, 5].mean() + (out["desc_coarse"] * torch.linspace(-1, 1, 256, dtype=x.dtype)[:, None, None]).sum()
         loss.backward()
-        outs.append((out, loss, {n: p.grad.clone() for n, p in net.named_parameters()}))
-    (o1, l1, g1), (o2, l2, g2) = outs
+        return out, loss, {n: p.grad.clone() for n, p in net.named_parameters()}
+
+    (o1, l1, _), (o2, l2, _) = run(cf, x), run(cl, x)
     for k in ("logits", "desc_coarse"):
         assert o2[k].is_contiguous()
         torch.testing.assert_close(o2[k], o1[k], atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(l2, l1, atol=1e-5, rtol=1e-5)
-    for n in g1:  # float32 sums in another order: agree to 1e-4 of each gradient's scale
-        assert float((g2[n] - g1[n]).abs().max()) <= 1e-4 * float(g1[n].abs().max()), n
+    (_, l1, g1), (_, l2, g2) = run(cf.double(), x.double()), run(cl.double(), x.double())
+    assert cl.encoder[0][0].weight.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(l2, l1, atol=1e-12, rtol=1e-12)
+    for n in g1:
+        assert float((g2[n] - g1[n]).abs().max()) <= 1e-7 * float(g1[n].abs().max()), n

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import cv2
+import kornia.geometry.epipolar as KE
 import numpy as np
 import pytest
 import torch
@@ -10,7 +11,6 @@ import torch
 from deepfepe.geometry import (
     GeometryError,
     hartley_normalization,
-    sampson_distance,
     smallest_right_singular_vector,
     weighted_eight_point,
 )
@@ -46,6 +46,11 @@ def np_weighted_eight_point(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, weigh
 
 def _t(a, dtype=torch.float64):
     return torch.as_tensor(np.asarray(a), dtype=dtype)
+
+
+def kornia_sampson(F: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    """Reference unsquared Sampson distance (kornia; note its (pts1, pts2, Fm) order and squared=True default)."""
+    return KE.sampson_epipolar_distance(x1, x2, F, squared=False)
 
 
 # ----------------------------------------------------------------------------- normalisation
@@ -100,11 +105,11 @@ def test_noisy_matches_opencv_8point(scene_factory, sigma):
     x1 = sc.x1 + rng.normal(0, sigma, sc.x1.shape)
     x2 = sc.x2 + rng.normal(0, sigma, sc.x2.shape)
     F = weighted_eight_point(_t(x1), _t(x2))  # weights=None -> uniform
-    d_ours = sampson_distance(F, _t(x1), _t(x2))
+    d_ours = kornia_sampson(F, _t(x1), _t(x2))
     for b in range(sc.B):
         F_cv, _ = cv2.findFundamentalMat(x1[b], x2[b], cv2.FM_8POINT)
         assert f_close_up_to_sign(F[b].numpy(), F_cv) < 1e-5
-        d_cv = sampson_distance(_t(F_cv), _t(x1[b]), _t(x2[b]))
+        d_cv = kornia_sampson(_t(F_cv), _t(x1[b]), _t(x2[b]))
         np.testing.assert_allclose(float(d_ours[b].mean()), float(d_cv.mean()), rtol=1e-4)
         # the estimate is still close to the truth (sanity of the scene/noise level)
         assert f_close_up_to_sign(F[b].numpy(), sc.F[b]) < 0.05
@@ -134,8 +139,8 @@ def test_zero_weight_outliers(scene_factory):
     F_w = weighted_eight_point(sc.torch("x1"), _t(x2), _t(w))
     F_u = weighted_eight_point(sc.torch("x1"), _t(x2), torch.ones(sc.B, sc.N, dtype=torch.float64))
     inl_x1 = sc.torch("x1")
-    d_w = sampson_distance(F_w, inl_x1, sc.torch("x2"))  # against the clean correspondences
-    d_u = sampson_distance(F_u, inl_x1, sc.torch("x2"))
+    d_w = kornia_sampson(F_w, inl_x1, sc.torch("x2"))  # against the clean correspondences
+    d_u = kornia_sampson(F_u, inl_x1, sc.torch("x2"))
     for b in range(sc.B):
         assert f_close_up_to_sign(F_w[b].numpy(), sc.F[b]) < 1e-8
         assert f_close_up_to_sign(F_u[b].numpy(), sc.F[b]) > 1e-2
@@ -173,7 +178,7 @@ def test_weight_scale_invariance_and_float32(scene_factory):
 
 def test_minimal_eight_points(scenes):
     F = weighted_eight_point(scenes.torch("x1")[:, :8], scenes.torch("x2")[:, :8])
-    d = sampson_distance(F, scenes.torch("x1"), scenes.torch("x2"))  # all 100 points
+    d = kornia_sampson(F, scenes.torch("x1"), scenes.torch("x2"))  # all 100 points
     assert float(d.max()) < 1e-5
 
 
@@ -202,7 +207,7 @@ def test_gradients_finite_float32_training_like(scenes):
     logits = torch.zeros(scenes.B, scenes.N, requires_grad=True)
     x1.requires_grad_(True)
     F = weighted_eight_point(x1, x2, torch.sigmoid(logits))
-    loss = sampson_distance(F, scenes.torch("x1", torch.float32), scenes.torch("x2", torch.float32)).mean()
+    loss = kornia_sampson(F, scenes.torch("x1", torch.float32), scenes.torch("x2", torch.float32)).mean()
     loss.backward()
     assert torch.isfinite(loss)
     assert torch.isfinite(logits.grad).all() and logits.grad.abs().sum() > 0

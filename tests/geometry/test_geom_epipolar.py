@@ -11,11 +11,9 @@ import torch
 from deepfepe.geometry import (
     GeometryError,
     algebraic_residual,
-    essential_from_fundamental,
     essential_from_pose,
     fundamental_from_essential,
     fundamental_from_pose,
-    sampson_distance,
     skew,
     symmetric_epipolar_distance,
 )
@@ -29,17 +27,9 @@ def np_hom(x: np.ndarray) -> np.ndarray:
     return np.concatenate([x, np.ones(x.shape[:-1] + (1,))], -1)
 
 
-def np_sampson(F: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-    """Sampson distance (unsquared), one correspondence at a time, plain loops."""
-    out = np.empty(x1.shape[0])
-    for i in range(x1.shape[0]):
-        a = np.array([x1[i, 0], x1[i, 1], 1.0])
-        b = np.array([x2[i, 0], x2[i, 1], 1.0])
-        Fa = F @ a
-        Ftb = F.T @ b
-        r = b @ F @ a
-        out[i] = abs(r) / np.sqrt(Fa[0] ** 2 + Fa[1] ** 2 + Ftb[0] ** 2 + Ftb[1] ** 2)
-    return out
+def kornia_sampson(F: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    """Reference unsquared Sampson distance (kornia; note its (pts1, pts2, Fm) order and squared=True default)."""
+    return KE.sampson_epipolar_distance(x1, x2, F, squared=False)
 
 
 def np_point_line_distance(p: np.ndarray, line: np.ndarray) -> float:
@@ -104,7 +94,7 @@ def test_fundamental_from_pose_epipolar_constraint(scenes):
     r = algebraic_residual(Fn, scenes.torch("x1"), scenes.torch("x2"))
     assert r.shape == (scenes.B, scenes.N)
     assert float(r.max()) < 1e-10
-    assert float(sampson_distance(F, scenes.torch("x1"), scenes.torch("x2")).max()) < 1e-8
+    assert float(kornia_sampson(F, scenes.torch("x1"), scenes.torch("x2")).max()) < 1e-8
     for b in range(scenes.B):
         assert f_close_up_to_sign(F[b].numpy(), scenes.F[b]) < 1e-12
 
@@ -138,9 +128,9 @@ def test_fundamental_essential_round_trip_different_intrinsics(scenes):
     for b in range(B):
         ref = np.linalg.inv(K2[b]).T @ scenes.E[b] @ np.linalg.inv(K1[b])
         np.testing.assert_allclose(F[b].numpy(), ref, rtol=1e-12, atol=1e-16)
-    E_back = essential_from_fundamental(F, torch.as_tensor(K1), torch.as_tensor(K2))
-    np.testing.assert_allclose(E_back.numpy(), scenes.E, atol=1e-12)
     # kornia agrees on both directions (same convention).
+    E_back = KE.essential_from_fundamental(F, torch.as_tensor(K1), torch.as_tensor(K2))
+    np.testing.assert_allclose(E_back.numpy(), scenes.E, atol=1e-12)
     np.testing.assert_allclose(KE.fundamental_from_essential(E, torch.as_tensor(K1), torch.as_tensor(K2)).numpy(), F.numpy(), rtol=1e-10, atol=1e-18)
     # projected points with camera-specific intrinsics satisfy the constraint
     X1 = scenes.X1
@@ -149,7 +139,7 @@ def test_fundamental_essential_round_trip_different_intrinsics(scenes):
     p2 = X2 @ np.swapaxes(K2, -1, -2)
     x1 = torch.as_tensor(p1[..., :2] / p1[..., 2:])
     x2 = torch.as_tensor(p2[..., :2] / p2[..., 2:])
-    assert float(sampson_distance(F, x1, x2).max()) < 1e-8
+    assert float(kornia_sampson(F, x1, x2).max()) < 1e-8
 
 
 # ----------------------------------------------------------------------------- distances
@@ -161,20 +151,6 @@ def test_algebraic_residual_vs_numpy(scenes, noisy):
     r = algebraic_residual(torch.as_tensor(F), torch.as_tensor(x1), torch.as_tensor(x2)).numpy()
     ref = np.abs(np.einsum("bni,bij,bnj->bn", np_hom(x2), F, np_hom(x1)))
     np.testing.assert_allclose(r, ref, rtol=1e-10, atol=1e-16)
-
-
-@pytest.mark.parametrize("squared", [False, True])
-def test_sampson_vs_numpy_and_kornia(scenes, noisy, squared):
-    x1, x2 = noisy
-    F = scenes.F * -3.7  # distances are invariant to the scale and sign of F
-    d = sampson_distance(torch.as_tensor(F), torch.as_tensor(x1), torch.as_tensor(x2), squared=squared)
-    assert d.shape == (scenes.B, scenes.N)
-    for b in range(scenes.B):
-        ref = np_sampson(F[b], x1[b], x2[b])
-        np.testing.assert_allclose(d[b].numpy(), ref**2 if squared else ref, rtol=1e-9)
-    d_k = KE.sampson_epipolar_distance(torch.as_tensor(x1), torch.as_tensor(x2), torch.as_tensor(F), squared=squared)
-    np.testing.assert_allclose(d.numpy(), d_k.numpy(), rtol=1e-6)
-    assert float(d.mean()) > 0.1  # 1 px noise gives sub-pixel-to-pixel distances, not ~0
 
 
 def test_symmetric_is_sum_of_unsquared_distances(scenes, noisy):
@@ -191,31 +167,22 @@ def test_symmetric_is_sum_of_unsquared_distances(scenes, noisy):
     sq = KE.symmetrical_epipolar_distance(t1, t2, tF, squared=True)
     assert not np.allclose(d.numpy(), sq.numpy(), rtol=1e-3)
     # symmetric >= sampson-like bound: each one-sided distance >= sampson, so the sum >= 2 * sampson
-    s = sampson_distance(tF, t1, t2)
+    s = kornia_sampson(tF, t1, t2)
     assert bool((d >= 2 * s * (1 - 1e-12)).all())
 
 
-def test_distances_zero_on_exact_correspondences(scenes):
+def test_symmetric_zero_on_exact_correspondences(scenes):
     F = torch.as_tensor(scenes.F)
     x1, x2 = scenes.torch("x1"), scenes.torch("x2")
-    assert float(sampson_distance(F, x1, x2).max()) < 1e-8
     assert float(symmetric_epipolar_distance(F, x1, x2).max()) < 1e-8
 
 
 def test_distances_broadcast_single_F(scenes, noisy):
     x1, x2 = noisy
     F = torch.as_tensor(scenes.F[0])
-    d = sampson_distance(F, torch.as_tensor(x1[0]), torch.as_tensor(x2[0]))
+    d = symmetric_epipolar_distance(F, torch.as_tensor(x1[0]), torch.as_tensor(x2[0]))
     assert d.shape == (scenes.N,)
-    np.testing.assert_allclose(d.numpy(), np_sampson(scenes.F[0], x1[0], x2[0]), rtol=1e-9)
-
-
-def test_distance_float32(scenes, noisy):
-    x1, x2 = noisy
-    d32 = sampson_distance(torch.as_tensor(scenes.F, dtype=torch.float32), torch.as_tensor(x1, dtype=torch.float32), torch.as_tensor(x2, dtype=torch.float32))
-    assert d32.dtype == torch.float32
-    d64 = sampson_distance(torch.as_tensor(scenes.F), torch.as_tensor(x1), torch.as_tensor(x2))
-    np.testing.assert_allclose(d32.numpy(), d64.numpy(), rtol=2e-3, atol=2e-3)
+    np.testing.assert_allclose(d.numpy(), np_symmetric(scenes.F[0], x1[0], x2[0]), rtol=1e-9)
 
 
 def _grad_inputs(n=6):
@@ -228,22 +195,16 @@ def _grad_inputs(n=6):
     return F, a, b
 
 
-@pytest.mark.parametrize("squared", [False, True])
-def test_gradcheck_sampson(squared):
-    F, a, b = _grad_inputs()
-    assert torch.autograd.gradcheck(lambda F, a, b: sampson_distance(F, a, b, squared=squared), (F, a, b))
-
-
 def test_gradcheck_symmetric():
     F, a, b = _grad_inputs()
     assert torch.autograd.gradcheck(symmetric_epipolar_distance, (F, a, b))
 
 
-def test_sampson_gradient_finite_at_zero_residual(scenes):
+def test_symmetric_gradient_finite_at_zero_residual(scenes):
     F = torch.as_tensor(scenes.F[:1]).clone().requires_grad_(True)
     x1 = scenes.torch("x1")[:1, :5].clone().requires_grad_(True)
     x2 = scenes.torch("x2")[:1, :5].clone().requires_grad_(True)
-    (sampson_distance(F, x1, x2).sum() + symmetric_epipolar_distance(F, x1, x2).sum()).backward()
+    symmetric_epipolar_distance(F, x1, x2).sum().backward()
     for g in (F.grad, x1.grad, x2.grad):
         assert torch.isfinite(g).all()
 
@@ -251,7 +212,7 @@ def test_sampson_gradient_finite_at_zero_residual(scenes):
 def test_shape_errors():
     F = torch.eye(3).expand(2, 3, 3)
     with pytest.raises(ValueError, match="x1 and x2"):
-        sampson_distance(F, torch.zeros(2, 5, 2), torch.zeros(2, 4, 2))
+        symmetric_epipolar_distance(F, torch.zeros(2, 5, 2), torch.zeros(2, 4, 2))
     with pytest.raises(ValueError, match=r"F must have shape \(\.\.\., 3, 3\)"):
         symmetric_epipolar_distance(torch.zeros(2, 3, 4), torch.zeros(2, 5, 2), torch.zeros(2, 5, 2))
     with pytest.raises(GeometryError, match=r"x1 must have shape \(\.\.\., 2\)"):

@@ -4,8 +4,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deepfepe.train.checkpoint import (CheckpointError, TrainState, config_hash, finite_step, load_checkpoint,
-                                       save_checkpoint, step_generators)
+from deepfepe.train.checkpoint import config_hash, finite_step, step_generators
+from deepfepe.errors import CheckpointError
+from deepfepe.checkpoint_files import TrainState, load_checkpoint, save_checkpoint
 
 
 def _model() -> torch.nn.Module:
@@ -74,3 +75,49 @@ def test_nan_loss_or_gradient_skips_the_step():
     ok, norm = finite_step(m(x).sum(), m, opt)
     assert ok and norm > 0
     assert config_hash({"a": 1, "b": [1, 2]}) == config_hash({"b": [1, 2], "a": 1})
+
+
+def _saved_run(tmp_path, cfg: dict, step: int, cfg_hash: str) -> tuple[list[torch.Tensor], dict]:
+    """A run of ``_model`` trained for ``step`` steps, saved as last.pt; its weights and Adam state."""
+    m = _model()
+    opt = torch.optim.Adam(m.parameters(), lr=cfg["lr"])
+    _train(m, opt, 0, step)
+    save_checkpoint(tmp_path / "last.pt", m, opt, TrainState(step=step, best_step=step, best_metric=0.5), cfg_hash)
+    return [p.detach().clone() for p in m.parameters()], opt.state_dict()
+
+
+def test_start_or_resume_continues_an_unfinished_last_pt_where_it_stopped(tmp_path, capsys):
+    """An unfinished last.pt of this configuration is resumed at its step, with its weights and
+    optimiser state (not a fresh start, which a deterministic rerun could not tell apart by the
+    final weights); a finished one, another configuration's or none starts at step 0 from the
+    seeded initialisation."""
+    from deepfepe.train.checkpoint import start_or_resume
+
+    cfg = {"seed": 0, "lr": 1e-2, "iterations": 20}
+    h = config_hash(cfg)
+    saved, saved_opt = _saved_run(tmp_path, cfg, 7, h)
+    model, opt, state = start_or_resume(_model, cfg, tmp_path / "last.pt", h)
+    assert state.step == 7 and state.best_step == 7 and state.best_metric == 0.5
+    assert "resuming at step 7 of 20" in capsys.readouterr().err
+    for p, q in zip(model.parameters(), saved):
+        assert torch.equal(p, q)
+    assert [s["step"] for s in opt.state_dict()["state"].values()] == [s["step"] for s in saved_opt["state"].values()]
+    for a, b in zip(opt.state_dict()["state"].values(), saved_opt["state"].values()):
+        assert torch.equal(a["exp_avg"], b["exp_avg"]) and torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+    # The saved weights are not the initialisation (so the check above tells the two apart) ...
+    init = [p.detach().clone() for p in _model().parameters()]
+    assert not any(torch.equal(p, q) for p, q in zip(init, saved))
+
+    # ... which is where every other case starts.
+    def assert_fresh(last, cfg_hash: str) -> None:
+        m, o, st = start_or_resume(_model, cfg, last, cfg_hash)
+        assert st == TrainState() and not o.state_dict()["state"]
+        for p, q in zip(m.parameters(), init):
+            assert torch.equal(p, q)
+
+    assert_fresh(tmp_path / "missing.pt", h)
+    assert_fresh(tmp_path / "last.pt", config_hash({**cfg, "lr": 2e-2}))
+    assert "other parameters; delete it to start over; starting over" in capsys.readouterr().err
+    _saved_run(tmp_path, cfg, 20, h)
+    assert_fresh(tmp_path / "last.pt", h)
+    assert "finished run (step 20); starting over" in capsys.readouterr().err

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from deepfepe.data.cache import CacheWriter, PairRecord
+from deepfepe.features.cache import CacheWriter, PairRecord
 from deepfepe.evaluate.pose_eval import estimate_pairs, summarize
-from deepfepe.train.checkpoint import load_checkpoint
-from deepfepe.train.deepf import make_model, read_pairs, train_deepf, trainer_config, validate
+from deepfepe.checkpoint_files import load_checkpoint
+from deepfepe.train.deepf import read_pairs, train_deepf, trainer_config, validate
+from deepfepe.pose.deepf import make_model
 
 _spec = importlib.util.spec_from_file_location("synthetic_two_view", Path(__file__).parents[1] / "pose" / "synthetic_two_view.py")
 S = importlib.util.module_from_spec(_spec)
@@ -93,7 +94,12 @@ def test_resume_equals_uninterrupted(caches, ci_params, tmp_path, variant):
     assert torch.load(tmp_path / "resumed" / "last.pt", weights_only=True)["state"]["step"] == 20
     # Snakemake deletes a failed job's outputs: best.pt must not be needed to resume.
     assert not (tmp_path / "resumed" / "best.pt").exists()
-    resumed = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed", progress=False)
+    executed = []  # the steps the resumed run takes (logged with their loss), validations apart
+    resumed = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "resumed",
+                          lambda metrics, step: executed.append(step) if "loss" in metrics else None, progress=False)
+    # It continues from last.pt: steps 21..40 only (a restart from step 0 would reach the same
+    # weights, deterministically, so the weight checks below cannot tell it apart).
+    assert executed == list(range(21, 41))
     assert resumed["steps"] == full["steps"] == 40 and full["skipped_steps"] == 0
     assert resumed["best"] == full["best"]
     for name in ("last.pt", "best.pt"):
@@ -141,6 +147,12 @@ def test_trained_deepf_beats_the_unweighted_eight_point(caches, ci_params, tmp_p
     # 40 % gross outliers: near-uniform weights give errors of degrees; learned weights fix most pairs.
     assert after["rot_median"] < 0.25 * before["rot_median"], (before, after)
     assert after["trans_median"] < 0.5 * before["trans_median"], (before, after)
+    # Absolute bounds against the ground-truth poses (the ratios above pass with any pose recovery
+    # that is merely better than a random start's, e.g. one that uses F^T: 4.7 deg here). This run
+    # reaches a rotation median of 0.72 deg, below the 2.15 deg of always predicting no rotation
+    # on these validation pairs; the translation bound is a sanity bound (5.8 deg reached).
+    assert after["rot_median"] < 1.2, (before, after)
+    assert after["trans_median"] < 10.0, (before, after)
 
 
 def test_evaluation_stage_scores_a_deepf_variant_and_fp_starts_from_f(caches, ci_params, tmp_path):
@@ -224,7 +236,7 @@ def test_training_steps_use_the_scheduled_rate(caches, ci_params, tmp_path):
 def test_validate_start_lets_the_starting_weights_win(tmp_path, validate_start):
     """A fine-tuning run whose every step lowers the validation score publishes its starting
     weights as best.pt when validate_start is on, and its best step otherwise."""
-    from deepfepe.train.checkpoint import TrainState
+    from deepfepe.checkpoint_files import TrainState
     from deepfepe.train.deepf import training_loop
 
     torch.manual_seed(0)

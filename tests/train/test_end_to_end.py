@@ -11,9 +11,8 @@ import torch
 
 from deepfepe.features.matching import SuperPointExtractor
 from deepfepe.features.superpoint import SuperPoint
-from deepfepe.pose.deepf import DeepF
-from deepfepe.train.checkpoint import TrainState, load_checkpoint, save_checkpoint
-from deepfepe.train.deepf import make_model
+from deepfepe.checkpoint_files import TrainState, load_checkpoint, save_checkpoint
+from deepfepe.pose.deepf import make_model
 from deepfepe.train.end_to_end import (EndToEnd, ImagePairs, build_model, check_gradient_path, e2e_loss,
                                        train_end_to_end, trainer_config)
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from deepfepe.data.augment import DEFAULT_PHOTOMETRIC
-from deepfepe.data.shapes import generate_split
-from deepfepe.train.checkpoint import load_checkpoint
+from deepfepe.fe_data.augment import DEFAULT_PHOTOMETRIC
+from deepfepe.fe_data.shapes import generate_split
+from deepfepe.checkpoint_files import load_checkpoint
 from deepfepe.features.superpoint import SuperPoint
 from deepfepe.train import magicpoint, superpoint
 
@@ -46,7 +46,8 @@ def test_magicpoint_resume_equals_uninterrupted(shapes, tmp_path, monkeypatch):
     magicpoint.train_magicpoint(dict(cfg, iterations=4), *shapes, tmp_path / "part", progress=False)
     # The iterations count is part of the config hash; rewrite the partial checkpoint's hash as
     # an interrupted run of the 6-step job would have written it.
-    from deepfepe.train.checkpoint import TrainState, config_hash, save_checkpoint
+    from deepfepe.train.checkpoint import config_hash
+    from deepfepe.checkpoint_files import save_checkpoint
     m = SuperPoint(width=0.25)
     opt = torch.optim.Adam(m.parameters(), lr=cfg["lr"])
     st = load_checkpoint(tmp_path / "part/last.pt", m, opt)

@@ -1,0 +1,91 @@
+"""What the commands share: parameter loading, the MLflow run of a job and
+the checks and flags several commands use."""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+from typing import Any, Iterator, Mapping, Sequence
+
+from deepfepe.errors import UserError
+
+
+# DEEPFEPE_STRICT_PARAMS=1 (the tests' pipeline runs): a stage that reads a parameter it does not
+# declare fails; otherwise it warns. See deepfepe.param_reads.
+STRICT_PARAMS_ENV = "DEEPFEPE_STRICT_PARAMS"
+
+
+def load_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The validated parameters of ``--configfile`` (deepfepe.config), recording what is read
+    (:class:`deepfepe.param_reads.RecordingDict`)."""
+    from deepfepe import config
+    from deepfepe.param_reads import RecordingDict
+
+    return RecordingDict(config.load_params(args.configfile))
+
+
+@contextlib.contextmanager
+def stage_run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, **wildcards: str) -> Iterator[Any]:
+    """The MLflow run of this job, with the stage's parameters (deepfepe.stages); the job's
+    wildcards beyond variant and domain (sequence, split, features) become tags too.
+
+    When the block succeeds, the parameters the job read are checked against those it declares
+    (:func:`check_declared_reads`)."""
+    from deepfepe import tracking
+    from deepfepe.param_reads import plain
+    from deepfepe.stages import stage_keys, stage_values
+
+    extra = {k: v for k, v in wildcards.items() if k not in ("variant", "domain")}
+    declared = stage_keys(plain(p), stage, wildcards)
+    with tracking.stage_run(p, stage, tag_variant, tag_domain, stage_values(p, stage, wildcards), extra_tags=extra) as run:
+        yield run
+        check_declared_reads(p, stage, declared)
+
+
+def check_declared_reads(p: Mapping[str, Any], stage: str, declared: Sequence[str]) -> None:
+    """Warn (or, with DEEPFEPE_STRICT_PARAMS=1, fail) when the job read parameters that stage
+    ``stage`` does not declare in deepfepe/stages.py: edits of them would rerun nothing."""
+    from deepfepe.param_reads import undeclared
+
+    missing = undeclared(getattr(p, "reads", ()), declared)
+    if not missing:
+        return
+    msg = (f"stage {stage} read parameters it does not declare in deepfepe/stages.py: {', '.join(missing)} "
+           "(Snakemake and dvc repro would not rerun it when they change)")
+    if os.environ.get(STRICT_PARAMS_ENV) == "1":
+        raise UserError(msg)
+    print(f"warning: {msg}", file=sys.stderr)
+
+
+def unrecorded(p: Mapping[str, Any]) -> dict[str, Any]:
+    """The parameters as plain data, for validating arguments against them (which sequences,
+    variants or splits exist) without counting as an input of the job."""
+    from deepfepe.param_reads import plain
+
+    return plain(p)
+
+
+def check_choice(value: str, choices: Sequence[str], what: str) -> None:
+    """A UserError naming ``what`` and the choices when ``value`` is not one of them."""
+    if value not in choices:
+        raise UserError(f"unknown {what} {value!r}; defined in the parameters: {', '.join(choices)}")
+
+
+def seed_tag(args: argparse.Namespace) -> dict[str, str]:
+    """The run seed as an MLflow tag, when the job belongs to one (``--seed``)."""
+    return {"seed": str(args.seed)} if getattr(args, "seed", None) is not None else {}
+
+
+def tag_variant(p: dict[str, Any], args: argparse.Namespace, default: str) -> str:
+    """The MLflow variant tag: --variant when given (an end-to-end variant's own cache), else ``default``."""
+    if getattr(args, "variant", None):
+        check_choice(args.variant, list(unrecorded(p)["variants"]), "variant")
+        return args.variant
+    return default
+
+
+def variant_cache_args(sp: argparse.ArgumentParser) -> None:
+    """--variant, --domain and --cache: what the evaluate and diagnose stages score."""
+    for flag in ("--variant", "--domain", "--cache"):
+        sp.add_argument(flag, required=True)

@@ -1,0 +1,173 @@
+"""The renderer's ground truth: photometric consistency under the true pose, KITTI-like motion,
+anti-aliasing without a shift, and byte-identical output for the same seed."""
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from deepfepe.config import validate
+from deepfepe.sequences.kitti import load_sequence
+from deepfepe.scenes.render import Appearance, Camera, Renderer
+from deepfepe.scenes.synth import make_renderer, render_sequence
+from deepfepe.scenes.trajectory import MotionParams, generate_trajectory
+
+
+def _short(params: dict, tmp_path: Path, frames: int = 8, supersample: int = 1, noise: float = 0.0) -> dict:
+    params["profile"] = "t"
+    r = params["domains"]["synth-kitti"]["render"]
+    r["frames"]["test"] = frames
+    r["supersample"] = supersample
+    r["appearance"]["noise_std"] = noise
+    return validate(params)
+
+
+@pytest.fixture
+def rendered(ci_params, tmp_path, monkeypatch):
+    """A short noise-free, non-anti-aliased test sequence written to disk and reloaded."""
+    monkeypatch.chdir(tmp_path)
+    p = _short(ci_params, tmp_path)
+    render_sequence(p, "synth-kitti", "09", progress=False)
+    seq = load_sequence(tmp_path / "data/t/scenes/synth-kitti", "09")
+    renderer, poses, _ = make_renderer(p["domains"]["synth-kitti"], "09")
+    return seq, renderer, poses
+
+
+def _warp_error(seq, renderer, i: int, j: int, T_i: np.ndarray, T_j: np.ndarray) -> tuple[float, int]:
+    """Median |I_j - warp(I_i)| over pixels of j visible (unoccluded) in i, given poses."""
+    K = seq.K
+    img_i = seq.image(i).astype(np.float32)
+    img_j = seq.image(j).astype(np.float32)
+    _, depth_j = renderer.render(seq.poses[j])
+    _, depth_i = renderer.render(seq.poses[i])
+    H, W = depth_j.shape
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    ok = np.isfinite(depth_j)
+    X_j = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) * np.where(ok, depth_j, 0)[..., None]
+    T_ij = np.linalg.inv(T_i) @ T_j  # camera-j coordinates -> camera-i coordinates
+    X_i = X_j @ T_ij[:3, :3].T + T_ij[:3, 3]
+    z = X_i[..., 2]
+    ok &= z > 0.5
+    ui = K[0, 0] * X_i[..., 0] / np.where(ok, z, 1) + K[0, 2]
+    vi = K[1, 1] * X_i[..., 1] / np.where(ok, z, 1) + K[1, 2]
+    ok &= (ui > 1) & (ui < W - 2) & (vi > 1) & (vi < H - 2)
+    mx, my = ui.astype(np.float32), vi.astype(np.float32)
+    warped = cv2.remap(img_i, mx, my, cv2.INTER_LINEAR)
+    d_i = cv2.remap(depth_i.astype(np.float32), mx, my, cv2.INTER_NEAREST)
+    ok &= np.isfinite(d_i) & (np.abs(d_i - z) < 0.02 * z)  # unoccluded in frame i
+    err = np.abs(warped - img_j).mean(-1)[ok]
+    return float(np.median(err)), int(ok.sum())
+
+
+@pytest.mark.parametrize("gap", [1, 3])
+def test_true_pose_warps_photometrically(rendered, gap):
+    seq, renderer, poses = rendered
+    # The poses and intrinsics come from the files the writer produced (poses/09.txt, calib.txt).
+    np.testing.assert_allclose(seq.poses, poses, atol=1e-9)
+    i, j = 2, 2 + gap
+    err, n = _warp_error(seq, renderer, i, j, seq.poses[i], seq.poses[j])
+    assert n > 0.3 * seq.image_size[0] * seq.image_size[1]
+    assert err < 3.0, f"median photometric error {err:.2f} grey levels under the true pose"
+
+
+def test_wrong_conventions_fail_the_warp(rendered):
+    seq, renderer, _ = rendered
+    i, j = 2, 5
+    good, _ = _warp_error(seq, renderer, i, j, seq.poses[i], seq.poses[j])
+    # Inverted relative motion (world-to-camera read as camera-to-world).
+    T_rel = np.linalg.inv(seq.poses[i]) @ seq.poses[j]
+    bad_inv, _ = _warp_error(seq, renderer, i, j, seq.poses[i], seq.poses[i] @ np.linalg.inv(T_rel))
+    # A 1 degree yaw error.
+    R = cv2.Rodrigues(np.array([0.0, np.deg2rad(1.0), 0.0]))[0]
+    T_bad = seq.poses[j].copy()
+    T_bad[:3, :3] = T_bad[:3, :3] @ R
+    bad_rot, _ = _warp_error(seq, renderer, i, j, seq.poses[i], T_bad)
+    assert bad_inv > 3 * good and bad_rot > 3 * good, (good, bad_inv, bad_rot)
+
+
+def test_motion_statistics_are_kitti_like(default_params):
+    m = MotionParams.from_params(default_params["domains"]["synth-kitti"]["render"]["motion"])
+    poses = generate_trajectory(4000, m, np.random.default_rng(3))
+    rel = np.linalg.inv(poses[1:]) @ poses[:-1]
+    ang = np.degrees(np.arccos(np.clip((np.trace(rel[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    step = np.linalg.norm(rel[:, :3, 3], axis=1)
+    direction = np.abs(rel[:, :3, 3] / step[:, None]).mean(0)
+    # KITTI seq 00: translation mean 0.82 m (p95 1.25); rotation mean 0.76, median 0.34, p95 3.3, max 4.8 deg.
+    assert 0.65 < step.mean() < 1.0 and np.percentile(step, 95) < 1.4
+    assert 0.15 < np.median(ang) < 0.6 and 0.5 < ang.mean() < 1.1
+    assert 2.0 < np.percentile(ang, 95) < 4.5 and ang.max() < 6.0
+    assert direction[2] > 0.99 and direction[0] < 0.05 and direction[1] < 0.05
+    # The camera stays at its height: the road is the plane y = camera_height in every frame.
+    assert np.abs(poses[:, 1, 3]).max() < 0.1
+
+
+def test_antialiasing_does_not_shift_the_image(ci_params):
+    dom = ci_params["domains"]["synth-kitti"]
+    renderer, poses, _ = make_renderer(dom, "09")
+    r = dom["render"]
+    images = {}
+    for s in (1, 3):
+        rr = Renderer(renderer.scene, Camera.from_params(r), Appearance.from_params(r["appearance"]), s, r["max_depth"])
+        images[s] = cv2.cvtColor(rr.render(poses[5])[0], cv2.COLOR_RGB2GRAY).astype(np.float64)
+    (dx, dy), _ = cv2.phaseCorrelate(images[1], images[3])
+    assert abs(dx) < 0.1 and abs(dy) < 0.1
+    # Same picture (the difference is texture detail and edge aliasing), not a shifted one.
+    assert np.abs(images[1] - images[3]).mean() < 8.0
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_same_bytes_other_seed_other_bytes(ci_params, tmp_path, monkeypatch):
+    p = _short(ci_params, tmp_path, frames=4, supersample=2, noise=1.5)
+    digests = []
+    for run in ("a", "b"):
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / run).mkdir()
+        monkeypatch.chdir(tmp_path / run)
+        render_sequence(p, "synth-kitti", "09", progress=False)
+        digests.append(_digest(tmp_path / run / "data/t/scenes/synth-kitti"))
+    assert digests[0] == digests[1] and len(digests[0]) == 4 + 3
+    p["domains"]["synth-kitti"]["render"]["seed"] += 1
+    (tmp_path / "c").mkdir()
+    monkeypatch.chdir(tmp_path / "c")
+    render_sequence(p, "synth-kitti", "09", progress=False)
+    other = _digest(tmp_path / "c" / "data/t/scenes/synth-kitti")
+    assert other["sequences/09/image_2/000000.png"] != digests[0]["sequences/09/image_2/000000.png"]
+
+
+def test_domains_differ_visibly(ci_params):
+    """synth-apollo: other image size and intrinsics, brighter exposure, another camera height."""
+    k, a = ci_params["domains"]["synth-kitti"]["render"], ci_params["domains"]["synth-apollo"]["render"]
+    assert k["image_size"] != a["image_size"] and k["intrinsics"] != a["intrinsics"] and k["camera_height"] != a["camera_height"]
+    imgs = {}
+    for name in ("synth-kitti", "synth-apollo"):
+        renderer, poses, _ = make_renderer(ci_params["domains"][name], "09" if name == "synth-kitti" else "00")
+        imgs[name] = renderer.render(poses[3])[0]
+    assert imgs["synth-kitti"].shape[:2] == tuple(k["image_size"])
+    assert imgs["synth-apollo"].shape[:2] == tuple(a["image_size"])
+    assert imgs["synth-apollo"].mean() > imgs["synth-kitti"].mean() + 10
+
+
+def test_a_kitti_poses_file_can_drive_the_camera(ci_params, tmp_path):
+    """domains.<d>.trajectory_files: the camera follows the file's poses, rebased to start at the identity."""
+    from deepfepe.sequences.kitti_poses import write_kitti_poses
+    from deepfepe.scenes.synth import sequence_poses
+
+    m = MotionParams.from_params(ci_params["domains"]["synth-kitti"]["render"]["motion"])
+    drive = generate_trajectory(90, m, np.random.default_rng(5))
+    offset = np.eye(4)
+    offset[:3, 3] = [3.0, 0.0, -7.0]  # a file whose first pose is not the identity
+    write_kitti_poses(tmp_path / "09.txt", offset @ drive)
+    dom = ci_params["domains"]["synth-kitti"]
+    dom["trajectory_files"] = {"09": str(tmp_path / "09.txt")}
+    poses = sequence_poses(dom, "09", np.random.default_rng(0))
+    n = dom["render"]["frames"]["test"]
+    np.testing.assert_allclose(poses, drive[:n], atol=1e-9)
+    dom["render"]["frames"]["test"] = 200
+    with pytest.raises(ValueError, match="fewer than the 200 frames"):
+        sequence_poses(dom, "09", np.random.default_rng(0))
