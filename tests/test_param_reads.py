@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from deepfepe.commands.common import check_declared_reads
+from deepfepe.commands.common import check_declared_reads, job_parameters
 from deepfepe.errors import UserError
 from deepfepe.param_reads import RecordingDict, covered, plain, undeclared
 
@@ -53,3 +53,14 @@ def test_an_undeclared_read_warns_and_fails_in_strict_mode(monkeypatch, capsys):
     with pytest.raises(UserError, match="seeds"):
         check_declared_reads(p, "pe_train", ["pe"])
     check_declared_reads(p, "pe_train", ["pe", "seeds"])  # declared: silent
+
+
+def test_declaring_a_job_reads_nothing_the_job_does_not_declare(default_params):
+    """Finding a sequence's split scans every split's list: that is the declaration's lookup, so a
+    render job of a test sequence has read only its own split (and what else it declares)."""
+    p = RecordingDict(default_params)
+    seq = default_params["domains"]["synth-kitti"]["splits"]["test"][0]
+    declared, values = job_parameters(p, "render", {"domain": "synth-kitti", "seq": seq})
+    assert "domains.synth-kitti.splits.test" in declared and "domains.synth-kitti.splits.train" not in declared
+    assert values["domains.synth-kitti.splits.test"] == default_params["domains"]["synth-kitti"]["splits"]["test"]
+    assert undeclared(p.reads, declared) == []

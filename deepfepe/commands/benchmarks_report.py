@@ -8,7 +8,7 @@ from deepfepe.commands.common import load_params
 from deepfepe.errors import UserError
 
 SUMMARY = "per-rule time and memory from Snakemake's benchmark files"
-DESCRIPTION = ('Reads: data/<profile>/benchmarks/**.tsv. Writes: --out (markdown; Snakemake writes it after every run).')
+DESCRIPTION = ("Reads: data/<profile>/benchmarks/**.tsv. Writes: --out (markdown; Snakemake writes it after every run).")
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 from deepfepe.commands.common import check_choice, load_params, seed_tag, stage_run, tag_variant, unrecorded
 from deepfepe.errors import UserError
 
-SUMMARY = 'match consecutive frames of a split into the HDF5 correspondence cache'
-DESCRIPTION = ('Reads: the KITTI-layout sequences of <domain>/<split> and params features.<features>.\n'
-               'Writes: --out, one HDF5 file (schema in deepfepe/features/cache.py and the README).')
+SUMMARY = "match consecutive frames of a split into the HDF5 correspondence cache"
+DESCRIPTION = ("Reads: the KITTI-layout sequences of <domain>/<split> and params features.<features>.\n"
+               "Writes: --out, one HDF5 file (schema in deepfepe/features/cache.py and the README).")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:
@@ -50,5 +50,5 @@ def run(args: argparse.Namespace) -> None:
         with CorrespondenceCache(out) as c:
             d = c.read(fields=("n_matches", "valid"))
         tracked.log_metrics({"pairs": len(d["n_matches"]), "matches_mean": float(d["n_matches"].mean()) if len(d["n_matches"]) else 0.0,
-                         "valid_mean": float(d["valid"].sum(1).mean()) if len(d["n_matches"]) else 0.0})
+                             "valid_mean": float(d["valid"].sum(1).mean()) if len(d["n_matches"]) else 0.0})
     print(f"wrote {out}")

@@ -33,14 +33,25 @@ def stage_run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, 
     When the block succeeds, the parameters the job read are checked against those it declares
     (:func:`check_declared_reads`)."""
     from deepfepe import tracking
-    from deepfepe.param_reads import plain
-    from deepfepe.stages import stage_keys, stage_values
 
     extra = {k: v for k, v in wildcards.items() if k not in ("variant", "domain")}
-    declared = stage_keys(plain(p), stage, wildcards)
-    with tracking.stage_run(p, stage, tag_variant, tag_domain, stage_values(p, stage, wildcards), extra_tags=extra) as run:
+    declared, values = job_parameters(p, stage, wildcards)
+    with tracking.stage_run(p, stage, tag_variant, tag_domain, values, extra_tags=extra) as run:
         yield run
         check_declared_reads(p, stage, declared)
+
+
+def job_parameters(p: Mapping[str, Any], stage: str, wildcards: Mapping[str, str]) -> tuple[list[str], dict[str, Any]]:
+    """The keys a job of ``stage`` declares (deepfepe.stages) and their values (what MLflow logs).
+
+    Which keys are declared may depend on other parameters (the split that lists a sequence):
+    that lookup is the declaration's, not the job's, so it reads a plain copy of ``p``.
+    """
+    from deepfepe.param_reads import plain
+    from deepfepe.stages import lookup, stage_keys
+
+    declared = stage_keys(plain(p), stage, wildcards)
+    return declared, {k: lookup(p, k) for k in declared}
 
 
 def check_declared_reads(p: Mapping[str, Any], stage: str, declared: Sequence[str]) -> None:

@@ -8,14 +8,14 @@ import sys
 
 from deepfepe.errors import UserError
 
-SUMMARY = 'ApolloScape road folder to the KITTI odometry layout'
-DESCRIPTION = ('Reads: SRC, one ApolloScape road folder: image/<day>/<Record>/Camera N/*.jpg with\n'
-               'pose/<day>/<Record>/Camera N.txt (self-localization; rows: name roll,pitch,yaw,x,y,z), or\n'
-               'ColorImage/<Record>/Camera N/*.jpg with Pose/<Record>/Camera N/pose.txt (rows: 4x4 camera-to-world, name).\n'
+SUMMARY = "ApolloScape road folder to the KITTI odometry layout"
+DESCRIPTION = ("Reads: SRC, one ApolloScape road folder: image/<day>/<Record>/Camera N/*.jpg with\n"
+               "pose/<day>/<Record>/Camera N.txt (self-localization; rows: name roll,pitch,yaw,x,y,z), or\n"
+               "ColorImage/<Record>/Camera N/*.jpg with Pose/<Record>/Camera N/pose.txt (rows: 4x4 camera-to-world, name).\n"
                "Writes: DST/sequences/XX/image_2/NNNNNN.png, calib.txt (the camera's intrinsics, scaled to the written\n"
-               'size, as P0 and P2), times.txt; DST/poses/XX.txt (KITTI convention, relative to the first frame);\n'
-               'DST/mapping.json (sequence -> record). One sequence per record; images without a pose are reported\n'
-               'and left out.')
+               "size, as P0 and P2), times.txt; DST/poses/XX.txt (KITTI convention, relative to the first frame);\n"
+               "DST/mapping.json (sequence -> record). One sequence per record; images without a pose are reported\n"
+               "and left out.")
 USER_TOOL = True  # run by hand; every other command is a pipeline stage
 
 

@@ -5,8 +5,8 @@ import argparse
 
 from deepfepe.commands.common import load_params, seed_tag, stage_run, tag_variant
 
-SUMMARY = 'epipolar quality of cached matches (Table VII)'
-DESCRIPTION = ('Reads: --cache. Writes: --out (JSON: fractions under evaluation.epipolar_thresholds_px, match counts).')
+SUMMARY = "epipolar quality of cached matches (Table VII)"
+DESCRIPTION = ("Reads: --cache. Writes: --out (JSON: fractions under evaluation.epipolar_thresholds_px, match counts).")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

@@ -6,9 +6,9 @@ import argparse
 from deepfepe.commands.common import check_choice, load_params, seed_tag, stage_run, unrecorded, variant_cache_args
 from deepfepe.errors import UserError
 
-SUMMARY = 'does DeepF learn? the weighted 8-point under reference weights and the trained network'
-DESCRIPTION = ('Reads: --cache (test split of --domain) and --model (a trained DeepF), params evaluation.diagnose,\n'
-               'estimators.ransac. Writes: --out (JSON: pose errors and weight mass on true inliers of uniform,\n'
+SUMMARY = "does DeepF learn? the weighted 8-point under reference weights and the trained network"
+DESCRIPTION = ("Reads: --cache (test split of --domain) and --model (a trained DeepF), params evaluation.diagnose,\n"
+               "estimators.ransac. Writes: --out (JSON: pose errors and weight mass on true inliers of uniform,\n"
                "oracle and RANSAC-inlier weights and of each of the network's passes).")
 
 

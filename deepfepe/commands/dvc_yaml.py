@@ -6,9 +6,9 @@ from pathlib import Path
 
 from deepfepe.errors import UserError
 
-SUMMARY = 'generate dvc.yaml from the Snakefile (one DVC stage per Snakemake job)'
+SUMMARY = "generate dvc.yaml from the Snakefile (one DVC stage per Snakemake job)"
 DESCRIPTION = ("Reads: the Snakefile's DAG (snakemake --detailed-summary) under --configfile, deepfepe/stages.py.\n"
-               'Writes: --out (default dvc.yaml); with --check, only verifies it is up to date.')
+               "Writes: --out (default dvc.yaml); with --check, only verifies it is up to date.")
 USER_TOOL = True  # run by hand; every other command is a pipeline stage
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
 

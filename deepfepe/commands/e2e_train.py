@@ -5,14 +5,14 @@ import argparse
 from pathlib import Path
 
 from deepfepe.commands.common import check_choice, load_params, stage_run, unrecorded
-from deepfepe.errors import UserError
 from deepfepe.commands.training_runs import record_training, register_pose_model
+from deepfepe.errors import UserError
 
-SUMMARY = 'fine-tune SuperPoint and DeepF end to end from image pairs'
-DESCRIPTION = ('Reads: --superpoint (the superpoint stage), --init (the DeepF of variants.<variant>.init), the train\n'
-               'and val frames of pe.domain, params e2e, fe.extract, pe.model, pe.f_loss, pe.pose_loss.\n'
-               'Writes: --out-dir/superpoint.pt and deepf.pt (best validation score), best.pt / last.pt (both\n'
-               'networks; last.pt resumes), metrics.json. Logged to MLflow.')
+SUMMARY = "fine-tune SuperPoint and DeepF end to end from image pairs"
+DESCRIPTION = ("Reads: --superpoint (the superpoint stage), --init (the DeepF of variants.<variant>.init), the train\n"
+               "and val frames of pe.domain, params e2e, fe.extract, pe.model, pe.f_loss, pe.pose_loss.\n"
+               "Writes: --out-dir/superpoint.pt and deepf.pt (best validation score), best.pt / last.pt (both\n"
+               "networks; last.pt resumes), metrics.json. Logged to MLflow.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

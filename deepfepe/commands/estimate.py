@@ -7,18 +7,18 @@ import sys
 from pathlib import Path
 
 from deepfepe.commands.common import check_choice, load_params, unrecorded
-from deepfepe.errors import UserError
 from deepfepe.commands.user_tools import checkpoint_flags, in_folder, parse_intrinsics, project_folder
+from deepfepe.errors import UserError
 
-SUMMARY = 'relative pose of any image pair'
-DESCRIPTION = ('Reads: two images (any size, colour or grey, any format OpenCV decodes) and, for learned variants,\n'
+SUMMARY = "relative pose of any image pair"
+DESCRIPTION = ("Reads: two images (any size, colour or grey, any format OpenCV decodes) and, for learned variants,\n"
                "the pipeline's checkpoints (or --checkpoint / --superpoint); learned variants resize both images to\n"
-               'about the pixel count of their training frames, keeping the aspect ratio, and scale the intrinsics\n'
-               'with them.\n'
-               'Prints: JSON with R (3x3), t (unit 3-vector), rotation angle and vector (deg), keypoint/match/inlier\n'
+               "about the pixel count of their training frames, keeping the aspect ratio, and scale the intrinsics\n"
+               "with them.\n"
+               "Prints: JSON with R (3x3), t (unit 3-vector), rotation angle and vector (deg), keypoint/match/inlier\n"
                "counts, the resolution used and a summary of DeepF's weights.\n"
-               'Convention: X2 = R X1 + t, i.e. R, t map points from camera-1 to camera-2 coordinates.\n'
-               'Exit status 3 when no pose could be estimated.')
+               "Convention: X2 = R X1 + t, i.e. R, t map points from camera-1 to camera-2 coordinates.\n"
+               "Exit status 3 when no pose could be estimated.")
 USER_TOOL = True  # run by hand; every other command is a pipeline stage
 DEFAULT_VARIANT = "Sp-Df-fp-end"
 

@@ -6,10 +6,10 @@ import argparse
 from deepfepe.commands.common import check_choice, load_params, seed_tag, stage_run, unrecorded, variant_cache_args
 from deepfepe.errors import UserError
 
-SUMMARY = 'estimate and score the pose of every pair of a cache for one variant'
-DESCRIPTION = ('Reads: --cache (test split of --domain), params variants.<variant>, estimators, evaluation.\n'
-               'Writes: --pairs (CSV: per-pair estimates and errors) and --metrics (JSON: inlier ratios at\n'
-               'evaluation.thresholds_deg, mean, median, headline numbers).')
+SUMMARY = "estimate and score the pose of every pair of a cache for one variant"
+DESCRIPTION = ("Reads: --cache (test split of --domain), params variants.<variant>, estimators, evaluation.\n"
+               "Writes: --pairs (CSV: per-pair estimates and errors) and --metrics (JSON: inlier ratios at\n"
+               "evaluation.thresholds_deg, mean, median, headline numbers).")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

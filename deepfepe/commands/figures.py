@@ -6,12 +6,12 @@ from pathlib import Path
 
 from deepfepe.commands.common import check_choice, load_params, stage_run, unrecorded
 
-SUMMARY = 'error CDFs and an example pair with epipolar lines, for one domain'
+SUMMARY = "error CDFs and an example pair with epipolar lines, for one domain"
 DESCRIPTION = ("Reads: every variant's per-pair CSV on --domain and the domain's test images and poses.\n"
-               'Writes: --cdf (PNG: rotation / translation error CDF per variant) and --pair (PNG: the test pair\n'
-               'with the largest rotation, ground-truth and estimated epipolar lines), and the CDFs as data\n'
-               '(--plots-dir/cdf_{rotation,translation}_<domain>.csv: threshold_deg and one column per variant).\n'
-               'Logged to MLflow.')
+               "Writes: --cdf (PNG: rotation / translation error CDF per variant) and --pair (PNG: the test pair\n"
+               "with the largest rotation, ground-truth and estimated epipolar lines), and the CDFs as data\n"
+               "(--plots-dir/cdf_{rotation,translation}_<domain>.csv: threshold_deg and one column per variant).\n"
+               "Logged to MLflow.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

@@ -7,10 +7,10 @@ from pathlib import Path
 from deepfepe.commands.common import load_params, stage_run
 from deepfepe.errors import UserError
 
-SUMMARY = 'detected keypoints: SIFT and SuperPoint on a test frame, MagicPoint on shapes'
-DESCRIPTION = ('Reads: --superpoint and --magicpoint checkpoints, --shapes (the shapes test split) and the middle\n'
+SUMMARY = "detected keypoints: SIFT and SuperPoint on a test frame, MagicPoint on shapes"
+DESCRIPTION = ("Reads: --superpoint and --magicpoint checkpoints, --shapes (the shapes test split) and the middle\n"
                "frame of the source domain's first test sequence.\n"
-               'Writes: --out (PNG, three panels). Logged to MLflow.')
+               "Writes: --out (PNG, three panels). Logged to MLflow.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

@@ -4,12 +4,12 @@ from __future__ import annotations
 import argparse
 import json
 
-from deepfepe.errors import UserError
 from deepfepe.commands.user_tools import parse_lengths
+from deepfepe.errors import UserError
 
-SUMMARY = 'KITTI odometry metric between two KITTI pose files'
-DESCRIPTION = ('Reads: GT_POSES and EST_POSES (KITTI poses/XX.txt format, same number of rows).\n'
-               'Prints: JSON with t_err_percent, r_err_deg_per_100m, num_segments, per-length values.')
+SUMMARY = "KITTI odometry metric between two KITTI pose files"
+DESCRIPTION = ("Reads: GT_POSES and EST_POSES (KITTI poses/XX.txt format, same number of rows).\n"
+               "Prints: JSON with t_err_percent, r_err_deg_per_100m, num_segments, per-length values.")
 USER_TOOL = True  # run by hand; every other command is a pipeline stage
 STANDARD_FLAGS = False  # no parameters, threads or progress bar
 

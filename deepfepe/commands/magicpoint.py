@@ -7,9 +7,9 @@ from pathlib import Path
 from deepfepe.commands.common import load_params, stage_run
 from deepfepe.commands.training_runs import register_detector
 
-SUMMARY = 'train MagicPoint (detector only) on synthetic shapes'
-DESCRIPTION = ('Reads: --train / --val shapes files, params fe.magicpoint, fe.homography, fe.photometric, fe.width.\n'
-               'Writes: --out-dir/best.pt (best validation F1), last.pt (resume), metrics.json. Resumes from last.pt.')
+SUMMARY = "train MagicPoint (detector only) on synthetic shapes"
+DESCRIPTION = ("Reads: --train / --val shapes files, params fe.magicpoint, fe.homography, fe.photometric, fe.width.\n"
+               "Writes: --out-dir/best.pt (best validation F1), last.pt (resume), metrics.json. Resumes from last.pt.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

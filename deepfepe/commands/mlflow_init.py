@@ -5,8 +5,8 @@ import argparse
 
 
 SUMMARY = "create the MLflow store and the 'deepfepe' experiment (once, before parallel jobs)"
-DESCRIPTION = ('Reads: MLFLOW_TRACKING_URI if set, else uses sqlite:///<repo>/mlflow.db.\n'
-               'Writes: the store (if new) and --out (JSON: tracking URI and experiment id).')
+DESCRIPTION = ("Reads: MLFLOW_TRACKING_URI if set, else uses sqlite:///<repo>/mlflow.db.\n"
+               "Writes: the store (if new) and --out (JSON: tracking URI and experiment id).")
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 from deepfepe.commands.common import load_params, stage_run
 
 SUMMARY = "the paper's Fig. 3 comparison, VO trajectories and training curves"
-DESCRIPTION = ('Reads: per-pair files, caches and DeepF checkpoints of Si-Ran / Si-Df-fp / Sp-Df-fp-end, the VO\n'
-               'trajectories, the MLflow training runs. Writes: the three PNGs, and the training curves as data\n'
-               '(--plots-dir/training_{loss,validation}_{pe,e2e}.csv: step and one column per variant).')
+DESCRIPTION = ("Reads: per-pair files, caches and DeepF checkpoints of Si-Ran / Si-Df-fp / Sp-Df-fp-end, the VO\n"
+               "trajectories, the MLflow training runs. Writes: the three PNGs, and the training curves as data\n"
+               "(--plots-dir/training_{loss,validation}_{pe,e2e}.csv: step and one column per variant).")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

@@ -5,13 +5,13 @@ import argparse
 from pathlib import Path
 
 from deepfepe.commands.common import check_choice, load_params, stage_run, unrecorded
-from deepfepe.errors import UserError
 from deepfepe.commands.training_runs import record_training, register_pose_model
+from deepfepe.errors import UserError
 
-SUMMARY = 'train DeepF (pose estimation) from the correspondence cache with the F- or pose-loss'
+SUMMARY = "train DeepF (pose estimation) from the correspondence cache with the F- or pose-loss"
 DESCRIPTION = ("Reads: --train / --val caches (train and val splits of pe.domain for the variant's features), --init\n"
-               '(the checkpoint of the variant named by variants.<variant>.init), params pe, variants.<variant>.\n'
-               'Writes: --out-dir/best.pt (best validation score), last.pt (resume), metrics.json. Logged to MLflow.')
+               "(the checkpoint of the variant named by variants.<variant>.init), params pe, variants.<variant>.\n"
+               "Writes: --out-dir/best.pt (best validation score), last.pt (resume), metrics.json. Logged to MLflow.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

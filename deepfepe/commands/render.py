@@ -5,10 +5,10 @@ import argparse
 
 from deepfepe.commands.common import check_choice, load_params, stage_run, unrecorded
 
-SUMMARY = 'render one sequence of a domain in KITTI layout'
-DESCRIPTION = ('Reads: params (domains.<domain>.render, splits).\n'
-               'Writes: <root>/sequences/<seq>/{image_2/*.png,calib.txt,times.txt} and <root>/poses/<seq>.txt\n'
-               '(root = domains.<domain>.root); the pose file is written last, atomically.')
+SUMMARY = "render one sequence of a domain in KITTI layout"
+DESCRIPTION = ("Reads: params (domains.<domain>.render, splits).\n"
+               "Writes: <root>/sequences/<seq>/{image_2/*.png,calib.txt,times.txt} and <root>/poses/<seq>.txt\n"
+               "(root = domains.<domain>.root); the pose file is written last, atomically.")
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
 
 

@@ -5,9 +5,9 @@ import argparse
 import json
 
 
-SUMMARY = 'list the latest finished MLflow run per job (stage, variant, domain, sequence/split)'
-DESCRIPTION = ('Reads: the MLflow store (MLFLOW_TRACKING_URI or sqlite:///<repo>/mlflow.db).\n'
-               'Prints: one line per run (or JSON).')
+SUMMARY = "list the latest finished MLflow run per job (stage, variant, domain, sequence/split)"
+DESCRIPTION = ("Reads: the MLflow store (MLFLOW_TRACKING_URI or sqlite:///<repo>/mlflow.db).\n"
+               "Prints: one line per run (or JSON).")
 USER_TOOL = True  # run by hand; every other command is a pipeline stage
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
 

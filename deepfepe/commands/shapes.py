@@ -5,9 +5,9 @@ import argparse
 
 from deepfepe.commands.common import check_choice, load_params, stage_run
 
-SUMMARY = 'generate one split of the synthetic-shapes dataset'
-DESCRIPTION = ('Reads: params fe.shapes.\n'
-               'Writes: --out (HDF5: images, keypoints, primitive labels).')
+SUMMARY = "generate one split of the synthetic-shapes dataset"
+DESCRIPTION = ("Reads: params fe.shapes.\n"
+               "Writes: --out (HDF5: images, keypoints, primitive labels).")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

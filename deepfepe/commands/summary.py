@@ -10,8 +10,8 @@ from deepfepe.commands.common import load_params, stage_run
 
 SUMMARY = "what the numbers say against the paper's claims, and the paired bootstrap"
 DESCRIPTION = ("Reads: every variant's metrics and per-pair files on report.source_domain and report.target_domain.\n"
-               'Writes: --out (reports/summary.md: a verdict per claim with its numbers) and --bootstrap (LaTeX:\n'
-               'Sp-Df-fp-end minus each other variant, 95 % paired-bootstrap intervals of the headline metrics).')
+               "Writes: --out (reports/summary.md: a verdict per claim with its numbers) and --bootstrap (LaTeX:\n"
+               "Sp-Df-fp-end minus each other variant, 95 % paired-bootstrap intervals of the headline metrics).")
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 from deepfepe.commands.common import load_params, stage_run
 from deepfepe.commands.training_runs import register_detector
 
-SUMMARY = 'train SuperPoint (detector + descriptor) on pseudo-labelled frame pairs'
-DESCRIPTION = ('Reads: --train / --val pseudo-label files (and their frames), --init (MagicPoint), params fe.superpoint.\n'
-               'Writes: --out-dir/best.pt (best validation fe.superpoint.select_by), last.pt (resume), metrics.json.')
+SUMMARY = "train SuperPoint (detector + descriptor) on pseudo-labelled frame pairs"
+DESCRIPTION = ("Reads: --train / --val pseudo-label files (and their frames), --init (MagicPoint), params fe.superpoint.\n"
+               "Writes: --out-dir/best.pt (best validation fe.superpoint.select_by), last.pt (resume), metrics.json.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:

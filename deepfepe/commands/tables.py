@@ -6,8 +6,8 @@ import argparse
 from deepfepe.commands.common import load_params, stage_run
 
 SUMMARY = "write the paper's Tables II-VII from the metrics files"
-DESCRIPTION = ('Reads: data/<profile>/eval/**/{metrics,vo}.json and correspondence metrics of the listed variants.\n'
-               'Writes: --out (LaTeX, default reports/tables.tex) and --metrics (reports/metrics.json).')
+DESCRIPTION = ("Reads: data/<profile>/eval/**/{metrics,vo}.json and correspondence metrics of the listed variants.\n"
+               "Writes: --out (LaTeX, default reports/tables.tex) and --metrics (reports/metrics.json).")
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
 
 

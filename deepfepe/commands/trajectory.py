@@ -6,18 +6,18 @@ import json
 from pathlib import Path
 
 from deepfepe.commands.common import check_choice, load_params, unrecorded
-from deepfepe.errors import UserError
 from deepfepe.commands.user_tools import checkpoint_flags, in_folder, parse_intrinsics, parse_lengths, project_folder
+from deepfepe.errors import UserError
 
-SUMMARY = 'visual odometry over a folder of images or a video'
-DESCRIPTION = ('Reads: SOURCE, a folder of images (sorted by file name) or a video file OpenCV decodes, all frames of\n'
+SUMMARY = "visual odometry over a folder of images or a video"
+DESCRIPTION = ("Reads: SOURCE, a folder of images (sorted by file name) or a video file OpenCV decodes, all frames of\n"
                "one size from one camera; for learned variants the pipeline's checkpoints (or --checkpoint / --superpoint).\n"
                "Each consecutive pair gets the variant's relative pose (as `deepfepe estimate`), and the poses are chained\n"
-               'with unit steps (--step-m metres); a failed pair counts as no rotation and one step straight ahead,\n'
-               'the rule of the vo stage.\n'
-               'Writes: --out (KITTI poses, camera-to-world, 12 numbers a row), --pairs (CSV: per-pair matches, inliers,\n'
-               'failed; default: --out with .pairs.csv), --plot (top view). Prints: JSON summary, and with --gt the\n'
-               'KITTI metric after Sim(3) alignment (segment lengths and step of evaluation.vo unless given).')
+               "with unit steps (--step-m metres); a failed pair counts as no rotation and one step straight ahead,\n"
+               "the rule of the vo stage.\n"
+               "Writes: --out (KITTI poses, camera-to-world, 12 numbers a row), --pairs (CSV: per-pair matches, inliers,\n"
+               "failed; default: --out with .pairs.csv), --plot (top view). Prints: JSON summary, and with --gt the\n"
+               "KITTI metric after Sim(3) alignment (segment lengths and step of evaluation.vo unless given).")
 USER_TOOL = True  # run by hand; every other command is a pipeline stage
 
 

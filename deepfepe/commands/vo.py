@@ -6,9 +6,9 @@ from pathlib import Path
 
 from deepfepe.commands.common import check_choice, load_params, seed_tag, stage_run, unrecorded
 
-SUMMARY = 'visual odometry of one variant on the test sequences (KITTI metric)'
+SUMMARY = "visual odometry of one variant on the test sequences (KITTI metric)"
 DESCRIPTION = ("Reads: --pairs (the evaluate stage's CSV on evaluation.vo.domain) and the ground-truth poses.\n"
-               'Writes: --out (JSON per sequence: t_err %, r_err deg/100m) and <seq>.txt KITTI trajectories beside it.')
+               "Writes: --out (JSON per sequence: t_err %, r_err deg/100m) and <seq>.txt KITTI trajectories beside it.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:
