@@ -48,6 +48,7 @@ from torch import Tensor
 
 from deepfepe.fe_data.augment import gaussian_kernel1d
 from deepfepe.fe_data.homography import warp_points
+from deepfepe.features.keypoints import sample_descriptors
 
 __all__ = [
     "CELL",
@@ -55,7 +56,6 @@ __all__ = [
     "detector_targets",
     "detector_loss",
     "cell_centres",
-    "sample_descriptors",
     "sample_negative_cells",
     "descriptor_loss",
     "superpoint_loss",
@@ -176,36 +176,6 @@ def cell_centres(hc: int, wc: int, device: torch.device | str | None = None, dty
     return torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1) * CELL + _CENTRE
 
 
-def sample_descriptors(desc: Tensor, points: Tensor) -> Tensor:
-    """Bilinearly interpolate a coarse descriptor map at pixel positions and re-normalise.
-
-    Cell centres are the interpolation nodes (``align_corners=True`` semantics on
-    the coarse grid); positions outside the hull of the centres are clamped to it.
-
-    Args:
-        desc: ``(D, Hc, Wc)`` descriptors of one image.
-        points: ``(P, 2)`` pixel ``(x, y)``.
-
-    Returns:
-        ``(P, D)`` unit descriptors.
-    """
-    d, hc, wc = desc.shape
-    u = ((points[:, 0] - _CENTRE) / CELL).clamp(0, wc - 1).to(desc.dtype)
-    v = ((points[:, 1] - _CENTRE) / CELL).clamp(0, hc - 1).to(desc.dtype)
-    u0 = u.floor().clamp(max=max(wc - 2, 0))
-    v0 = v.floor().clamp(max=max(hc - 2, 0))
-    fu, fv = (u - u0).unsqueeze(1), (v - v0).unsqueeze(1)
-    u0l, v0l = u0.long(), v0.long()
-    u1l, v1l = (u0l + 1).clamp(max=wc - 1), (v0l + 1).clamp(max=hc - 1)
-    flat = desc.reshape(d, hc * wc).t()  # (Hc * Wc, D)
-
-    def at(vi: Tensor, ui: Tensor) -> Tensor:
-        return flat[vi * wc + ui]
-
-    out = (1 - fv) * ((1 - fu) * at(v0l, u0l) + fu * at(v0l, u1l)) + fv * ((1 - fu) * at(v1l, u0l) + fu * at(v1l, u1l))
-    return F.normalize(out, dim=1)
-
-
 def sample_negative_cells(
     points: Tensor, hc: int, wc: int, n_neg: int, min_dist: float, generator: torch.Generator
 ) -> tuple[Tensor, Tensor]:
@@ -296,7 +266,7 @@ def descriptor_loss(
             continue
         p_b = dst[cand].to(desc_b.dtype)
         da = flat_a[b, cand]  # (P, D), exact: sources are cell centres
-        db = sample_descriptors(desc_b[b], p_b)
+        db = sample_descriptors(desc_b[b:b + 1], [p_b], stride=CELL)[0]
         pos_s.append((da * db).sum(dim=1))
         idx, ok = sample_negative_cells(p_b, hc, wc, n_neg, neg_min_dist, generator)
         # Similarities to every cell of B, then the drawn ones: the same values as gathering the

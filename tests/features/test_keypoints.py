@@ -188,6 +188,28 @@ def test_sample_descriptors_linear_ramp(hc: int, wc: int) -> None:
     torch.testing.assert_close(out[0][:2, 0] / out[0][:2, 2], torch.tensor([0.0, 1.0], dtype=torch.float64))
 
 
+def test_sample_descriptors_random_map_matches_scipy_and_its_gradient_reaches_the_map() -> None:
+    """Random (non-linear) descriptor maps against scipy's order-1 map_coordinates at the coarse
+    coordinates (x - 3.5) / 8, clamped to the outermost cell centres, then L2-normalised; the
+    descriptor loss trains through this function, so its gradient must reach every corner cell."""
+    import scipy.ndimage
+
+    g = torch.Generator().manual_seed(3)
+    desc = torch.randn(1, 6, 5, 7, generator=g, dtype=torch.float64, requires_grad=True)
+    xy = torch.rand(40, 2, generator=g, dtype=torch.float64) * torch.tensor([8 * 7 + 6.0, 8 * 5 + 6.0]) - 3.0
+    (out,) = sample_descriptors(desc, [xy], stride=8)
+    u = ((xy[:, 0] - 3.5) / 8).clamp(0, 6).numpy()
+    v = ((xy[:, 1] - 3.5) / 8).clamp(0, 4).numpy()
+    d = desc.detach()[0].numpy()
+    ref = np.stack([scipy.ndimage.map_coordinates(d[c], [v, u], order=1) for c in range(6)], axis=1)
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    np.testing.assert_allclose(out.detach().numpy(), ref, atol=1e-12)
+    (grad,) = torch.autograd.grad(out[:, 0].sum(), desc)
+    i = int(np.argmin(np.hypot(u - 3.2, v - 1.7)))  # a point inside: its four cells get gradient
+    cells = {(int(np.floor(v[i])) + dv, int(np.floor(u[i])) + du) for dv in (0, 1) for du in (0, 1)}
+    assert all(float(grad[0, :, r, c].abs().sum()) > 0 for r, c in cells)
+
+
 def test_sample_descriptors_empty() -> None:
     desc = torch.rand(1, 4, 2, 2)
     out = sample_descriptors(desc, [torch.zeros(0, 2)])

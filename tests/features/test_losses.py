@@ -15,7 +15,6 @@ from deepfepe.features.losses import (
     detector_loss,
     detector_targets,
     keypoint_label_map,
-    sample_descriptors,
     sample_negative_cells,
     superpoint_loss,
 )
@@ -256,19 +255,6 @@ def test_detector_loss_lowest_at_log_targets():
 
 
 # ---------------------------------------------------------------- descriptor helpers
-
-
-def test_sample_descriptors_matches_grid_sample():
-    desc = unit_desc(1, 16, 5, 7, seed=7)[0]
-    rng = np.random.default_rng(8)
-    pts = torch.from_numpy(rng.uniform([3.5, 3.5], [8 * 7 - 4.5, 8 * 5 - 4.5], size=(50, 2))).float()
-    pts[0] = torch.tensor([3.5, 3.5])
-    pts[1] = torch.tensor([8 * 7 - 4.5, 8 * 5 - 4.5])  # last cell centre: exact node
-    got = sample_descriptors(desc, pts)
-    grid = torch.stack([(pts[:, 0] - 3.5) / 8 / 6 * 2 - 1, (pts[:, 1] - 3.5) / 8 / 4 * 2 - 1], dim=1)
-    ref = F.grid_sample(desc[None], grid.view(1, 1, -1, 2), mode="bilinear", align_corners=True)[0, :, 0].t()
-    torch.testing.assert_close(got, F.normalize(ref, dim=1), atol=1e-6, rtol=0)
-    torch.testing.assert_close(got[1], desc[:, 4, 6], atol=1e-6, rtol=0)
 
 
 def test_sample_negative_cells_respects_exclusion_radius():
