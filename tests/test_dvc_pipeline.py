@@ -88,7 +88,8 @@ def _stage_rule(name: str, dvc_yaml: dict) -> str:
 
 @pytest.mark.parametrize("source, touched", [
     ("deepfepe/report/tables.py", {"tables", "summary"}),
-    ("deepfepe/pose/deepf.py", {"pe_train", "e2e_train", "evaluate", "diagnose", "vo"}),
+    # VO reads the evaluations' per-pair files and runs no DeepF: it reruns through those inputs only.
+    ("deepfepe/pose/deepf.py", {"pe_train", "e2e_train", "evaluate", "diagnose"}),
 ])
 def test_a_code_edit_reruns_the_stages_that_run_it_in_both_tools(repo, source, touched):
     """An edit of one source file: `dvc status` names exactly the stages whose command runs it
@@ -114,6 +115,8 @@ def test_a_code_edit_reruns_the_stages_that_run_it_in_both_tools(repo, source, t
         assert not snake_rules & untouched and not dvc_rules & untouched, (snake_rules, dvc_rules)
         if source.endswith("tables.py"):
             assert snake_rules == runs_it, "nothing but the tables and the summary read the tables' code"
+        if source.endswith("deepf.py"):
+            assert "vo" in snake_rules and "vo" not in runs_it, "VO reruns because its inputs do, not for its code"
     finally:
         f.write_bytes(before)
         import os
