@@ -188,5 +188,12 @@ def lookup(params: Mapping[str, Any], key: str) -> Any:
 
 
 def stage_values(params: Mapping[str, Any], stage: str, wildcards: Wildcards) -> dict[str, Any]:
-    """{dotted key: value} of everything a job reads (a rule's ``params``)."""
-    return {k: lookup(params, k) for k in stage_keys(params, stage, wildcards)}
+    """{dotted key: value} of everything a job reads (a rule's ``params``).
+
+    Which keys are declared may depend on other parameters (the split that lists a sequence):
+    that lookup is the declaration's, not the job's, so it reads a plain copy and only the
+    declared values are read from ``params`` (a RecordingDict records just those).
+    """
+    from deepfepe.param_reads import plain
+
+    return {k: lookup(params, k) for k in stage_keys(plain(params), stage, wildcards)}

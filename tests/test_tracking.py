@@ -178,12 +178,12 @@ def test_feature_training_commands_log_steps_in_batches(monkeypatch):
             return {"best": {}, "skipped_steps": 0, "best_step": 100}
         return train
 
-    from deepfepe.commands import magicpoint, superpoint
+    from deepfepe.commands import magicpoint, superpoint, training_runs
 
     for mod in (magicpoint, superpoint):
         monkeypatch.setattr(mod, "stage_run", lambda *a, **k: Ctx())
         monkeypatch.setattr(mod, "load_params", lambda args: {"fe": {"adaptation": {"domain": "synth-kitti"}}})
-        monkeypatch.setattr(mod, "register_detector", lambda *a: seen.setdefault("registered", []).append(a[2]))
+    monkeypatch.setattr(training_runs, "register_detector", lambda *a: seen.setdefault("registered", []).append(a[2]))
     monkeypatch.setattr(fe_stages, "run_magicpoint", fake_train("magicpoint"))
     monkeypatch.setattr(fe_stages, "run_superpoint", fake_train("superpoint"))
     ns = argparse.Namespace(train="t", val="v", init="i", out_dir="o", quiet=True)

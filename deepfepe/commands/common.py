@@ -42,16 +42,11 @@ def stage_run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, 
 
 
 def job_parameters(p: Mapping[str, Any], stage: str, wildcards: Mapping[str, str]) -> tuple[list[str], dict[str, Any]]:
-    """The keys a job of ``stage`` declares (deepfepe.stages) and their values (what MLflow logs).
+    """The keys a job of ``stage`` declares (deepfepe.stages) and their values (what MLflow logs)."""
+    from deepfepe.stages import stage_values
 
-    Which keys are declared may depend on other parameters (the split that lists a sequence):
-    that lookup is the declaration's, not the job's, so it reads a plain copy of ``p``.
-    """
-    from deepfepe.param_reads import plain
-    from deepfepe.stages import lookup, stage_keys
-
-    declared = stage_keys(plain(p), stage, wildcards)
-    return declared, {k: lookup(p, k) for k in declared}
+    values = stage_values(p, stage, wildcards)
+    return list(values), values
 
 
 def check_declared_reads(p: Mapping[str, Any], stage: str, declared: Sequence[str]) -> None:

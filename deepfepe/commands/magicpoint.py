@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 from deepfepe.commands.common import load_params, stage_run
-from deepfepe.commands.training_runs import register_detector
+from deepfepe.commands.training_runs import record_detector_training
 
 SUMMARY = "train MagicPoint (detector only) on synthetic shapes"
 DESCRIPTION = ("Reads: --train / --val shapes files, params fe.magicpoint, fe.homography, fe.photometric, fe.width.\n"
@@ -26,8 +26,5 @@ def run(args: argparse.Namespace) -> None:
         log = tracked.step_logger()  # per-step metrics in batches: one SQLite transaction per 50 steps, not per step
         summary = run_magicpoint(p, args.train, args.val, args.out_dir, log, progress=not args.quiet)
         log.flush()
-        tracked.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
-        tracked.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
-        register_detector(tracked, p, "magicpoint", Path(args.out_dir) / "best.pt")
-        tracked.log_artifact(Path(args.out_dir) / "metrics.json")
+        record_detector_training(tracked, p, "magicpoint", Path(args.out_dir), summary)
     print(f"MagicPoint: best step {summary['best_step']}: {summary['best']}")

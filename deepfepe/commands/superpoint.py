@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 from deepfepe.commands.common import load_params, stage_run
-from deepfepe.commands.training_runs import register_detector
+from deepfepe.commands.training_runs import record_detector_training
 
 SUMMARY = "train SuperPoint (detector + descriptor) on pseudo-labelled frame pairs"
 DESCRIPTION = ("Reads: --train / --val pseudo-label files (and their frames), --init (MagicPoint), params fe.superpoint.\n"
@@ -27,8 +27,5 @@ def run(args: argparse.Namespace) -> None:
         log = tracked.step_logger()
         summary = run_superpoint(p, args.train, args.val, args.init, args.out_dir, log, progress=not args.quiet)
         log.flush()
-        tracked.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
-        tracked.log_artifact(Path(args.out_dir) / "best.pt", "checkpoints")
-        register_detector(tracked, p, "superpoint", Path(args.out_dir) / "best.pt")
-        tracked.log_artifact(Path(args.out_dir) / "metrics.json")
+        record_detector_training(tracked, p, "superpoint", Path(args.out_dir), summary)
     print(f"SuperPoint: best step {summary['best_step']}: {summary['best']}")

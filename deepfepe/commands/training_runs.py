@@ -26,6 +26,15 @@ def register_detector(run, p: dict[str, Any], network: str, checkpoint: Path) ->
     print(f"registered models:/{DETECTOR_MODELS[network]}/{version} (alias {p['profile']})")
 
 
+def record_detector_training(run, p: dict[str, Any], network: str, out_dir: Path, summary: dict[str, Any]) -> None:
+    """A finished MagicPoint / SuperPoint training: its summary metrics, best.pt and metrics.json
+    in MLflow, and best.pt registered (:func:`register_detector`)."""
+    run.log_metrics({"best": summary["best"], "skipped_steps": summary["skipped_steps"]})
+    run.log_artifact(out_dir / "best.pt", "checkpoints")
+    register_detector(run, p, network, out_dir / "best.pt")
+    run.log_artifact(out_dir / "metrics.json")
+
+
 def record_training(run, out_dir: Path, summary: dict[str, Any], n_train: int, n_val: int, checkpoints: Sequence[str]) -> None:
     """A finished DeepF / end-to-end training: out_dir/metrics.json, the summary metrics and the artifacts in MLflow."""
     from deepfepe.io import write_json
