@@ -408,6 +408,7 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules diagnose -- data/default/eval/Si-Df-fp/synth-kitti/seed0/diagnose.json
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
+    - data/default/eval/Si-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
@@ -421,6 +422,8 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -453,6 +456,7 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules diagnose -- data/default/eval/Sp-Df-f/synth-kitti/seed0/diagnose.json
     deps:
     - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
@@ -466,6 +470,8 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -497,9 +503,13 @@ stages:
   diagnose_Sp-Df-fp-end_synth-kitti_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules diagnose -- data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/diagnose.json
     deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/diagnose.json
+    - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -511,6 +521,8 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/diagnose.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1162,6 +1174,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1207,6 +1220,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1239,7 +1253,10 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-apollo/seed0/pairs.csv data/default/eval/Si-Df-fp/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-apollo/test.h5
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-f/seed0/best.pt
     - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
@@ -1252,6 +1269,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1284,7 +1302,10 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Si-Df-fp/synth-kitti/seed0/pairs.csv data/default/eval/Si-Df-fp/synth-kitti/seed0/metrics.json
     deps:
     - data/default/cache/sift/synth-kitti/test.h5
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Si-Df-f/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-f/seed0/best.pt
     - data/default/pe/Si-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
@@ -1297,6 +1318,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1342,6 +1364,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1387,6 +1410,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1431,6 +1455,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1475,6 +1500,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1519,6 +1545,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1563,6 +1590,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1608,6 +1636,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1653,6 +1682,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1684,9 +1714,13 @@ stages:
   evaluate_Sp-Df-f-end_synth-apollo_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-f-end/synth-apollo/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -1698,6 +1732,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1729,9 +1764,13 @@ stages:
   evaluate_Sp-Df-f-end_synth-kitti_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-f-end/synth-kitti/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-f-end/seed0/deepf.pt
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -1743,6 +1782,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1774,9 +1814,13 @@ stages:
   evaluate_Sp-Df-fp-end_synth-apollo_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -1788,6 +1832,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1819,9 +1864,13 @@ stages:
   evaluate_Sp-Df-fp-end_synth-kitti_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -1833,6 +1882,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1878,6 +1928,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1923,6 +1974,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1954,9 +2006,13 @@ stages:
   evaluate_Sp-Df-p-end_synth-apollo_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-p/synth-apollo/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-p/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -1968,6 +2024,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -1999,9 +2056,13 @@ stages:
   evaluate_Sp-Df-p-end_synth-kitti_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-p-end/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-p-end/seed0/deepf.pt
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-p/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-p/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -2013,6 +2074,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -2057,6 +2119,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py
@@ -2101,6 +2164,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/evaluate/__init__.py
     - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
     - deepfepe/geometry/__init__.py

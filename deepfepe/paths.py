@@ -109,6 +109,37 @@ def diagnosed_variants(params: Mapping[str, Any]) -> list[str]:
     return [v for v in params["evaluation"]["diagnose"]["variants"] if v in variants and variants[v]["pose"] == "deepf"]
 
 
+def reusable_source(params: Mapping[str, Any], variant: str) -> str | None:
+    """The variant whose evaluation and diagnosis ``variant``'s may copy: its ``init`` (None when
+    it has none, or when the two cannot score the same cache).
+
+    A fine-tuning run whose validation never beat its start publishes the start: exactly the
+    init's DeepF weights. A frozen-feature variant then scores the init's own cache (Si-Df-fp and
+    Si-Df-f both read the SIFT cache), and an end-to-end variant a byte-for-byte copy of the frozen
+    SuperPoint cache (the ``e2e_cache`` stage's reuse), when its init is a frozen SuperPoint
+    variant. Scoring them again would repeat the init's evaluation; the evaluate and diagnose
+    stages copy it instead when both inputs are identical (:mod:`deepfepe.evaluate.reuse`), and
+    compute otherwise.
+    """
+    v = params["variants"][variant]
+    init = v["init"]
+    if v["pose"] != "deepf" or init not in params["variants"]:
+        return None
+    src = params["variants"][init]
+    if src["pose"] != "deepf" or src["end_to_end"]:
+        return None
+    same_cache = src["features"] == ("superpoint" if v["end_to_end"] else v["features"])
+    return init if same_cache else None
+
+
+def ransac_baseline(params: Mapping[str, Any], variant: str) -> str | None:
+    """The RANSAC variant on the same features as ``variant`` (e.g. Sp-Ran for Sp-Df-f and
+    Sp-Df-fp-end), whose evaluation holds the RANSAC inlier sets the diagnose stage reports; None
+    when no such variant is configured."""
+    feats = features_of(params, variant)
+    return next((v for v, d in params["variants"].items() if d["pose"] == "ransac" and d["features"] == feats), None)
+
+
 def is_end_to_end(params: Mapping[str, Any], variant: str) -> bool:
     """Whether a variant fine-tunes SuperPoint end to end (its own cache and DeepF checkpoint)."""
     return bool(params["variants"][variant]["end_to_end"])

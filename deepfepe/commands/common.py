@@ -95,3 +95,23 @@ def variant_cache_args(sp: argparse.ArgumentParser) -> None:
     """--variant, --domain and --cache: what the evaluate and diagnose stages score."""
     for flag in ("--variant", "--domain", "--cache"):
         sp.add_argument(flag, required=True)
+
+
+def reuse_args(sp: argparse.ArgumentParser, *results: str) -> None:
+    """The optional evaluation to copy: its result files, and the cache and model it scored."""
+    for flag in results:
+        sp.add_argument(flag, help="a result of the same stage for another variant (copied when the inputs are identical)")
+    sp.add_argument("--reuse-cache", help="the cache that result was computed on")
+    sp.add_argument("--reuse-model", help="the DeepF checkpoint that result was computed with")
+
+
+def reuse_requested(args: argparse.Namespace, *results: str) -> bool:
+    """Whether every --reuse-* flag is given (UserError when only some are)."""
+    given = [getattr(args, f) is not None for f in (*results, "reuse_cache", "reuse_model")]
+    if any(given) and not all(given):
+        flags = ", ".join("--" + f.replace("_", "-") for f in (*results, "reuse_cache", "reuse_model"))
+        raise UserError(f"{flags} go together: give all of them or none")
+    if all(given) and not args.model:
+        raise UserError("--reuse-* compares DeepF checkpoints: --model is required with them")
+    return all(given)
+

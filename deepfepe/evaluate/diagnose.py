@@ -26,11 +26,13 @@ from typing import Any, Mapping
 
 import cv2
 import numpy as np
+import pandas as pd
 import torch
 
+from deepfepe.evaluate.pose_eval import decode_masks
 from deepfepe.features.cache import CorrespondenceCache
 from deepfepe.geometry import fundamental_from_pose, pose_errors, symmetric_epipolar_distance, weighted_eight_point
-from deepfepe.pose.classical import MIN_MATCHES
+from deepfepe.pose.classical import MIN_MATCHES, ransac_fundamental
 from deepfepe.pose.deepf import length_chunks
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.progress import progress_bar
@@ -53,16 +55,15 @@ def true_distance(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.nda
 
 def ransac_inliers(pts1: np.ndarray, pts2: np.ndarray, valid: np.ndarray, p: Mapping[str, Any]) -> np.ndarray:
     """(P, N) bool: the inlier mask of ``cv2.findFundamentalMat(FM_RANSAC)`` on each pair's valid matches
-    (``estimators.ransac`` settings; all False where it fails)."""
+    (``estimators.ransac`` settings; all False where it fails), as the RANSAC evaluation computes it."""
     out = np.zeros(valid.shape, bool)
     for i in range(len(valid)):
         m = np.flatnonzero(valid[i])
         if len(m) < MIN_MATCHES:
             continue
-        F, mask = cv2.findFundamentalMat(pts1[i, m].astype(np.float64), pts2[i, m].astype(np.float64), cv2.FM_RANSAC,
-                                         float(p["threshold_px"]), float(p["confidence"]), int(p["max_iters"]))
-        if F is not None and F.shape == (3, 3) and mask is not None:
-            out[i, m] = mask.ravel().astype(bool)
+        _, mask = ransac_fundamental(pts1[i, m], pts2[i, m], p)
+        if mask is not None:
+            out[i, m] = mask
     return out
 
 
@@ -94,8 +95,13 @@ def row(name: str, r: np.ndarray, tr: np.ndarray, mass: np.ndarray, ev: Mapping[
             "inlier_mass": float(np.mean(mass))}
 
 
-def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str | Path, progress: bool = True) -> dict[str, Any]:
+def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str | Path, progress: bool = True,
+             ransac_pairs: pd.DataFrame | None = None) -> dict[str, Any]:
     """The diagnostic rows (module docstring) of one trained DeepF on one test cache.
+
+    ``ransac_pairs``: the RANSAC evaluation's per-pair table of this same cache
+    (:func:`deepfepe.evaluate.pose_eval.estimate_pairs`); its inlier masks are used instead of
+    running RANSAC again (they are the same computation).
 
     Returns:
         {"n_pairs", "oracle_px", "true_inlier_fraction" (mean over pairs), "rows": [row, ...]} with
@@ -109,6 +115,7 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
     with CorrespondenceCache(cache_path) as c:
         d = c.read(fields=FIELDS)
     keep = d["valid"].sum(1) >= MIN_MATCHES
+    given_inliers = None if ransac_pairs is None else decode_masks(ransac_pairs, d["valid"].astype(bool))[keep]
     d = {k: v[keep] for k, v in d.items()}
     if not len(d["valid"]):
         raise ValueError(f"{cache_path}: no pair has {MIN_MATCHES} or more valid matches")
@@ -131,7 +138,8 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
 
     rows = [reference("uniform", valid.astype(np.float64)),
             reference(f"oracle (< {thr:g} px)", true_in.astype(np.float64)),
-            reference("ransac_inliers", ransac_inliers(p1, p2, valid, params["estimators"]["ransac"]).astype(np.float64))]
+            reference("ransac_inliers", (ransac_inliers(p1, p2, valid, params["estimators"]["ransac"]) if given_inliers is None
+                                         else given_inliers).astype(np.float64))]
 
     model, dev = load_deepf(params, model_path)
     D = int(model.iterations)

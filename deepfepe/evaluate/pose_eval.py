@@ -59,6 +59,30 @@ def deepf_batch_estimator(params: Mapping[str, Any], model_path: str | Path) -> 
     return run
 
 
+def encode_mask(mask: np.ndarray | None) -> str:
+    """An (M,) bool mask as hex of its packed bits (MSB first); "" for None."""
+    return "" if mask is None else np.packbits(np.asarray(mask, bool)).tobytes().hex()
+
+
+def decode_masks(pairs: pd.DataFrame, valid: np.ndarray) -> np.ndarray:
+    """The ``inlier_mask`` column of an evaluation's per-pair table as a (P, N) bool array over the
+    cache slots (``valid`` (P, N), the cache the table was computed on, pairs in the same order);
+    False where a pair has no mask.
+
+    Raises:
+        ValueError: the table has another number of pairs or of valid matches than ``valid``.
+    """
+    n_valid = valid.sum(1)
+    if len(pairs) != len(valid) or not np.array_equal(pairs["n_valid"].to_numpy(), n_valid):
+        raise ValueError(f"the per-pair table ({len(pairs)} pairs) does not belong to this cache ({len(valid)} pairs)")
+    out = np.zeros(valid.shape, bool)
+    for i, code in enumerate(pairs["inlier_mask"].fillna("").astype(str)):
+        if code:
+            bits = np.unpackbits(np.frombuffer(bytes.fromhex(code), np.uint8))[: n_valid[i]].astype(bool)
+            out[i, np.flatnonzero(valid[i])] = bits
+    return out
+
+
 def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Path, progress: bool = True,
                    model: str | Path | None = None) -> pd.DataFrame:
     """Estimate the pose of every pair of a cache file with a variant's estimator.
@@ -68,7 +92,9 @@ def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Pa
 
     Returns:
         One row per pair: seq, frame1, frame2, n_matches, n_valid, inliers, failed, the
-        estimated pose (R00..R22, t0..t2) and rot_err_deg, trans_err_deg.
+        estimated pose (R00..R22, t0..t2), rot_err_deg, trans_err_deg, and inlier_mask: the
+        robust estimator's inlier set over the pair's valid matches (:func:`encode_mask`; empty
+        for estimators without one). The diagnose stage reads RANSAC's from there.
     """
     pose = params["variants"][variant]["pose"]
     if pose == "deepf":
@@ -85,7 +111,7 @@ def estimate_pairs(params: Mapping[str, Any], variant: str, cache_path: str | Pa
                 rows.append({"seq": b["seq"][i], "frame1": int(b["frame1"][i]), "frame2": int(b["frame2"][i]),
                              "n_matches": int(b["n_matches"][i]), "n_valid": int(b["valid"][i].sum()), "inliers": e.inliers,
                              "failed": int(not e.ok), **dict(zip(POSE_COLUMNS, np.concatenate([e.R.ravel(), e.t]))),
-                             "_R_gt": b["R"][i], "_t_gt": b["t"][i]})
+                             "inlier_mask": encode_mask(e.mask), "_R_gt": b["R"][i], "_t_gt": b["t"][i]})
             bar.update(len(b["seq"]))
         bar.close()
     df = pd.DataFrame(rows)

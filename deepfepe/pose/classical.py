@@ -11,7 +11,7 @@ with unit-norm t whose sign comes from the cheirality check of cv2.recoverPose.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping
 
 import cv2
@@ -25,12 +25,15 @@ POSE_COLUMNS = [f"R{i}{j}" for i in range(3) for j in range(3)] + ["t0", "t1", "
 
 @dataclass(frozen=True)
 class PoseEstimate:
-    """R (3, 3), t (3,) unit; inliers: count; ok: False when the estimator failed (R, t unset)."""
+    """R (3, 3), t (3,) unit; inliers: count; ok: False when the estimator failed (R, t unset);
+    mask: (M,) bool, the robust estimator's inlier set over the M matches it was given (None when
+    it produced none; set even when the pose itself failed)."""
 
     R: np.ndarray
     t: np.ndarray
     inliers: int
     ok: bool
+    mask: np.ndarray | None = None
 
 
 # Placeholder pose of a failure (no motion guess is made here; evaluation scores failures apart).
@@ -59,16 +62,25 @@ def _recover(E: np.ndarray, n1: np.ndarray, n2: np.ndarray, mask: np.ndarray | N
     return PoseEstimate(R, t / np.linalg.norm(t), int(n_good), True)
 
 
+def ransac_fundamental(pts1: np.ndarray, pts2: np.ndarray, p: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """cv2.findFundamentalMat(FM_RANSAC) on (M, 2) pixel matches with ``estimators.ransac`` settings:
+    F (3, 3) or None when it fails, and its inlier mask (M,) bool or None."""
+    F, mask = cv2.findFundamentalMat(pts1.astype(np.float64), pts2.astype(np.float64), cv2.FM_RANSAC,
+                                     float(p["threshold_px"]), float(p["confidence"]), int(p["max_iters"]))
+    if F is None or F.shape != (3, 3):
+        return None, None
+    return F, None if mask is None else mask.ravel().astype(bool)
+
+
 def estimate_ransac(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, p: Mapping[str, Any]) -> PoseEstimate:
     """Reference RANSAC baseline on (M, 2) pixel matches; p = ``estimators.ransac``."""
     if len(pts1) < MIN_MATCHES:
         return FAILED
-    F, mask = cv2.findFundamentalMat(pts1.astype(np.float64), pts2.astype(np.float64), cv2.FM_RANSAC,
-                                     float(p["threshold_px"]), float(p["confidence"]), int(p["max_iters"]))
-    if F is None or F.shape != (3, 3):
+    F, mask = ransac_fundamental(pts1, pts2, p)
+    if F is None:
         return FAILED
     E = project_essential(K2.T @ F @ K1)
-    return _recover(E, _normalise(pts1, K1), _normalise(pts2, K2), mask)
+    return replace(_recover(E, _normalise(pts1, K1), _normalise(pts2, K2), mask), mask=mask)
 
 
 def estimate_magsac(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, p: Mapping[str, Any]) -> PoseEstimate:

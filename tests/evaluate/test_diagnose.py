@@ -66,3 +66,29 @@ def test_rows_order_the_weightings_as_expected(setup):
     # An untrained network: its passes score close to uniform weights, far from the oracle.
     assert all(rows[f"pass_{k}"]["inlier_mass"] < 0.9 for k in range(1, D + 1))
     assert rows[f"pass_{D}"]["rot_median"] > 3 * rows["oracle"]["rot_median"]
+
+
+def test_ransac_evaluations_inlier_sets_give_the_same_diagnosis(setup):
+    """The RANSAC evaluation's per-pair inlier masks (the diagnose stage reads them instead of running
+    RANSAC again) equal the diagnose stage's own RANSAC run, and so does the whole diagnosis."""
+    from deepfepe.evaluate.pose_eval import decode_masks, encode_mask, estimate_pairs
+    from deepfepe.evaluate.diagnose import ransac_inliers
+
+    d, _ = setup
+    table = estimate_pairs(PARAMS, "Si-Ran", d / "test.h5", progress=False)
+    from deepfepe.features.cache import CorrespondenceCache
+
+    with CorrespondenceCache(d / "test.h5") as c:
+        cache = c.read(fields=("pts1", "pts2", "valid"))
+    valid = cache["valid"].astype(bool)
+    own = ransac_inliers(cache["pts1"].astype(np.float64), cache["pts2"].astype(np.float64), valid, PARAMS["estimators"]["ransac"])
+    given = decode_masks(table, valid)
+    assert own.any() and np.array_equal(given, own)
+    assert (table["inliers"] <= given.sum(1)).all()  # recoverPose keeps a subset of RANSAC's inliers
+    assert diagnose(PARAMS, d / "test.h5", d / "df.pt", progress=False, ransac_pairs=table) == \
+        diagnose(PARAMS, d / "test.h5", d / "df.pt", progress=False)
+    # Round trip of odd lengths, and a table of another cache is refused.
+    m = np.array([True, False, True, True, False, False, True, True, False, True])
+    assert encode_mask(None) == "" and np.array_equal(np.unpackbits(np.frombuffer(bytes.fromhex(encode_mask(m)), np.uint8))[:10].astype(bool), m)
+    with pytest.raises(ValueError, match="does not belong"):
+        decode_masks(table.iloc[1:], valid)

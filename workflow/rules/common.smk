@@ -108,6 +108,41 @@ def variant_model(wildcards):
     return [str(paths.deepf_model(config, wildcards.variant, wildcards.seed))]
 
 
+def reuse_inputs(stage):
+    """For an end-to-end variant's evaluate / diagnose job: the init variant's result of the same
+    stage with the cache and model it scored (deepfepe.paths.reusable_source). The command copies
+    that result when its own cache and DeepF weights are byte-identical (a run that published its
+    start), and computes otherwise."""
+    def inputs(wildcards):
+        src = paths.reusable_source(config, wildcards.variant)
+        if src is None or (stage == "diagnose" and src not in paths.diagnosed_variants(config)):
+            return {}
+        w = {"variant": src, "domain": wildcards.domain, "seed": wildcards.seed}
+        results = ({"reuse_pairs": P("pairs", **w), "reuse_metrics": P("metrics", **w)} if stage == "evaluate"
+                   else {"reuse_diagnosis": P("diagnose", **w)})
+        return {**results, "reuse_cache": str(paths.variant_cache(config, src, wildcards.domain, wildcards.seed)),
+                "reuse_model": str(paths.deepf_model(config, src, wildcards.seed))}
+    return inputs
+
+
+def ransac_inputs(wildcards):
+    """For a diagnose job: the evaluation of the RANSAC variant on the same features, and its
+    cache (deepfepe.paths.ransac_baseline); the command takes its inlier sets when that cache is
+    the job's own (byte for byte) and runs RANSAC otherwise."""
+    base = paths.ransac_baseline(config, wildcards.variant)
+    if base is None:
+        return {}
+    seed = paths.variant_seeds(config, base)[0]
+    return {"ransac_pairs": P("pairs", variant=base, domain=wildcards.domain, seed=seed),
+            "ransac_cache": str(paths.variant_cache(config, base, wildcards.domain, seed))}
+
+
+def reuse_flags(input):
+    """The --reuse-* (and --ransac-*) flags of the reuse_inputs (ransac_inputs) in a job's input."""
+    names = ("reuse_pairs", "reuse_metrics", "reuse_diagnosis", "reuse_cache", "reuse_model", "ransac_pairs", "ransac_cache")
+    return " ".join(f"--{n.replace('_', '-')} {getattr(input, n)}" for n in names if n in input.keys())
+
+
 def seeds_of(variant):
     """The run seeds of a variant (deepfepe.paths.variant_seeds)."""
     return paths.variant_seeds(config, variant)

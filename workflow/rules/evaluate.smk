@@ -3,6 +3,7 @@
 
 rule evaluate:
     input:
+        unpack(reuse_inputs("evaluate")),
         code=code_of("evaluate"),
         cache=variant_cache,
         model=variant_model,
@@ -13,6 +14,7 @@ rule evaluate:
     params:
         reads=reads("evaluate"),
         model_flag=lambda w, input: f"--model {input.model}" if input.model else "",
+        reuse=lambda w, input: reuse_flags(input),
     log:
         LOG("evaluate"),
     benchmark:
@@ -21,11 +23,13 @@ rule evaluate:
     shell:
         "deepfepe evaluate --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
         "--domain {wildcards.domain} --cache {input.cache} --pairs {output.pairs} --metrics {output.metrics} "
-        "{params.model_flag} > {log} 2>&1"
+        "{params.model_flag} {params.reuse} > {log} 2>&1"
 
 
 rule diagnose:
     input:
+        unpack(reuse_inputs("diagnose")),
+        unpack(ransac_inputs),
         code=code_of("diagnose"),
         cache=variant_cache,
         model=variant_model,
@@ -34,6 +38,7 @@ rule diagnose:
         P("diagnose"),
     params:
         reads=reads("diagnose"),
+        reuse=lambda w, input: reuse_flags(input),
     log:
         LOG("diagnose"),
     benchmark:
@@ -41,7 +46,7 @@ rule diagnose:
     threads: 1
     shell:
         "deepfepe diagnose --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
-        "--domain {wildcards.domain} --cache {input.cache} --model {input.model} --out {output} > {log} 2>&1"
+        "--domain {wildcards.domain} --cache {input.cache} --model {input.model} --out {output} {params.reuse} > {log} 2>&1"
 
 
 rule vo:
