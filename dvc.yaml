@@ -3483,8 +3483,11 @@ stages:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules summary -- reports/summary.md reports/bootstrap.tex
     deps:
     - data/default/e2e/Sp-Df-f-end/seed0/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-f-end/seed0/metrics.json
     - data/default/e2e/Sp-Df-fp-end/seed0/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-fp-end/seed0/metrics.json
     - data/default/e2e/Sp-Df-p-end/seed0/correspondences/synth-kitti.json
+    - data/default/e2e/Sp-Df-p-end/seed0/metrics.json
     - data/default/eval/Si-Df-f/synth-apollo/seed0/metrics.json
     - data/default/eval/Si-Df-f/synth-apollo/seed0/pairs.csv
     - data/default/eval/Si-Df-f/synth-kitti/seed0/metrics.json
@@ -3540,6 +3543,11 @@ stages:
     - data/default/eval/correspondences/sift/synth-kitti.json
     - data/default/eval/correspondences/superpoint/synth-kitti.json
     - data/default/mlflow/init.json
+    - data/default/pe/Si-Df-f/seed0/metrics.json
+    - data/default/pe/Si-Df-fp/seed0/metrics.json
+    - data/default/pe/Si-Df-p/seed0/metrics.json
+    - data/default/pe/Sp-Df-f/seed0/metrics.json
+    - data/default/pe/Sp-Df-p/seed0/metrics.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
     - deepfepe/commands/__init__.py
@@ -3554,6 +3562,7 @@ stages:
     - deepfepe/paths.py
     - deepfepe/registry.py
     - deepfepe/report/__init__.py
+    - deepfepe/report/blockers.py
     - deepfepe/report/claims.py
     - deepfepe/report/diagnostics.py
     - deepfepe/report/tables.py

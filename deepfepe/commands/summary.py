@@ -9,7 +9,8 @@ from typing import Any
 from deepfepe.commands.common import load_params, stage_run
 
 SUMMARY = "what the numbers say against the paper's claims, and the paired bootstrap"
-DESCRIPTION = ("Reads: every variant's metrics and per-pair files on report.source_domain and report.target_domain.\n"
+DESCRIPTION = ("Reads: every variant's metrics and per-pair files on report.source_domain and report.target_domain,\n"
+               "the diagnose stage's files and the DeepF training summaries (what blocks a claim that does not hold).\n"
                "Writes: --out (reports/summary.md: a verdict per claim with its numbers) and --bootstrap (LaTeX:\n"
                "Sp-Df-fp-end minus each other variant, 95 % paired-bootstrap intervals of the headline metrics).")
 NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
@@ -46,6 +47,7 @@ def alias_best_model(tracked, p: dict[str, Any]) -> str | None:
 
 def run(args: argparse.Namespace) -> None:
     from deepfepe.io import write_text
+    from deepfepe.report.blockers import load_training
     from deepfepe.report.claims import bootstrap_all, bootstrap_table, claim_pairs, claim_verdicts, summary_markdown
     from deepfepe.report.diagnostics import load_diagnostics
     from deepfepe.report.tables import collect
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> None:
         pose, _, _ = collect(p)
         pairs = claim_pairs(p)
         boot = bootstrap_all(p, pairs)
-        write_text(args.out, summary_markdown(p, pose, boot, pairs, load_diagnostics(p)))
+        write_text(args.out, summary_markdown(p, pose, boot, pairs, load_diagnostics(p), load_training(p)))
         write_text(args.bootstrap, bootstrap_table(p, boot, {d: len(next(iter(v.values()))[0]) for d, v in pairs.items()}))
         verdicts = claim_verdicts(p, pose, pairs)
         tracked.log_metrics({f"claim_{i}_holds": float(c["verdict"] == "holds") for i, c in enumerate(verdicts)})

@@ -24,7 +24,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping
 
-import cv2
 import numpy as np
 import pandas as pd
 import torch

@@ -204,3 +204,39 @@ def test_pick_pairs_rotation_and_translation_dominated():
     picks = pick_pairs(seqs)
     assert picks["rotation-dominated"] == ("09", 1)
     assert picks["translation-dominated"] == ("10", 1)  # the smallest rotation among the faster half
+
+
+def _diag(oracle: tuple[float, float], ransac: tuple[float, float], last: tuple[float, float], mass: float) -> dict:
+    row = lambda name, rt, m: {"weights": name, "rot_median": rt[0], "trans_median": rt[1], "rot_inlier": 0.5, "trans_inlier": 0.5,
+                               "inlier_mass": m}
+    return {"n_pairs": 100, "oracle_px": 1.0, "mean_matches": 240.0, "true_inlier_fraction": 0.6, "rows": [row("uniform", (3.0, 40.0), 0.6), row("oracle (< 1 px)", oracle, 1.0),
+                                                       row("ransac_inliers", ransac, 0.9), row("pass_1", (1.0, 9.0), 0.6),
+                                                       row("pass_5", last, mass)]}
+
+
+def test_summary_names_what_blocks_a_claim_from_the_training_and_diagnose_files(default_params):
+    """A fine-tuned variant whose best validation is step 0 is its init (published start, a tie); a
+    run whose best step is its last was still improving; the diagnose numbers follow."""
+    p = default_params
+    pose = _pose(p, {"Sp-Df-f", "Sp-Df-fp-end", "Sp-Df-f-end", "Sp-Df-p-end"})
+    for v in ("Sp-Df-fp-end", "Sp-Df-f-end"):  # the end-to-end runs published their start: Sp-Df-f's numbers
+        pose[v] = pose["Sp-Df-f"]
+    best = {"score": 0.333, "rot_median": 0.245, "trans_median": 1.99}
+    training = {v: [{"best_step": 0, "steps": 50, "best": best}] for v in ("Sp-Df-fp-end", "Sp-Df-f-end", "Sp-Df-p-end")}
+    training.update({v: [{"best_step": 600, "steps": 600, "best": best}] for v in ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")})
+    diagnostics = {"Sp-Df-f": _diag((0.173, 1.71), (0.511, 7.45), (0.356, 4.61), 0.701)}
+    md = summary_markdown(p, pose, {}, None, diagnostics, training)
+    section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0]
+    fp = next(l for l in section.splitlines() if l.startswith("- **Sp-Df-fp-end**"))
+    assert "published its start at every seed" in fp and "none of its 50 fine-tuning steps" in fp
+    assert "`Sp-Df-f` weights" in fp and "0.333" in fp and "ties with it" in fp
+    after = section.split(fp)[1].splitlines()[1]
+    assert "`Sp-Df-f`'s (which it equals)" in after and "0.173 / 1.71" in after and "0.511 / 7.45" in after
+    assert "0.356 / 4.61" in after and "30 % of its weight" in after
+    # Si-Df-fp is bad in _pose and started from Si-Df-f (best step 600 = its last): still improving.
+    si = next(l for l in section.splitlines() if l.startswith("- **Si-Df-fp**"))
+    assert "still improving" in si and "600" in si
+    # Variants that win every comparison they are first in, and untrained ones, get no line.
+    assert "- **Sp-Df-f**" not in section and "- **Si-Ran**" not in section
+    # Without the training files (older callers) there is no such section.
+    assert "What blocks" not in summary_markdown(p, pose, {}, None, diagnostics)

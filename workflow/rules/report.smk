@@ -60,6 +60,9 @@ rule summary:
         # tables.collect reads the VO and correspondence files too
         tables=lambda w: [f for f in table_inputs(w) if f.endswith(".json")],
         diagnose=[P("diagnose", variant=v, domain=config["report"]["source_domain"], seed=s) for v in DIAGNOSED for s in seeds_of(v)],
+        # what blocks a claim: each DeepF variant's training summary (deepfepe/report/blockers.py)
+        training=[P("e2e_metrics" if config["variants"][v]["end_to_end"] else "pe_metrics", variant=v, seed=s)
+                  for v in VARIANTS if config["variants"][v]["pose"] == "deepf" for s in seeds_of(v)],
         tracking=P("mlflow_init"),
     output:
         summary=report(P("summary"), category="Tables", caption="../report/summary.rst"),

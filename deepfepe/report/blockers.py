@@ -1,0 +1,97 @@
+"""The summary's section on the claims that do not hold: what the pipeline's own files say about
+each trained variant a failing comparison puts first.
+
+Two mechanisms are read from the training stages' ``metrics.json`` (best validation step, steps):
+
+- a fine-tuning run (a variant with an ``init``) whose best validation is step 0 published its
+  start, so the variant *is* its init: its comparisons with the init tie;
+- a run whose best validation is its last step was still improving when it stopped.
+
+Each is followed by the diagnose stage's numbers for the variant's test cache (its own diagnosis,
+or its init's when it published its start): the oracle weighting, RANSAC's inlier set and the
+network's last pass, i.e. how much of the gap is the network's weighting rather than the solver.
+"""
+from __future__ import annotations
+
+import json
+from typing import Any, Mapping, Sequence
+
+from deepfepe import paths
+
+
+def training_metrics_path(params: Mapping[str, Any], variant: str, seed: int | str) -> str:
+    """The training summary (``metrics.json``) of a DeepF variant's run ``seed``: pe_train's, or e2e_train's."""
+    kind = "e2e_metrics" if paths.is_end_to_end(params, variant) else "pe_metrics"
+    return str(paths.path(params, kind, variant=variant, seed=str(seed)))
+
+
+def load_training(params: Mapping[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """{variant: [training summary of each run seed]} of every DeepF variant."""
+    return {v: [json.loads(open(training_metrics_path(params, v, s)).read()) for s in paths.variant_seeds(params, v)]
+            for v, d in params["variants"].items() if d["pose"] == "deepf"}
+
+
+def _failing_firsts(verdicts: Sequence[Mapping[str, Any]]) -> dict[str, list[Mapping[str, Any]]]:
+    """{variant: [its comparisons that it loses or ties]} over the claims that do not hold, in order."""
+    out: dict[str, list[Mapping[str, Any]]] = {}
+    for c in verdicts:
+        if c["verdict"] in ("holds", "holds, not resolved", "not tested"):
+            continue
+        for r in c["comparisons"]:
+            if not r["a_better"]:
+                out.setdefault(r["a"], []).append(r)
+    return out
+
+
+def _diagnosis_line(res: Mapping[str, Any], whose: str) -> str:
+    rows = {r["weights"].split(" ")[0]: r for r in res["rows"]}
+    last = res["rows"][-1]
+    o, ra = rows["oracle"], rows["ransac_inliers"]
+    return (f"  The diagnose stage on {whose} test cache ({res['n_pairs']} pairs): the same solver reaches "
+            f"{o['rot_median']:.3f} / {o['trans_median']:.2f} deg with oracle weights (matches within {res['oracle_px']:g} px) "
+            f"and {ra['rot_median']:.3f} / {ra['trans_median']:.2f} with RANSAC's inlier set; the network's last pass "
+            f"{last['rot_median']:.3f} / {last['trans_median']:.2f}, with {100 * (1 - last['inlier_mass']):.0f} % of its weight "
+            f"on matches beyond {res['oracle_px']:g} px (the oracle's: 0 %). That weighting is what training has not closed.")
+
+
+def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], training: Mapping[str, Sequence[Mapping[str, Any]]],
+             diagnostics: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Summary lines (empty when every claim holds or no trained variant is first in a failing comparison)."""
+    lines: list[str] = []
+    for v, comps in _failing_firsts(verdicts).items():
+        runs = training.get(v)
+        if not runs:
+            continue
+        seeds = paths.variant_seeds(params, v)
+        init = params["variants"][v]["init"]
+        start = [s for s, r in zip(seeds, runs) if int(r["best_step"]) == 0]
+        last = [s for s, r in zip(seeds, runs) if int(r["best_step"]) == int(r["steps"]) and int(r["steps"]) > 0]
+        lost: dict[str, set[tuple[str, str]]] = {}
+        for r in comps:
+            lost.setdefault(r["b"], set()).add((r["metric"].replace("_", " "), r["domain"]))
+        against = "; ".join(f"{b} ({', '.join(f'{m} on {d}' for m, d in sorted(ms))})" for b, ms in lost.items())
+        text = f"- **{v}** does not beat {against}."
+        if init != "none" and start:
+            b = runs[seeds.index(start[0])]["best"]
+            which = "every seed" if len(start) == len(seeds) else f"seed(s) {', '.join(map(str, start))} of {len(seeds)}"
+            text += (f" It published its start at {which}: none of its {int(runs[0]['steps'])} fine-tuning steps validated better "
+                     f"than the `{init}` weights it starts from (validation score {b['score']:.3f}; rotation / translation medians "
+                     f"{b['rot_median']:.3f} / {b['trans_median']:.2f} deg on the validation pairs), so it is scored as `{init}`"
+                     + (" and ties with it." if any(r["b"] == init for r in comps) else "."))
+        elif last:
+            text += (f" Its best validation is its last step ({int(runs[seeds.index(last[0])]['steps'])}) at seed(s) "
+                     f"{', '.join(map(str, last))}: it was still improving when training stopped.")
+        else:
+            best = ", ".join(f"{int(r['best_step'])}" for r in runs)
+            text += f" Its best validation step (of {int(runs[0]['steps'])}): {best}."
+        lines.append(text)
+        own = diagnostics.get(v)
+        if own is None and start and len(start) == len(seeds) and init in diagnostics:
+            lines.append(_diagnosis_line(diagnostics[init], f"`{init}`'s (which it equals)"))
+        elif own is not None:
+            lines.append(_diagnosis_line(own, "its"))
+    if not lines:
+        return []
+    return ["## What blocks the claims that do not hold", "",
+            "For each trained variant that a comparison of a claim above puts first and that does not win it: what its "
+            "training stage recorded and, where it is diagnosed, what the diagnose stage measured.", "", *lines, ""]
