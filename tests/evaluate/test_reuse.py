@@ -19,6 +19,9 @@ from deepfepe.pose.deepf import make_model
 from tests.conftest import run_cli
 from tests.pose import synthetic_two_view as S
 
+# The CLI sets the process's thread counts (deepfepe.cli.main): restore them for the tests after.
+pytestmark = pytest.mark.usefixtures("keep_thread_settings")
+
 REPO = Path(__file__).resolve().parents[2]
 PARAMS = str(REPO / "params.yaml")
 N_MAX = 200
