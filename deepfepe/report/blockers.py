@@ -13,10 +13,10 @@ network's last pass, i.e. how much of the gap is the network's weighting rather 
 """
 from __future__ import annotations
 
-import json
 from typing import Any, Mapping, Sequence
 
 from deepfepe import paths
+from deepfepe.io import read_json
 
 
 def training_metrics_path(params: Mapping[str, Any], variant: str, seed: int | str) -> str:
@@ -27,7 +27,7 @@ def training_metrics_path(params: Mapping[str, Any], variant: str, seed: int | s
 
 def load_training(params: Mapping[str, Any]) -> dict[str, list[dict[str, Any]]]:
     """{variant: [training summary of each run seed]} of every DeepF variant."""
-    return {v: [json.loads(open(training_metrics_path(params, v, s)).read()) for s in paths.variant_seeds(params, v)]
+    return {v: [read_json(training_metrics_path(params, v, s)) for s in paths.variant_seeds(params, v)]
             for v, d in params["variants"].items() if d["pose"] == "deepf"}
 
 
