@@ -506,10 +506,8 @@ stages:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
-    - data/default/eval/Sp-Df-f/synth-kitti/seed0/diagnose.json
     - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -1002,7 +1000,7 @@ stages:
     deps:
     - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - data/default/pe/Sp-Df-fp/seed0/best.pt
     - data/default/scenes/synth-kitti/poses/00.txt
     - data/default/scenes/synth-kitti/poses/01.txt
     - data/default/scenes/synth-kitti/poses/02.txt
@@ -1811,16 +1809,114 @@ stages:
     outs:
     - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/metrics.json
+  evaluate_Sp-Df-fp_synth-apollo_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-fp/synth-apollo/seed0/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-apollo/test.h5
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - data/default/pe/Sp-Df-fp/seed0/best.pt
+    - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
+    - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/param_reads.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-fp
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/metrics.json
+  evaluate_Sp-Df-fp_synth-kitti_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp/synth-kitti/seed0/pairs.csv data/default/eval/Sp-Df-fp/synth-kitti/seed0/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/test.h5
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - data/default/pe/Sp-Df-fp/seed0/best.pt
+    - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
+    - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/evaluate.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/errors.py
+    - deepfepe/evaluate/__init__.py
+    - deepfepe/evaluate/pose_eval.py
+    - deepfepe/evaluate/reuse.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/param_reads.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/progress.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - workflow/rules/evaluate.smk
+    params:
+    - variants.Sp-Df-fp
+    - pe.model
+    - evaluation.thresholds_deg
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/metrics.json
   evaluate_Sp-Df-fp-end_synth-apollo_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules evaluate -- data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
     deps:
     - data/default/cache/superpoint/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
-    - data/default/eval/Sp-Df-f/synth-apollo/seed0/metrics.json
-    - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/pairs.csv
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - data/default/pe/Sp-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -1867,10 +1963,10 @@ stages:
     - data/default/cache/superpoint/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
     - data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt
-    - data/default/eval/Sp-Df-f/synth-kitti/seed0/metrics.json
-    - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/pairs.csv
     - data/default/mlflow/init.json
-    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - data/default/pe/Sp-Df-fp/seed0/best.pt
     - deepfepe/__init__.py
     - deepfepe/checkpoint_files.py
     - deepfepe/cli.py
@@ -2204,6 +2300,7 @@ stages:
     - data/default/eval/Sp-Df-f-end/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-f/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-p/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Ran/synth-apollo/seed0/pairs.csv
@@ -2264,6 +2361,7 @@ stages:
     - data/default/eval/Sp-Df-f-end/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-f/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-p/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Ran/synth-kitti/seed0/pairs.csv
@@ -2633,6 +2731,8 @@ stages:
     - data/default/pe/Si-Df-p/seed0/metrics.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
     - data/default/pe/Sp-Df-f/seed0/metrics.json
+    - data/default/pe/Sp-Df-fp/seed0/best.pt
+    - data/default/pe/Sp-Df-fp/seed0/metrics.json
     - data/default/pe/Sp-Df-p/seed0/best.pt
     - data/default/pe/Sp-Df-p/seed0/metrics.json
     - data/default/scenes/synth-kitti/poses/09.txt
@@ -2898,6 +2998,57 @@ stages:
     outs:
     - data/default/pe/Sp-Df-f/seed0/best.pt
     - data/default/pe/Sp-Df-f/seed0/metrics.json
+  pe_train_Sp-Df-fp_0:
+    cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-fp/seed0/best.pt data/default/pe/Sp-Df-fp/seed0/metrics.json
+    deps:
+    - data/default/cache/superpoint/synth-kitti/train.h5
+    - data/default/cache/superpoint/synth-kitti/val.h5
+    - data/default/mlflow/init.json
+    - data/default/pe/Sp-Df-f/seed0/best.pt
+    - deepfepe/__init__.py
+    - deepfepe/checkpoint_files.py
+    - deepfepe/cli.py
+    - deepfepe/commands/__init__.py
+    - deepfepe/commands/common.py
+    - deepfepe/commands/pe_train.py
+    - deepfepe/commands/training_runs.py
+    - deepfepe/config/__init__.py
+    - deepfepe/config/params.schema.yaml
+    - deepfepe/errors.py
+    - deepfepe/features/__init__.py
+    - deepfepe/features/cache.py
+    - deepfepe/geometry/__init__.py
+    - deepfepe/geometry/eight_point.py
+    - deepfepe/geometry/epipolar.py
+    - deepfepe/geometry/errors.py
+    - deepfepe/geometry/linalg.py
+    - deepfepe/geometry/pose.py
+    - deepfepe/io.py
+    - deepfepe/mlflow_model.py
+    - deepfepe/param_reads.py
+    - deepfepe/paths.py
+    - deepfepe/pose/__init__.py
+    - deepfepe/pose/classical.py
+    - deepfepe/pose/deepf.py
+    - deepfepe/pose/deepf_pose.py
+    - deepfepe/pose/losses.py
+    - deepfepe/progress.py
+    - deepfepe/registry.py
+    - deepfepe/stages.py
+    - deepfepe/tracking.py
+    - deepfepe/train/__init__.py
+    - deepfepe/train/checkpoint.py
+    - deepfepe/train/deepf.py
+    - workflow/rules/pose.smk
+    params:
+    - pe
+    - variants.Sp-Df-fp
+    - evaluation.rotation_threshold_deg
+    - evaluation.translation_threshold_deg
+    - evaluation.failure_error_deg
+    outs:
+    - data/default/pe/Sp-Df-fp/seed0/best.pt
+    - data/default/pe/Sp-Df-fp/seed0/metrics.json
   pe_train_Sp-Df-p_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules pe_train -- data/default/pe/Sp-Df-p/seed0/best.pt data/default/pe/Sp-Df-p/seed0/metrics.json
     deps:
@@ -3527,6 +3678,10 @@ stages:
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/pairs.csv
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/pairs.csv
     - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
     - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/pairs.csv
     - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
@@ -3547,6 +3702,7 @@ stages:
     - data/default/pe/Si-Df-fp/seed0/metrics.json
     - data/default/pe/Si-Df-p/seed0/metrics.json
     - data/default/pe/Sp-Df-f/seed0/metrics.json
+    - data/default/pe/Sp-Df-fp/seed0/metrics.json
     - data/default/pe/Sp-Df-p/seed0/metrics.json
     - deepfepe/__init__.py
     - deepfepe/cli.py
@@ -3661,6 +3817,8 @@ stages:
     - data/default/eval/Sp-Df-fp-end/synth-apollo/seed0/metrics.json
     - data/default/eval/Sp-Df-fp-end/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Df-fp-end/vo/seed0/vo.json
+    - data/default/eval/Sp-Df-fp/synth-apollo/seed0/metrics.json
+    - data/default/eval/Sp-Df-fp/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Df-p-end/synth-apollo/seed0/metrics.json
     - data/default/eval/Sp-Df-p-end/synth-kitti/seed0/metrics.json
     - data/default/eval/Sp-Df-p/synth-apollo/seed0/metrics.json
@@ -3942,6 +4100,7 @@ plots:
       - Si-Df-fp
       - Sp-Df-f
       - Sp-Df-p
+      - Sp-Df-fp
       - Sp-Df-f-end
       - Sp-Df-p-end
       - Sp-Df-fp-end
@@ -3961,6 +4120,7 @@ plots:
       - Si-Df-fp
       - Sp-Df-f
       - Sp-Df-p
+      - Sp-Df-fp
       - Sp-Df-f-end
       - Sp-Df-p-end
       - Sp-Df-fp-end
@@ -3980,6 +4140,7 @@ plots:
       - Si-Df-fp
       - Sp-Df-f
       - Sp-Df-p
+      - Sp-Df-fp
       - Sp-Df-f-end
       - Sp-Df-p-end
       - Sp-Df-fp-end
@@ -3999,6 +4160,7 @@ plots:
       - Si-Df-fp
       - Sp-Df-f
       - Sp-Df-p
+      - Sp-Df-fp
       - Sp-Df-f-end
       - Sp-Df-p-end
       - Sp-Df-fp-end
@@ -4015,6 +4177,7 @@ plots:
       - Si-Df-fp
       - Sp-Df-f
       - Sp-Df-p
+      - Sp-Df-fp
     y_label: training loss
     title: DeepF loss
 - training_loss_e2e:
@@ -4037,6 +4200,7 @@ plots:
       - Si-Df-fp
       - Sp-Df-f
       - Sp-Df-p
+      - Sp-Df-fp
     y_label: validation score
     title: DeepF validation
 - training_validation_e2e:

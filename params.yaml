@@ -338,10 +338,18 @@ variants:
   Si-Df-fp:  {features: sift, pose: deepf, loss: pose, init: Si-Df-f, end_to_end: false}
   Sp-Df-f:   {features: superpoint, pose: deepf, loss: f, init: none, end_to_end: false}
   Sp-Df-p:   {features: superpoint, pose: deepf, loss: pose, init: none, end_to_end: false}
+  # Not in the paper's tables: the pose-loss phase of "F then pose" on the frozen SuperPoint cache.
+  # Sp-Df-fp-end continues from it on images. Measured from the default run's Sp-Df-f (600 pose-loss
+  # steps on the cache, validation score 0.333 -> 0.425): test medians 0.267 / 3.22 deg against
+  # Sp-Df-f's 0.356 / 4.61, where an image step costs ~3x a cache step and 50 image steps from
+  # Sp-Df-f never validated better than their start (docs/learned-pipeline.md).
+  Sp-Df-fp:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: false}
   # End-to-end: SuperPoint and DeepF fine-tuned together from images, DeepF starting from `init`.
   Sp-Df-f-end:  {features: superpoint, pose: deepf, loss: f, init: Sp-Df-f, end_to_end: true}
   Sp-Df-p-end:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-p, end_to_end: true}
-  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true}
+  # F then pose: the F-loss Sp-Df-f, its pose-loss phase on the cache (Sp-Df-fp), then end-to-end
+  # pose-loss steps on images. Paper: the whole pose phase end-to-end, from Sp-Df-f (init: Sp-Df-f).
+  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-fp, end_to_end: true}
 
 evaluation:
   domains: [synth-kitti, synth-apollo]
@@ -365,7 +373,7 @@ report:
   bootstrap: {resamples: 1000, seed: 0}   # paired bootstrap of Sp-Df-fp-end against each row (reports/bootstrap.tex)
   # Which variants each table lists, in order; rows appear for variants defined above.
   tables:
-    learned: [Sp-Ran, Sp-Df-f, Sp-Df-p, Sp-Df-f-end, Sp-Df-p-end, Sp-Df-fp-end]
+    learned: [Sp-Ran, Sp-Df-f, Sp-Df-p, Sp-Df-fp, Sp-Df-f-end, Sp-Df-p-end, Sp-Df-fp-end]
     sift: [Si-Ran, Si-MAGSAC, Si-Df-f, Si-Df-p, Si-Df-fp, Sp-Df-fp-end]
     vo: [Si-Ran, Si-MAGSAC, Sp-Ran, Si-Df-fp, Sp-Df-fp-end]
     correspondences: [Si-Ran, Sp-Ran, Sp-Df-f-end, Sp-Df-p-end, Sp-Df-fp-end]

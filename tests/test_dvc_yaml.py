@@ -95,17 +95,19 @@ def test_several_seeds_train_and_evaluate_each_deepf_variant_once_per_seed(tmp_p
     by_rule: dict[str, list[tuple[frozenset, set]]] = {}
     for (rule, outs), ins in jobs.items():
         by_rule.setdefault(rule, []).append((outs, ins))
-    assert len(by_rule["pe_train"]) == 2 * 5 and len(by_rule["e2e_train"]) == 2 * 3
+    assert len(by_rule["pe_train"]) == 2 * 6 and len(by_rule["e2e_train"]) == 2 * 3
     assert len(by_rule["magicpoint"]) == 1 and len(by_rule["superpoint"]) == 1
     evaluated = sorted(o for outs, _ in by_rule["evaluate"] for o in outs if o.endswith("metrics.json"))
     assert "data/ci/eval/Si-Ran/synth-kitti/seed0/metrics.json" in evaluated
     assert not any("Si-Ran" in o and "seed2" in o for o in evaluated)
     assert "data/ci/eval/Sp-Df-fp-end/synth-apollo/seed2/metrics.json" in evaluated
-    assert len(evaluated) == 2 * (3 + 2 * 8)  # two domains: 3 classical once, 8 deepf variants per seed
+    assert len(evaluated) == 2 * (3 + 2 * 9)  # two domains: 3 classical once, 9 deepf variants per seed
     (fp,) = [ins for outs, ins in by_rule["pe_train"] if "data/ci/pe/Si-Df-fp/seed2/best.pt" in outs]
     assert "data/ci/pe/Si-Df-f/seed2/best.pt" in fp and "data/ci/pe/Si-Df-f/seed0/best.pt" not in fp
     (end,) = [ins for outs, ins in by_rule["e2e_train"] if "data/ci/e2e/Sp-Df-fp-end/seed2/deepf.pt" in outs]
-    assert "data/ci/pe/Sp-Df-f/seed2/best.pt" in end
+    assert "data/ci/pe/Sp-Df-fp/seed2/best.pt" in end
+    (sp_fp,) = [ins for outs, ins in by_rule["pe_train"] if "data/ci/pe/Sp-Df-fp/seed2/best.pt" in outs]
+    assert "data/ci/pe/Sp-Df-f/seed2/best.pt" in sp_fp
     (tables,) = [ins for _, ins in by_rule["tables"]]
     assert {"data/ci/eval/Si-Df-p/synth-kitti/seed0/metrics.json", "data/ci/eval/Si-Df-p/synth-kitti/seed2/metrics.json",
             "data/ci/e2e/Sp-Df-p-end/seed2/correspondences/synth-kitti.json"} <= tables

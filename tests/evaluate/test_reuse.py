@@ -140,7 +140,8 @@ def test_fine_tuned_variants_reuse_the_init_that_scores_the_same_cache():
     p = load_params([PARAMS])
     assert {v: reusable_source(p, v) for v in p["variants"]} == {
         "Si-Ran": None, "Si-MAGSAC": None, "Sp-Ran": None, "Si-Df-f": None, "Si-Df-p": None, "Si-Df-fp": "Si-Df-f",
-        "Sp-Df-f": None, "Sp-Df-p": None, "Sp-Df-f-end": "Sp-Df-f", "Sp-Df-p-end": "Sp-Df-p", "Sp-Df-fp-end": "Sp-Df-f"}
+        "Sp-Df-f": None, "Sp-Df-p": None, "Sp-Df-fp": "Sp-Df-f", "Sp-Df-f-end": "Sp-Df-f", "Sp-Df-p-end": "Sp-Df-p",
+        "Sp-Df-fp-end": "Sp-Df-fp"}
     # An init that is itself end-to-end has its own cache, and one on other features another: no reuse.
     p["variants"]["Sp-Df-x-end"] = {**p["variants"]["Sp-Df-fp-end"], "init": "Sp-Df-f-end"}
     p["variants"]["Sp-Df-x"] = {**p["variants"]["Sp-Df-f"], "init": "Si-Df-f"}

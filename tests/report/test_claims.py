@@ -89,7 +89,7 @@ def test_verdicts_follow_the_comparisons(default_params):
     assert v["DeepF beats RANSAC on the same features."]["verdict"] == "does not hold"
     mixed = _pose(p, {"Sp-Df-fp-end"})  # the other end-to-end variants are bad (and listed after their frozen ones)
     e2e = {c["claim"]: c for c in claim_verdicts(p, mixed)}["End-to-end training beats frozen features by a wide margin."]
-    assert e2e["verdict"] == "partly" and [r["a_better"] for r in e2e["comparisons"]] == [True, True, False, False]
+    assert e2e["verdict"] == "partly" and [r["a_better"] for r in e2e["comparisons"]] == [True, True, False, False, True]
     tie = {c["claim"]: c for c in claim_verdicts(p, _pose(p, {"Sp-Df-fp-end", "Sp-Df-f"}))}  # equal errors are no win
     assert [r["a_better"] for r in tie["End-to-end training beats frozen features by a wide margin."]["comparisons"]][:2] == [False, False]
     assert firsts  # every claim names its variants
@@ -110,13 +110,14 @@ def test_verdict_needs_resolved_differences(default_params, errors):
         pairs[d]["Si-Df-p"] = noisy
         pairs[d]["Si-Df-fp"] = tiny
         pairs[d]["Sp-Df-p"] = tiny
+        pairs[d]["Sp-Df-fp"] = tiny
     pose = _pose(p, set())
     pose["Si-Df-f"] = {d: pose_metrics(0.5, 0.2, 1.0, 0.5, 2.0, 10.0) for d in pose["Si-Df-f"]}
-    for v in ("Si-Df-p", "Si-Df-fp", "Sp-Df-p"):
+    for v in ("Si-Df-p", "Si-Df-fp", "Sp-Df-p", "Sp-Df-fp"):
         pose[v] = {d: pose_metrics(0.5, 0.2, 1.0, 0.5, 2.0, 9.0) for d in pose[v]}
     c = {c["claim"]: c for c in claim_verdicts(p, pose, pairs)}["The pose-loss helps translation."]
-    assert [r["a_better"] for r in c["comparisons"]] == [True, True, True]
-    assert [r["resolved"] for r in c["comparisons"]] == [True, False, True]
+    assert [r["a_better"] for r in c["comparisons"]] == [True, True, True, True]
+    assert [r["resolved"] for r in c["comparisons"]] == [True, False, True, True]
     assert c["verdict"] == "holds, not resolved"
 
 
@@ -217,13 +218,14 @@ def _diag(oracle: tuple[float, float], ransac: tuple[float, float], last: tuple[
 def test_summary_names_what_blocks_a_claim_from_the_training_and_diagnose_files(default_params):
     """A fine-tuned variant whose best validation is step 0 is its init (published start, a tie); a
     run whose best step is its last was still improving; the diagnose numbers follow."""
-    p = default_params
+    p = copy.deepcopy(default_params)
+    p["variants"]["Sp-Df-fp-end"]["init"] = "Sp-Df-f"  # the paper's init: the published start is Sp-Df-f
     pose = _pose(p, {"Sp-Df-f", "Sp-Df-fp-end", "Sp-Df-f-end", "Sp-Df-p-end"})
     for v in ("Sp-Df-fp-end", "Sp-Df-f-end"):  # the end-to-end runs published their start: Sp-Df-f's numbers
         pose[v] = pose["Sp-Df-f"]
     best = {"score": 0.333, "rot_median": 0.245, "trans_median": 1.99}
     training = {v: [{"best_step": 0, "steps": 50, "best": best}] for v in ("Sp-Df-fp-end", "Sp-Df-f-end", "Sp-Df-p-end")}
-    training.update({v: [{"best_step": 600, "steps": 600, "best": best}] for v in ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")})
+    training.update({v: [{"best_step": 600, "steps": 600, "best": best}] for v in ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p", "Sp-Df-fp")})
     diagnostics = {"Sp-Df-f": _diag((0.173, 1.71), (0.511, 7.45), (0.356, 4.61), 0.701)}
     md = summary_markdown(p, pose, {}, None, diagnostics, training)
     section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0]

@@ -81,3 +81,7 @@ pe:
 e2e:
   train:
     validate_start: false               # the paper keeps the fine-tuned model
+# The paper's end-to-end "F then pose" starts its pose phase from Sp-Df-f (params.yaml runs most of
+# that phase on the frozen cache first, as Sp-Df-fp).
+variants:
+  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true}
