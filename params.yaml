@@ -221,6 +221,13 @@ fe:
     # checkpoint gave 205 matches per pair instead of 92, 62 % within 1 px instead of 48 %, and
     # Sp-Ran 0.48 / 4.6 deg instead of 2.2 / 33 (first 40 test pairs). Paper: 1.0 (frames 3x ours).
     scale: 2.0
+    # Extra copies of each frame, shifted by (dy, dx) pixels at the extraction scale (< 8, one
+    # cell), whose heatmaps are averaged with the frame's own: SuperPoint's sub-pixel positions
+    # depend on where a corner falls in its 8-pixel cell grid. [[4, 4]] (half a cell) gave 71.5 %
+    # of the matches within 1 px instead of 66.3 % and Sp-Ran 0.313 / 4.15 deg instead of
+    # 0.432 / 5.74 (120 pairs of test sequence 09), but doubles extraction and the end-to-end
+    # steps' SuperPoint cost, more than the default budget leaves. Paper: [] (one pass).
+    shifts: []
     nms_radius: 4
     threshold: 0.005
     border: 4

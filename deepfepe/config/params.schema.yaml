@@ -304,9 +304,17 @@ $defs:
       extract:
         type: object
         additionalProperties: false
-        required: [nms_radius, threshold, border, top_k, max_distance, softargmax, max_matches, scale]
+        required: [nms_radius, threshold, border, top_k, max_distance, softargmax, max_matches, scale, shifts]
         properties:
           scale: {$ref: "#/$defs/scale"}
+          shifts:
+            description: extra copies of each image shifted by (dy, dx) pixels at the extraction scale, whose heatmaps are averaged with its own
+            type: array
+            items:
+              type: array
+              items: {type: integer, minimum: 0, maximum: 7}
+              minItems: 2
+              maxItems: 2
           nms_radius: {$ref: "#/$defs/detect/nms_radius"}
           threshold: {$ref: "#/$defs/detect/threshold"}
           border: {$ref: "#/$defs/detect/border"}

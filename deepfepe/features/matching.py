@@ -8,7 +8,7 @@ its score 1 - ratio lies in [0, 1].
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -59,6 +59,47 @@ def mutual_nn_match(
     return idx1[keep], nn12[keep], d[keep]
 
 
+def shift_averaged_heatmap(
+    network: nn.Module,
+    images: torch.Tensor,
+    shifts: Sequence[Sequence[int]] = (),
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """SuperPoint's keypoint heatmap of ``images``, averaged with that of copies shifted within a cell.
+
+    A stride-8 detector places a corner within its cell differently depending on where the cell
+    grid falls on it, so a small motion between two frames changes the sub-pixel position it
+    reports. Averaging the heatmaps of copies shifted by part of a cell (e.g. ``[[4, 4]]``: half a
+    cell along both axes) evens that out, at one more forward pass per shift.
+
+    Each image is padded at the bottom/right by edge replication up to a multiple of 8; a shifted
+    copy is also padded by ``dy`` rows at the top and ``dx`` columns at the left, and its heatmap
+    is cropped back onto the image's own pixels. Differentiable w.r.t. the network.
+
+    Args:
+        network: returns ``logits`` (B, 65, Hc, Wc) and ``desc_coarse`` (B, D, Hc, Wc).
+        images: (B, 1, H, W) images (already at the extraction scale).
+        shifts: extra copies as (dy, dx) pixel offsets, each in [0, 8); empty: the image alone.
+
+    Returns:
+        heat (B, 1, H, W), the mean of the 1 + len(shifts) heatmaps; and the network's output for
+        the unshifted images (its ``desc_coarse`` is on the images' own cell grid).
+    """
+    h, w = images.shape[-2:]
+
+    def heat_of(dy: int, dx: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        if not (0 <= dy < CELL and 0 <= dx < CELL):
+            raise ValueError(f"a shift must lie in [0, {CELL}) along each axis, got ({dy}, {dx})")
+        pad = (dx, -(w + dx) % CELL, dy, -(h + dy) % CELL)  # left, right, top, bottom
+        x = F.pad(images, pad, mode="replicate") if any(pad) else images
+        out = network(x)
+        return heatmap_from_logits(out["logits"])[..., dy:dy + h, dx:dx + w], out
+
+    heat, out = heat_of(0, 0)
+    for dy, dx in shifts:
+        heat = heat + heat_of(int(dy), int(dx))[0]
+    return heat / (1 + len(shifts)), out
+
+
 class SuperPointExtractor:
     """Keypoints and mutual-NN matches from a SuperPoint model (same interface as ``Sift``).
 
@@ -68,7 +109,8 @@ class SuperPointExtractor:
     divisible by 8 is padded at the bottom/right by edge replication up to the next multiple of 8
     before the forward pass; the heatmap is cropped back before keypoint extraction, so ``border``
     is measured from the image's sides. Descriptors are sampled from the coarse map of the padded
-    image (the padding is bottom/right only, so the pixel-to-cell mapping is unchanged).
+    image (the padding is bottom/right only, so the pixel-to-cell mapping is unchanged). With
+    ``shifts`` the heatmap is averaged with those of shifted copies (:func:`shift_averaged_heatmap`).
 
     Args:
         model: a :class:`~deepfepe.features.superpoint.SuperPoint`, run as its
@@ -77,7 +119,9 @@ class SuperPointExtractor:
         params: nms_radius (int), threshold (float), border (int), top_k (int, <= 0 for all),
             max_distance (float, descriptor distance bound of the matcher), softargmax (bool,
             refine keypoints with a 5x5 soft-argmax), scale (float, optional, default 1: the
-            extraction scale), device (optional, default "cpu").
+            extraction scale), shifts (optional, default none: (dy, dx) offsets of the extra
+            copies whose heatmaps are averaged, :func:`shift_averaged_heatmap`), device
+            (optional, default "cpu").
     """
 
     def __init__(self, model: nn.Module, params: Mapping[str, Any]):
@@ -88,6 +132,7 @@ class SuperPointExtractor:
         self.max_distance = float(params["max_distance"])
         self.softargmax = bool(params["softargmax"])
         self.scale = float(params.get("scale", 1.0))
+        self.shifts = [tuple(int(v) for v in s) for s in params.get("shifts", [])]
         self.device = torch.device(params.get("device", "cpu"))
         # A SuperPoint is run as its BatchNorm-folded, channels-last copy (same outputs, faster).
         model = InferenceSuperPoint(model) if isinstance(model, SuperPoint) else model
@@ -100,12 +145,7 @@ class SuperPointExtractor:
         frame_hw = grey.shape
         x = torch.from_numpy(np.ascontiguousarray(grey)).to(self.device, torch.float32).div_(255.0)[None, None]
         hw = scaled_size(*frame_hw, self.scale)
-        x = resize_images(x, hw)
-        ph, pw = -hw[0] % CELL, -hw[1] % CELL
-        if ph or pw:
-            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
-        out = self.model(x)
-        heat = heatmap_from_logits(out["logits"])[..., :hw[0], :hw[1]]  # (1, 1, H', W')
+        heat, out = shift_averaged_heatmap(self.model, resize_images(x, hw), self.shifts)  # (1, 1, H', W')
         kps, _ = extract_keypoints(heat, scaled_pixels(self.nms_radius, self.scale), self.threshold,
                                    scaled_pixels(self.border, self.scale), self.top_k)
         if self.softargmax:

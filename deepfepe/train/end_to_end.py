@@ -28,10 +28,10 @@ from torch import Tensor, nn
 from deepfepe.sequences.kitti import load_sequence
 from deepfepe.sequences.kitti_poses import relative_poses
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
-from deepfepe.features.matching import mutual_nn_match
+from deepfepe.features.matching import mutual_nn_match, shift_averaged_heatmap
 from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
 from deepfepe.features.sift import to_gray
-from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint, heatmap_from_logits
+from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint
 from deepfepe.paths import domain_root
 from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
@@ -124,7 +124,8 @@ class EndToEnd(nn.Module):
         superpoint: the feature network (``logits`` (B, 65, Hc, Wc), ``desc_coarse`` (B, D, Hc, Wc)).
         deepf: the pose network.
         extract: ``fe.extract`` settings: nms_radius, threshold, border, top_k, max_distance, max_matches,
-            scale (the extraction scale, :mod:`deepfepe.features.scaling`, as the cache's extractor).
+            scale (the extraction scale, :mod:`deepfepe.features.scaling`, as the cache's extractor),
+            shifts (the extra shifted copies whose heatmaps are averaged, as the cache's extractor).
         softargmax: refine keypoints with the differentiable 5x5 Softargmax (False: integer NMS
             keypoints, no gradient reaches SuperPoint).
     """
@@ -140,6 +141,7 @@ class EndToEnd(nn.Module):
         self.max_distance = float(extract["max_distance"])
         self.max_matches = int(extract["max_matches"])
         self.scale = float(extract.get("scale", 1.0))
+        self.shifts = [tuple(int(v) for v in s) for s in extract.get("shifts", [])]
         self.softargmax = bool(softargmax)
 
     def train(self, mode: bool = True) -> "EndToEnd":
@@ -157,12 +159,8 @@ class EndToEnd(nn.Module):
         ``network`` replaces it (validation passes an :class:`InferenceSuperPoint` copy)."""
         frame_hw = tuple(images.shape[-2:])
         hw = scaled_size(*frame_hw, self.scale)
-        x = resize_images(images, hw)
-        ph, pw = -hw[0] % CELL, -hw[1] % CELL
-        if ph or pw:
-            x = nn.functional.pad(x, (0, pw, 0, ph), mode="replicate")
-        out = (self.superpoint if network is None else network)(x)
-        heat = heatmap_from_logits(out["logits"])[..., :hw[0], :hw[1]]  # (B, 1, H', W')
+        heat, out = shift_averaged_heatmap(self.superpoint if network is None else network, resize_images(images, hw),
+                                           self.shifts)  # (B, 1, H', W')
         kps, _ = extract_keypoints(heat, scaled_pixels(self.nms_radius, self.scale), self.threshold,
                                    scaled_pixels(self.border, self.scale), self.top_k)
         if self.softargmax:

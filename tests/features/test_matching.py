@@ -8,9 +8,9 @@ import pytest
 import skimage.data
 import torch
 
-from deepfepe.features.matching import SuperPointExtractor, mutual_nn_match
+from deepfepe.features.matching import SuperPointExtractor, mutual_nn_match, shift_averaged_heatmap
 from deepfepe.features.sift import Keypoints, Matches, fixed_size
-from deepfepe.features.superpoint import SuperPoint
+from deepfepe.features.superpoint import SuperPoint, heatmap_from_logits
 
 
 def mutual_nn_reference(d1: np.ndarray, d2: np.ndarray, max_distance: float) -> list[tuple[int, int, float]]:
@@ -110,3 +110,50 @@ def test_extractor_match_ratio_is_half_distance() -> None:
     np.testing.assert_allclose(m.ratio, [d / 2 for _, _, d in ref], atol=1e-5)
     empty = extractor.match(Keypoints(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.float32)), Keypoints(xy2, d2))
     assert empty.pts1.shape == (0, 2) and empty.ratio.shape == (0,)
+
+
+def test_heatmap_averaged_over_every_cell_phase_moves_with_the_image() -> None:
+    """A stride-8 detector is equivariant only to shifts by whole cells. Averaged over all 64
+    sub-cell shifts its heatmap moves with the image by any whole pixel (away from the borders the
+    padding reaches), which a single pass does not; without shifts it is the plain forward pass."""
+    torch.manual_seed(0)
+    net = SuperPoint(width=0.25, descriptor_dim=32).eval()
+    scene = torch.from_numpy(astronaut()[40:240, 60:380].mean(axis=2).astype(np.float32) / 255.0)[None, None]
+    h, w = 160, 256
+    every = [(dy, dx) for dy in range(8) for dx in range(8) if dy or dx]
+    with torch.no_grad():
+        base = scene[..., 8:8 + h, 8:8 + w]
+        plain, out = shift_averaged_heatmap(net, base)
+        ref = net(base)
+        assert torch.equal(plain, heatmap_from_logits(ref["logits"])) and torch.equal(out["desc_coarse"], ref["desc_coarse"])
+        single_err, avg_err = [], []
+        avg_base = shift_averaged_heatmap(net, base, every)[0]
+        for sy, sx in [(0, 1), (3, 0), (2, 5)]:
+            moved = scene[..., 8 - sy:8 - sy + h, 8 - sx:8 - sx + w]  # moved[y, x] = base[y - sy, x - sx]
+            inner = (slice(None), slice(None), slice(56, h - 56), slice(56, w - 56))
+            back = lambda m: m[..., sy:, sx:][..., :h - sy, :w - sx]  # moved's heatmap on base's pixels
+            crop = lambda m: m[..., :h - sy, :w - sx]
+            single_err.append(float((back(shift_averaged_heatmap(net, moved)[0]) - crop(plain))[inner].abs().max()))
+            avg_err.append(float((back(shift_averaged_heatmap(net, moved, every)[0]) - crop(avg_base))[inner].abs().max()))
+    peak = float(avg_base.max())
+    assert max(avg_err) < 1e-5 * max(peak, 1e-3), (avg_err, peak)
+    assert min(single_err) > 100 * max(max(avg_err), 1e-9), (single_err, avg_err)
+    with pytest.raises(ValueError, match=r"\[0, 8\)"):
+        shift_averaged_heatmap(net, base, [(8, 0)])
+
+
+def test_extractor_with_shifts_detects_on_the_averaged_heatmap() -> None:
+    """shifts reach the detections: NMS keypoints of the extractor are those of the averaged heatmap."""
+    from deepfepe.features.keypoints import extract_keypoints
+
+    torch.manual_seed(1)
+    net = SuperPoint(width=0.25, descriptor_dim=32)
+    image = np.ascontiguousarray(astronaut()[100:196, 150:302].mean(axis=2).astype(np.uint8))
+    ex = SuperPointExtractor(net, {**PARAMS, "softargmax": False, "shifts": [[4, 4]]})
+    kp = ex.detect(image)
+    with torch.no_grad():
+        heat = shift_averaged_heatmap(ex.model, torch.from_numpy(image.astype(np.float32) / 255.0)[None, None], [(4, 4)])[0]
+    ref = extract_keypoints(heat, PARAMS["nms_radius"], PARAMS["threshold"], PARAMS["border"], PARAMS["top_k"])[0][0]
+    np.testing.assert_array_equal(kp.xy, ref.numpy())
+    plain = SuperPointExtractor(net, {**PARAMS, "softargmax": False}).detect(image)
+    assert len(plain.xy) != len(kp.xy) or not np.array_equal(plain.xy, kp.xy)

@@ -194,13 +194,13 @@ def test_resume_equals_uninterrupted(pairs, inits, ci_params, tmp_path):
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-@pytest.mark.parametrize("scale", [1.0, 2.0])
-def test_exported_networks_extract_what_training_saw(pairs, inits, ci_params, tmp_path, scale):
+@pytest.mark.parametrize("scale,shifts", [(1.0, []), (2.0, []), (2.0, [[4, 4], [0, 3]])])
+def test_exported_networks_extract_what_training_saw(pairs, inits, ci_params, tmp_path, scale, shifts):
     """superpoint.pt in the cache stage's extractor gives the keypoints the end-to-end model used
-    (at the extraction scale, in frame pixels), and deepf.pt loads as a pe_train checkpoint with the
-    trained weights."""
+    (at the extraction scale and with the shifted copies, in frame pixels), and deepf.pt loads as a
+    pe_train checkpoint with the trained weights."""
     cfg = _cfg(ci_params, iterations=3)
-    cfg["extract"] = {**cfg["extract"], "scale": scale}
+    cfg["extract"] = {**cfg["extract"], "scale": scale, "shifts": shifts}
     train, val = pairs
     train_end_to_end(cfg, train, val, ci_params["evaluation"], *inits, tmp_path, progress=False)
     model = EndToEnd(SuperPoint(width=0.25), make_model(cfg), cfg["extract"])
