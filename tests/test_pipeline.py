@@ -14,8 +14,8 @@ from tests.pipeline import copy_project as _copy_project, snakemake as _snakemak
 pytestmark = pytest.mark.slow
 
 E2E = ("Sp-Df-f-end", "Sp-Df-p-end", "Sp-Df-fp-end")
-VARIANTS = ("Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p") + E2E
-DEEPF = ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p")  # trained from a cache (pe_train)
+VARIANTS = ("Si-Ran", "Si-MAGSAC", "Sp-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p", "Sp-Df-fp") + E2E
+DEEPF = ("Si-Df-f", "Si-Df-p", "Si-Df-fp", "Sp-Df-f", "Sp-Df-p", "Sp-Df-fp")  # trained from a cache (pe_train)
 
 
 def _numbers(row: str) -> list[float]:
