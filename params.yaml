@@ -325,12 +325,23 @@ e2e:
 
 # Classical pose estimators (the -Ran and -MAGSAC variants).
 estimators:
+  # feature_threshold_px overrides threshold_px for one feature type ({} = the same for all).
   ransac:                       # reference baseline: findFundamentalMat(RANSAC) -> E -> recoverPose
-    threshold_px: 0.1
+    threshold_px: 0.1           # SIFT: the paper's 0.1 px (best on the val split with 0.15; 0.2 and up are worse)
+    # The paper uses 0.1 px for SuperPoint too. Its keypoints sit 0.5-1 px off (65 % of matches within
+    # 1 px against SIFT's subpixel ones), and a 0.1 px band keeps too few of them to draw an
+    # all-inlier sample. Chosen on the val split (rotation / translation medians, 10000 draws):
+    # 0.1 0.351/3.52 (2000 draws), 0.2 0.256/2.42, 0.25 0.283/2.50, 0.3 0.317/2.86.
+    feature_threshold_px: {superpoint: 0.2}
     confidence: 0.99
-    max_iters: 2000
+    # At these thresholds the adaptive stop never triggers, so the cap is the number of draws.
+    # 2000 (the earlier default) left both baselines short; val split, 2000 -> 5000 -> 10000 draws:
+    # SIFT 0.138/1.26 -> 0.123/1.10 -> 0.117/1.01, SuperPoint (0.2 px) 0.334/3.09 -> 0.256/2.60 -> 0.256/2.42.
+    # It costs ~0.1 s per pair of CPU (the two test evaluations ~2.5 min each).
+    max_iters: 10000
   magsac:                       # findEssentialMat(USAC_MAGSAC) -> recoverPose
     threshold_px: 0.3
+    feature_threshold_px: {}
     confidence: 0.999
     max_iters: 1000
 

@@ -120,9 +120,15 @@ $defs:
   estimator:
     type: object
     additionalProperties: false
-    required: [threshold_px, confidence, max_iters]
+    required: [threshold_px, feature_threshold_px, confidence, max_iters]
     properties:
       threshold_px: {type: number, exclusiveMinimum: 0, maximum: 100}
+      feature_threshold_px:          # per-feature overrides of threshold_px ({} = threshold_px for every feature)
+        type: object
+        additionalProperties: false
+        properties:
+          sift: {type: number, exclusiveMinimum: 0, maximum: 100}
+          superpoint: {type: number, exclusiveMinimum: 0, maximum: 100}
       confidence: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       max_iters: {type: integer, minimum: 1, maximum: 1000000}
   variant:

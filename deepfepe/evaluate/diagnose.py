@@ -10,7 +10,7 @@ valid matches, as the evaluation scores every DeepF variant) is run with:
    ``evaluation.diagnose.oracle_px``, 0 elsewhere; what a perfect inlier classifier would reach
    with this solver;
 3. ``ransac_inliers``: weight 1 on the inlier set of the RANSAC baseline
-   (``cv2.findFundamentalMat`` with ``estimators.ransac``), 0 elsewhere;
+   (``cv2.findFundamentalMat`` with ``estimators.ransac`` at the cache's features' threshold), 0 elsewhere;
 4. ``pass_1`` .. ``pass_D``: the trained network's own weights after each of its D passes.
 
 Each row gives the pose errors (medians, means, headline inlier ratios) and the weight mass on
@@ -31,7 +31,7 @@ import torch
 from deepfepe.evaluate.pose_eval import decode_masks
 from deepfepe.features.cache import CorrespondenceCache
 from deepfepe.geometry import fundamental_from_pose, pose_errors, symmetric_epipolar_distance, weighted_eight_point
-from deepfepe.pose.classical import MIN_MATCHES, ransac_fundamental
+from deepfepe.pose.classical import MIN_MATCHES, estimator_settings, ransac_fundamental
 from deepfepe.pose.deepf import length_chunks
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.progress import progress_bar
@@ -113,6 +113,7 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
     fail = float(ev["failure_error_deg"])
     with CorrespondenceCache(cache_path) as c:
         d = c.read(fields=FIELDS)
+        features = str(c.attrs["features"])
     keep = d["valid"].sum(1) >= MIN_MATCHES
     given_inliers = None if ransac_pairs is None else decode_masks(ransac_pairs, d["valid"].astype(bool))[keep]
     d = {k: v[keep] for k, v in d.items()}
@@ -135,10 +136,11 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
         wn = w / np.maximum(w.sum(1, keepdims=True), 1e-300)
         return row(name, r, tr, (wn * true_in).sum(1), ev)
 
+    if given_inliers is None:
+        given_inliers = ransac_inliers(p1, p2, valid, estimator_settings(params["estimators"]["ransac"], features))
     rows = [reference("uniform", valid.astype(np.float64)),
             reference(f"oracle (< {thr:g} px)", true_in.astype(np.float64)),
-            reference("ransac_inliers", (ransac_inliers(p1, p2, valid, params["estimators"]["ransac"]) if given_inliers is None
-                                         else given_inliers).astype(np.float64))]
+            reference("ransac_inliers", given_inliers.astype(np.float64))]
 
     model, dev = load_deepf(params, model_path)
     D = int(model.iterations)

@@ -15,15 +15,15 @@ import torch
 
 from deepfepe.features.cache import CorrespondenceCache
 from deepfepe.geometry import pose_errors
-from deepfepe.pose.classical import FAILED, MIN_MATCHES, POSE_COLUMNS, PoseEstimate, get_estimator
+from deepfepe.pose.classical import FAILED, MIN_MATCHES, POSE_COLUMNS, PoseEstimate, estimator_settings, get_estimator
 from deepfepe.progress import progress_bar
 
 
 
 def classical_batch_estimator(params: Mapping[str, Any], variant: str) -> Callable[[Mapping[str, np.ndarray]], list[PoseEstimate]]:
     """Per-batch pose estimates of a classical variant (its estimator on each pair's valid matches)."""
-    pose = params["variants"][variant]["pose"]
-    estimator, est_params = get_estimator(pose), params["estimators"][pose]
+    v = params["variants"][variant]
+    estimator, est_params = get_estimator(v["pose"]), estimator_settings(params["estimators"][v["pose"]], v["features"])
 
     def run(b: Mapping[str, np.ndarray]) -> list[PoseEstimate]:
         return [estimator(b["pts1"][i][b["valid"][i]], b["pts2"][i][b["valid"][i]], b["K1"][i], b["K2"][i], est_params)

@@ -5,6 +5,8 @@ with unit-norm t whose sign comes from the cheirality check of cv2.recoverPose.
 
 - ``ransac``: the DeepFEPE reference baseline. cv2.findFundamentalMat(FM_RANSAC) in pixels,
   E = K2^T F K1 projected onto singular values (1, 1, 0), cv2.recoverPose.
+
+Each estimator's inlier threshold may differ per feature type (:func:`estimator_settings`).
 - ``magsac``: cv2.findEssentialMat(USAC_MAGSAC) with the threshold in pixels, then cv2.recoverPose.
   OpenCV's essential-matrix estimators assume one camera; pairs from two different cameras are
   first normalised by their own intrinsics (threshold divided by the mean focal length).
@@ -101,6 +103,15 @@ def estimate_magsac(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.n
             return FAILED
         E = E[:3]
     return _recover(E, n1, n2, mask)
+
+
+def estimator_settings(p: Mapping[str, Any], features: str) -> dict[str, Any]:
+    """``estimators.<name>`` (p) for matches of ``features``: its ``feature_threshold_px`` entry for
+    them, when there is one, replaces ``threshold_px`` (keypoints localised less precisely than
+    SIFT's need a wider inlier band)."""
+    out = {k: v for k, v in p.items() if k != "feature_threshold_px"}
+    out["threshold_px"] = float(p.get("feature_threshold_px", {}).get(features, p["threshold_px"]))
+    return out
 
 
 def get_estimator(name: str) -> Callable[..., PoseEstimate]:

@@ -85,3 +85,7 @@ e2e:
 # that phase on the frozen cache first, as Sp-Df-fp).
 variants:
   Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true}
+# The reference's RANSAC: 0.1 px for SuperPoint as for SIFT.
+estimators:
+  ransac:
+    feature_threshold_px: {superpoint: 0.1}
