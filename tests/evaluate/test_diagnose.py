@@ -92,3 +92,25 @@ def test_ransac_evaluations_inlier_sets_give_the_same_diagnosis(setup):
     assert encode_mask(None) == "" and np.array_equal(np.unpackbits(np.frombuffer(bytes.fromhex(encode_mask(m)), np.uint8))[:10].astype(bool), m)
     with pytest.raises(ValueError, match="does not belong"):
         decode_masks(table.iloc[1:], valid)
+
+
+def test_diagnosis_of_superpoint_matches_runs_ransac_at_their_threshold(setup, tmp_path):
+    """On a SuperPoint cache the diagnose stage's own RANSAC uses estimators.ransac's SuperPoint
+    threshold, as the Sp-Ran evaluation does: both diagnoses agree, and differ from the SIFT one."""
+    import shutil
+
+    import h5py
+
+    from deepfepe.evaluate.pose_eval import estimate_pairs
+
+    d, _ = setup
+    sp = tmp_path / "test.h5"
+    shutil.copyfile(d / "test.h5", sp)
+    with h5py.File(sp, "r+") as f:
+        f.attrs["features"] = "superpoint"
+    assert PARAMS["estimators"]["ransac"]["feature_threshold_px"]["superpoint"] != PARAMS["estimators"]["ransac"]["threshold_px"]
+    table = estimate_pairs(PARAMS, "Sp-Ran", sp, progress=False)
+    own = diagnose(PARAMS, sp, d / "df.pt", progress=False)
+    assert diagnose(PARAMS, sp, d / "df.pt", progress=False, ransac_pairs=table) == own
+    ransac = lambda res: next(r for r in res["rows"] if r["weights"] == "ransac_inliers")
+    assert ransac(own) != ransac(diagnose(PARAMS, d / "test.h5", d / "df.pt", progress=False))

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from deepfepe.config import load_params
 from deepfepe.features.cache import CacheWriter, PairRecord
-from deepfepe.evaluate.pose_eval import estimate_pairs, summarize
+from deepfepe.evaluate.pose_eval import decode_masks, estimate_pairs, summarize
 from deepfepe.pose.classical import POSE_COLUMNS
 from deepfepe.geometry import pose_errors
 from deepfepe.pose.classical import get_estimator
@@ -183,3 +183,36 @@ def test_estimate_pairs_empty_cache(tmp_path):
         pass
     with pytest.raises(ValueError, match="no pairs"):
         estimate_pairs(PARAMS, "Si-Ran", path, progress=False)
+
+
+@pytest.fixture(scope="module")
+def noisy_cache(tmp_path_factory):
+    """Three pairs with 0.15 px noise, where a 0.1 px and a 0.2 px inlier band keep different sets."""
+    path = tmp_path_factory.mktemp("noisy") / "test.h5"
+    scenes = [S.make_scene(300 + i, n=N_MAX, noise_px=0.15, outlier_frac=0.2) for i in range(3)]
+    with CacheWriter(path, len(scenes), N_MAX, {"features": "superpoint", "feature_params": {}, "domain": "synth", "split": "test"}) as w:
+        for i, sc in enumerate(scenes):
+            w.add(record(sc, N_MAX, "09", i))
+    return path, scenes
+
+
+def test_each_feature_type_gets_its_own_ransac_threshold(noisy_cache):
+    """Sp-Ran runs findFundamentalMat at estimators.ransac.feature_threshold_px.superpoint, Si-Ran at
+    threshold_px: each stored inlier mask equals OpenCV's own at that threshold, and not at the other."""
+    path, scenes = noisy_cache
+    ransac = PARAMS["estimators"]["ransac"]
+    thresholds = {"Si-Ran": ransac["threshold_px"], "Sp-Ran": ransac["feature_threshold_px"]["superpoint"]}
+    assert thresholds == {"Si-Ran": 0.1, "Sp-Ran": 0.2}
+
+    def cv2_mask(sc, thr):
+        _, m = cv2.findFundamentalMat(sc.x1.astype(np.float64), sc.x2.astype(np.float64), cv2.FM_RANSAC, thr,
+                                      ransac["confidence"], ransac["max_iters"])
+        return m.ravel().astype(bool)
+
+    valid = np.ones((len(scenes), N_MAX), bool)
+    for variant, thr in thresholds.items():
+        other = sum(thresholds.values()) - thr
+        masks = decode_masks(estimate_pairs(PARAMS, variant, path, progress=False), valid)
+        for sc, m in zip(scenes, masks):
+            np.testing.assert_array_equal(m, cv2_mask(sc, thr))
+        assert any(not np.array_equal(m, cv2_mask(sc, other)) for sc, m in zip(scenes, masks))

@@ -15,6 +15,7 @@ from deepfepe.pose.classical import (
     MIN_MATCHES,
     estimate_magsac,
     estimate_ransac,
+    estimator_settings,
     get_estimator,
     project_essential,
 )
@@ -148,3 +149,13 @@ def test_get_estimator():
     assert get_estimator("magsac") is estimate_magsac
     with pytest.raises(ValueError, match="foo"):
         get_estimator("foo")
+
+
+def test_estimator_settings_pick_the_feature_threshold():
+    """feature_threshold_px replaces threshold_px for the features it names, and only for them; the
+    other settings pass through, and the override key itself is not passed to OpenCV's wrapper."""
+    p = {"threshold_px": 0.1, "feature_threshold_px": {"superpoint": 0.2}, "confidence": 0.99, "max_iters": 7}
+    assert estimator_settings(p, "superpoint") == {"threshold_px": 0.2, "confidence": 0.99, "max_iters": 7}
+    assert estimator_settings(p, "sift") == {"threshold_px": 0.1, "confidence": 0.99, "max_iters": 7}
+    assert estimator_settings({**p, "feature_threshold_px": {}}, "superpoint")["threshold_px"] == 0.1
+    assert p["feature_threshold_px"] == {"superpoint": 0.2}   # the params are not modified
