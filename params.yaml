@@ -337,7 +337,7 @@ estimators:
     # At these thresholds the adaptive stop never triggers, so the cap is the number of draws.
     # 2000 (the earlier default) left both baselines short; val split, 2000 -> 5000 -> 10000 draws:
     # SIFT 0.138/1.26 -> 0.123/1.10 -> 0.117/1.01, SuperPoint (0.2 px) 0.334/3.09 -> 0.256/2.60 -> 0.256/2.42.
-    # It costs ~0.1 s per pair of CPU (the two test evaluations ~2.5 min each).
+    # It costs ~0.1 s of CPU per pair (each synth-kitti test evaluation ~2 min instead of ~45 s).
     max_iters: 10000
   magsac:                       # findEssentialMat(USAC_MAGSAC) -> recoverPose
     threshold_px: 0.3
