@@ -89,7 +89,7 @@ class PairEstimator:
         self.params, self.variant = params, variant
         v = params["variants"][variant]
         self.learned = v["features"] == "superpoint" or v["pose"] == "deepf"
-        self.pose, self.features = v["pose"], v["features"]
+        self.pose = v["pose"]
         ckpt = default_checkpoints(params, variant)
         if superpoint is not None and "superpoint" in ckpt:
             ckpt["superpoint"] = Path(superpoint)
@@ -112,6 +112,10 @@ class PairEstimator:
             from deepfepe.pose.deepf import load_deepf
 
             self.model, self.device = load_deepf(params, ckpt["deepf"])
+        else:
+            from deepfepe.pose.classical import estimator_settings
+
+            self.est_params = estimator_settings(params["estimators"][self.pose], v["features"])
 
     def prepare(self, img: np.ndarray) -> np.ndarray:
         """(H, W[, 3]) uint8 image at ``src_hw`` -> the image at the working size."""
@@ -128,7 +132,7 @@ class PairEstimator:
         the correspondences used, weights (M,) DeepF's final weights or None, F (3, 3) or None}."""
         import torch
 
-        from deepfepe.pose.classical import FAILED, estimator_settings, get_estimator
+        from deepfepe.pose.classical import FAILED, get_estimator
         from deepfepe.pose.deepf_pose import pose_from_fundamental
 
         m: Matches = self.extractor.match(k1, k2)
@@ -147,7 +151,7 @@ class PairEstimator:
                 weights = out["weights"][0, -1].double().cpu().numpy()
                 est = pose_from_fundamental(F, pts1.astype(np.float64), pts2.astype(np.float64), self.K, self.K2)
         else:
-            est = get_estimator(self.pose)(pts1, pts2, self.K, self.K2, estimator_settings(self.params["estimators"][self.pose], self.features))
+            est = get_estimator(self.pose)(pts1, pts2, self.K, self.K2, self.est_params)
         return {"est": est, "matches": int(len(m.ratio)), "pts1": pts1, "pts2": pts2, "weights": weights, "F": F}
 
 

@@ -5,11 +5,11 @@ with unit-norm t whose sign comes from the cheirality check of cv2.recoverPose.
 
 - ``ransac``: the DeepFEPE reference baseline. cv2.findFundamentalMat(FM_RANSAC) in pixels,
   E = K2^T F K1 projected onto singular values (1, 1, 0), cv2.recoverPose.
-
-Each estimator's inlier threshold may differ per feature type (:func:`estimator_settings`).
 - ``magsac``: cv2.findEssentialMat(USAC_MAGSAC) with the threshold in pixels, then cv2.recoverPose.
   OpenCV's essential-matrix estimators assume one camera; pairs from two different cameras are
   first normalised by their own intrinsics (threshold divided by the mean focal length).
+
+Each estimator's inlier threshold may differ per feature type (:func:`estimator_settings`).
 """
 from __future__ import annotations
 
