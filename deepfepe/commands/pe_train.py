@@ -51,4 +51,5 @@ def run(args: argparse.Namespace) -> None:
         if v["features"] == "superpoint":
             ckpts["superpoint"] = paths.path(p, "superpoint")  # the frozen SuperPoint of the caches
         register_pose_model(tracked, p, args.variant, args.seed, ckpts)
-    print(f"DeepF {args.variant}: best step {summary['best_step']}: {summary['best']} ({summary['skipped_steps']} skipped steps)")
+    print(f"DeepF {args.variant}: best step {summary['best_step']}: {summary['best']}; best.pt holds step "
+          f"{summary['published_step']} ({summary['skipped_steps']} skipped steps)")

@@ -374,7 +374,7 @@ properties:
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start, max_matches]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start, publish, max_matches]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
@@ -385,6 +385,7 @@ properties:
           checkpoint_every: {type: integer, minimum: 1}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
           validate_start: {type: boolean}
+          publish: {type: string, enum: [best, last], description: "best.pt holds the best validated step's weights, or the last step's"}
           max_matches:
             description: each training pair keeps a random this many of its valid matches per step (null = all of them)
             type: [integer, "null"]

@@ -3,8 +3,9 @@ each trained variant a failing comparison puts first.
 
 Two mechanisms are read from the training stages' ``metrics.json`` (best validation step, steps):
 
-- a fine-tuning run (a variant with an ``init``) whose best validation is step 0 published its
-  start, so the variant *is* its init: its comparisons with the init tie;
+- a fine-tuning run (a variant with an ``init``) that published step 0 (``published_step``, or
+  before that field the best validation step) published its start, so the variant *is* its init:
+  its comparisons with the init tie;
 - a run whose best validation is its last step was still improving when it stopped.
 
 Each is followed by the diagnose stage's numbers for the variant's test cache (its own diagnosis,
@@ -64,7 +65,7 @@ def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], t
             continue
         seeds = paths.variant_seeds(params, v)
         init = params["variants"][v]["init"]
-        start = [s for s, r in zip(seeds, runs) if int(r["best_step"]) == 0]
+        start = [s for s, r in zip(seeds, runs) if int(r.get("published_step", r["best_step"])) == 0]
         last = [s for s, r in zip(seeds, runs) if int(r["best_step"]) == int(r["steps"]) and int(r["steps"]) > 0]
         lost: dict[str, set[tuple[str, str]]] = {}
         for r in comps:
@@ -84,6 +85,8 @@ def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], t
         else:
             best = ", ".join(f"{int(r['best_step'])}" for r in runs)
             text += f" Its best validation step (of {int(runs[0]['steps'])}): {best}."
+            if all(int(r.get("published_step", r["best_step"])) == int(r["steps"]) for r in runs):
+                text += " It publishes its last step (`publish: last`)."
         lines.append(text)
         own = diagnostics.get(v)
         if own is None and start and len(start) == len(seeds) and init in diagnostics:

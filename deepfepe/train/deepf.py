@@ -23,7 +23,7 @@ from deepfepe.pose.deepf import DeepF, length_chunks, make_model, trimmed_length
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_loss, make_virtual_correspondences, pose_loss
 from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, learning_rate, validate_start, start_or_resume, step_generators, summary
-from deepfepe.checkpoint_files import device
+from deepfepe.checkpoint_files import device, save_checkpoint
 from deepfepe.geometry import pose_errors
 from deepfepe.progress import progress_bar
 
@@ -195,7 +195,9 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     are finite (a degenerate weighted design counts as non-finite), then validation and checkpoints
     (:func:`deepfepe.train.checkpoint.end_of_step`, best by ``score``). With ``cfg['validate_start']``
     the starting weights are validated first and compete for the best checkpoint
-    (:func:`deepfepe.train.checkpoint.validate_start`). Returns :func:`summary`.
+    (:func:`deepfepe.train.checkpoint.validate_start`); with ``cfg['publish'] == 'last'`` the last
+    step's weights are ``best.pt`` whatever validated best. Returns :func:`summary` and
+    ``published_step``, the step whose weights ``best.pt`` holds.
     """
     if cfg.get("validate_start"):
         validate_start(state, model, out_dir, cfg_hash, validate_fn, "score", log)
@@ -222,7 +224,10 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
                  **parts}, state.step)
         end_of_step(state, cfg, model, opt, out_dir, cfg_hash, validate_fn, "score", log)
     bar.close()
-    return summary(state)
+    publish = cfg.get("publish", "best")
+    if publish == "last":  # end_of_step published the best validated step; the last one replaces it
+        save_checkpoint(out_dir / "best.pt", model, None, state, cfg_hash)
+    return {**summary(state), "published_step": state.step if publish == "last" else state.best_step}
 
 
 def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:

@@ -242,3 +242,27 @@ def test_summary_names_what_blocks_a_claim_from_the_training_and_diagnose_files(
     assert "- **Sp-Df-f**" not in section and "- **Si-Ran**" not in section
     # Without the training files (older callers) there is no such section.
     assert "What blocks" not in summary_markdown(p, pose, {}, None, diagnostics)
+
+
+def test_a_run_that_publishes_its_last_step_is_not_read_as_its_start(default_params):
+    """With `publish: last`, a fine-tuning run whose best validation is step 0 still publishes its
+    last step: the summary must not call it its init, and says what it publishes."""
+    p = copy.deepcopy(default_params)
+    pose = _pose(p, {"Sp-Df-f", "Si-Ran"})  # Si-Df-fp loses to Si-Ran: it gets a line
+    best = {"score": 0.333, "rot_median": 0.245, "trans_median": 1.99}
+    training = {v: [{"best_step": 600, "published_step": 600, "steps": 600, "best": best}]
+                for v in ("Si-Df-f", "Si-Df-p", "Sp-Df-f", "Sp-Df-p", "Sp-Df-fp")}
+    training.update({v: [{"best_step": 0, "published_step": 50, "steps": 50, "best": best}]
+                     for v in ("Sp-Df-fp-end", "Sp-Df-f-end", "Sp-Df-p-end")})
+    training["Si-Df-fp"] = [{"best_step": 0, "published_step": 600, "steps": 600, "best": best}]
+    md = summary_markdown(p, pose, {}, None, {}, training)
+    section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0]
+    si = next(l for l in section.splitlines() if l.startswith("- **Si-Df-fp**"))
+    assert "published its start" not in si
+    assert "best validation step (of 600): 0" in si and "publishes its last step" in si
+    # The same record without `published_step` (best.pt = the best step) is its start.
+    training["Si-Df-fp"] = [{"best_step": 0, "steps": 600, "best": best}]
+    md = summary_markdown(p, pose, {}, None, {}, training)
+    section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0]
+    si = next(l for l in section.splitlines() if l.startswith("- **Si-Df-fp**"))
+    assert "published its start at every seed" in si

@@ -113,6 +113,7 @@ def test_best_step_before_the_kill_survives_snakemake_removing_outputs(caches, c
     p = _params(ci_params, iterations=30, val_every=10, checkpoint_every=10)
     cfg = trainer_config(p, "Si-Df-f")
     cfg["lr"] = 5.0e-2  # so large that later steps get worse: the best is an early step
+    cfg["publish"] = "best"
     train, val = read_pairs(caches[0]), read_pairs(caches[1])
     full = train_deepf(cfg, train, val, p["evaluation"], None, tmp_path / "full", progress=False)
     assert full["best_step"] < 30, "the test needs a best step before the end"
@@ -306,3 +307,29 @@ def test_max_matches_trains_on_the_sample(caches, ci_params, tmp_path):
     assert widths == [32] * 8
     for x, y in zip(_weights(tmp_path / "a" / "last.pt", cfg), _weights(tmp_path / "b" / "last.pt", cfg)):
         assert torch.equal(x, y)
+
+
+def test_publish_last_writes_the_last_step_and_records_the_best(tmp_path):
+    """`publish: last`: best.pt holds the weights of the last step (equal to last.pt's), while the
+    summary still records the best validated step (here the start) and names the published one."""
+    from deepfepe.checkpoint_files import TrainState
+    from deepfepe.train.deepf import training_loop
+
+    torch.manual_seed(0)
+    model = torch.nn.Linear(3, 1)
+    start = {k: v.clone() for k, v in model.state_dict().items()}
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    x = torch.randn(4, 3)
+    cfg = {"iterations": 4, "batch_size": 2, "lr": 0.1, "seed": 0, "val_every": 2, "checkpoint_every": 2,
+           "validate_start": True, "publish": "last"}
+    score = lambda: {"score": -float(sum((model.state_dict()[k] - start[k]).abs().sum() for k in start))}
+    out = training_loop(model, opt, TrainState(), cfg, 4, lambda idx, k: (model(x[idx]).sum(), {}), score, tmp_path, "h",
+                        "test", None, progress=False)
+    assert out["best_step"] == 0 and out["published_step"] == 4 and out["steps"] == 4
+    best, last = torch.nn.Linear(3, 1), torch.nn.Linear(3, 1)
+    load_checkpoint(tmp_path / "best.pt", best)
+    load_checkpoint(tmp_path / "last.pt", last)
+    for k in start:
+        assert torch.equal(best.state_dict()[k], last.state_dict()[k])
+        assert torch.equal(best.state_dict()[k], model.state_dict()[k])
+    assert not torch.equal(best.state_dict()["weight"], start["weight"])

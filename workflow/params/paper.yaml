@@ -72,6 +72,7 @@ pe:
     lr_schedule: {kind: constant, final_fraction: 1.0}
     val_every: 200
     validate_start: false               # the paper keeps the last step
+    publish: last
     max_matches: null                   # every match in every step
     checkpoint_every: 200
   f_loss:
