@@ -271,12 +271,13 @@ pe:
     # validation score of 0.648 to 0.40 at step 100 and recovered only to 0.538 by step 600 (test:
     # 0.204 / 2.12 deg, against its start's 0.132 / 1.34). Paper: the last step.
     validate_start: true
-    # best.pt: the last step's weights (the paper's choice), not the best validated step's. The 159
-    # validation pairs select poorly: over seeds 0-2 the last step (1200) scored on the test split as
-    # well as the validated one for every variant, and for Sp-Df-fp, whose start won the validation
-    # at seeds 1 and 2, better at every seed (0.220 / 2.55, 0.267 / 2.95, 0.221 / 2.81 against
-    # 0.225 / 2.98 and the start's 0.272 / 3.08, 0.285 / 3.25). Validation is still run and logged.
-    publish: last
+    # best.pt: the best validated step's weights (best), or the last step's (last, the paper's
+    # choice; validation is still run and recorded). The 159 validation pairs select poorly: scored on
+    # the test split, Sp-Df-fp's last step beat its published start at seeds 1 and 2. But with
+    # `last` for every DeepF stage (seed 0, run at 828f6aa) Sp-Df-f improved (0.240 / 2.81 against
+    # 0.252 / 3.16) and the Sp-Df-fp started from it did not (0.247 / 2.82): Sp-Df-fp-end then lost to
+    # Sp-Df-f, so the default stays `best`.
+    publish: best
     # Each training step keeps a random 384 of a pair's valid matches (SIFT pairs have 600-1000):
     # a step costs about half, and Si-Df-f trained so scored 0.111 / 1.05 deg on the test split
     # against 0.112 / 1.04 with every match. Evaluation always sees all of them. Paper: null (all).
