@@ -233,10 +233,10 @@ def test_training_steps_use_the_scheduled_rate(caches, ci_params, tmp_path):
     assert rates[10] == pytest.approx(0.1 * cfg["lr"])
 
 
-@pytest.mark.parametrize("validate_start", [False, True])
-def test_validate_start_lets_the_starting_weights_win(tmp_path, validate_start):
-    """A fine-tuning run whose every step lowers the validation score publishes its starting
-    weights as best.pt when validate_start is on, and its best step otherwise."""
+def _toy_training_loop(tmp_path, **cfg_extra):
+    """`training_loop` on a 3-input linear model for 4 steps, validated every 2, whose score falls as
+    the weights move away from the start (so step 0 is the true best). Returns (summary, model,
+    starting state dict)."""
     from deepfepe.checkpoint_files import TrainState
     from deepfepe.train.deepf import training_loop
 
@@ -245,12 +245,18 @@ def test_validate_start_lets_the_starting_weights_win(tmp_path, validate_start):
     start = {k: v.clone() for k, v in model.state_dict().items()}
     opt = torch.optim.SGD(model.parameters(), lr=0.1)
     x = torch.randn(4, 3)
-    cfg = {"iterations": 4, "batch_size": 2, "lr": 0.1, "seed": 0, "val_every": 2, "checkpoint_every": 2,
-           "validate_start": validate_start}
-    # The score falls as the weights move away from the start, so step 0 is the true best.
+    cfg = {"iterations": 4, "batch_size": 2, "lr": 0.1, "seed": 0, "val_every": 2, "checkpoint_every": 2, **cfg_extra}
     score = lambda: {"score": -float(sum((model.state_dict()[k] - start[k]).abs().sum() for k in start))}
     out = training_loop(model, opt, TrainState(), cfg, 4, lambda idx, k: (model(x[idx]).sum(), {}), score, tmp_path, "h",
                         "test", None, progress=False)
+    return out, model, start
+
+
+@pytest.mark.parametrize("validate_start", [False, True])
+def test_validate_start_lets_the_starting_weights_win(tmp_path, validate_start):
+    """A fine-tuning run whose every step lowers the validation score publishes its starting
+    weights as best.pt when validate_start is on, and its best step otherwise."""
+    out, model, start = _toy_training_loop(tmp_path, validate_start=validate_start)
     best = torch.nn.Linear(3, 1)
     load_checkpoint(tmp_path / "best.pt", best)
     if validate_start:
@@ -312,19 +318,7 @@ def test_max_matches_trains_on_the_sample(caches, ci_params, tmp_path):
 def test_publish_last_writes_the_last_step_and_records_the_best(tmp_path):
     """`publish: last`: best.pt holds the weights of the last step (equal to last.pt's), while the
     summary still records the best validated step (here the start) and names the published one."""
-    from deepfepe.checkpoint_files import TrainState
-    from deepfepe.train.deepf import training_loop
-
-    torch.manual_seed(0)
-    model = torch.nn.Linear(3, 1)
-    start = {k: v.clone() for k, v in model.state_dict().items()}
-    opt = torch.optim.SGD(model.parameters(), lr=0.1)
-    x = torch.randn(4, 3)
-    cfg = {"iterations": 4, "batch_size": 2, "lr": 0.1, "seed": 0, "val_every": 2, "checkpoint_every": 2,
-           "validate_start": True, "publish": "last"}
-    score = lambda: {"score": -float(sum((model.state_dict()[k] - start[k]).abs().sum() for k in start))}
-    out = training_loop(model, opt, TrainState(), cfg, 4, lambda idx, k: (model(x[idx]).sum(), {}), score, tmp_path, "h",
-                        "test", None, progress=False)
+    out, model, start = _toy_training_loop(tmp_path, validate_start=True, publish="last")
     assert out["best_step"] == 0 and out["published_step"] == 4 and out["steps"] == 4
     best, last = torch.nn.Linear(3, 1), torch.nn.Linear(3, 1)
     load_checkpoint(tmp_path / "best.pt", best)
