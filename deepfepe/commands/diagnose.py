@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> None:
         tracked.log_metrics({r["weights"].split(" ")[0]: {k: v for k, v in r.items() if k != "weights"} for r in result["rows"]})
         tracked.log_artifact(args.out)
     for r in result["rows"]:
-        print(f"{r['weights']:>18}: rot {r['rot_median']:.3f} / trans {r['trans_median']:.2f} deg, inlier mass {r['inlier_mass']:.3f}")
+        print(f"{r['weights']:>18}: rot {r['rot_median']:.3f} / trans {r['trans_median']:.2f} deg, inlier mass {r['inlier_mass']:.3f}, "
+              f"{r['effective_points']:.0f} effective points")
 
 
 def ransac_table(args: argparse.Namespace):

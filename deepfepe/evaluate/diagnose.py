@@ -17,7 +17,9 @@ Each row gives the pose errors (medians, means, headline inlier ratios) and the 
 true inliers: the mean over pairs of the summed weight of the matches under ``oracle_px`` (1 for
 the oracle, the true-inlier fraction for uniform weights). The gap between the oracle and the
 last pass is what training has to close; a mass that rises pass by pass shows the iterations
-re-weighting towards the inliers.
+re-weighting towards the inliers. And the median effective number of matches each weighting
+rests on, ``(sum w)^2 / sum w^2``: all valid matches for uniform weights, the true inliers for the
+oracle; a network that piles its weight onto a handful of matches shows it here.
 """
 from __future__ import annotations
 
@@ -85,13 +87,20 @@ def _errors(F: np.ndarray, ok: np.ndarray, d: Mapping[str, np.ndarray], fail: fl
     return pose_errors(R, t, d["R"], d["t"], ok=ok & rec, failure_error_deg=fail)
 
 
-def row(name: str, r: np.ndarray, tr: np.ndarray, mass: np.ndarray, ev: Mapping[str, Any]) -> dict[str, Any]:
-    """One diagnostic row: error medians / means, headline inlier ratios, mean weight mass on true inliers."""
+def effective_points(w: np.ndarray) -> np.ndarray:
+    """Effective number of matches ``(sum w)^2 / sum w^2`` of each row of weights w (P, N) >= 0: k
+    for equal weight on k matches, whatever the scale (Kish's effective sample size)."""
+    return w.sum(1) ** 2 / np.maximum((w * w).sum(1), 1e-300)
+
+
+def row(name: str, r: np.ndarray, tr: np.ndarray, mass: np.ndarray, eff: np.ndarray, ev: Mapping[str, Any]) -> dict[str, Any]:
+    """One diagnostic row: error medians / means, headline inlier ratios, mean weight mass on true
+    inliers, median effective number of matches (``eff`` (P,), :func:`effective_points`)."""
     return {"weights": name, "rot_median": float(np.median(r)), "trans_median": float(np.median(tr)),
             "rot_mean": float(np.mean(r)), "trans_mean": float(np.mean(tr)),
             "rot_inlier": float(np.mean(r < float(ev["rotation_threshold_deg"]))),
             "trans_inlier": float(np.mean(tr < float(ev["translation_threshold_deg"]))),
-            "inlier_mass": float(np.mean(mass))}
+            "inlier_mass": float(np.mean(mass)), "effective_points": float(np.median(eff))}
 
 
 def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str | Path, progress: bool = True,
@@ -134,7 +143,7 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
         F, ok = solve(p1, p2, w)
         r, tr = _errors(F, ok, d, fail)
         wn = w / np.maximum(w.sum(1, keepdims=True), 1e-300)
-        return row(name, r, tr, (wn * true_in).sum(1), ev)
+        return row(name, r, tr, (wn * true_in).sum(1), effective_points(w), ev)
 
     if given_inliers is None:
         given_inliers = ransac_inliers(p1, p2, valid, estimator_settings(params["estimators"]["ransac"], features))
@@ -160,6 +169,6 @@ def diagnose(params: Mapping[str, Any], cache_path: str | Path, model_path: str 
     ok = np.ones(len(valid), bool)
     for k in range(F_all.shape[1]):
         r, tr = _errors(F_all[:, k], ok, d, fail)
-        rows.append(row(f"pass_{k + 1}", r, tr, (W_all[:, k] * true_in).sum(1), ev))
+        rows.append(row(f"pass_{k + 1}", r, tr, (W_all[:, k] * true_in).sum(1), effective_points(W_all[:, k]), ev))
     return {"n_pairs": int(len(valid)), "oracle_px": thr, "mean_matches": float(n_valid.mean()),
             "true_inlier_fraction": float(np.mean(true_in.sum(1) / np.maximum(n_valid, 1))), "rows": rows}

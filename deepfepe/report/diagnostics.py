@@ -31,13 +31,16 @@ def markdown(results: Mapping[str, Mapping[str, Any]], domain: str) -> list[str]
              f"On the `{domain}` test pairs, the solver DeepF uses, with: every match weighted equally (`uniform`); weight 1 on "
              "the matches within the threshold of the true epipolar geometry (`oracle`, a perfect inlier classifier); "
              "the RANSAC baseline's inlier set; and the trained network after each pass. `inlier mass`: the mean summed "
-             "weight on true inliers. The gap between `oracle` and the last pass is what training has not closed.", ""]
+             "weight on true inliers; `eff. points`: the median effective number of matches a weighting uses, "
+             "(sum w)^2 / sum w^2 (k for equal weight on k matches). The gap between `oracle` and the last pass is what "
+             "training has not closed.", ""]
     for v, res in results.items():
         lines += [f"### {v}", "", f"{res['n_pairs']} pairs, {res['mean_matches']:.0f} matches per pair, "
                   f"{100 * res['true_inlier_fraction']:.1f} % of them within {res['oracle_px']:g} px of the true epipolar lines.", "",
-                  "| weights | rot. median | trans. median | rot. inlier | trans. inlier | inlier mass |", "|---|---|---|---|---|---|"]
+                  "| weights | rot. median | trans. median | rot. inlier | trans. inlier | inlier mass | eff. points |",
+                  "|---|---|---|---|---|---|---|"]
         for r in res["rows"]:
             lines.append(f"| {r['weights']} | {r['rot_median']:.3f} | {r['trans_median']:.2f} | {r['rot_inlier']:.3f} | "
-                         f"{r['trans_inlier']:.3f} | {r['inlier_mass']:.3f} |")
+                         f"{r['trans_inlier']:.3f} | {r['inlier_mass']:.3f} | {r['effective_points']:.0f} |")
         lines.append("")
     return lines

@@ -59,6 +59,13 @@ def test_rows_order_the_weightings_as_expected(setup):
     assert 0.5 < res["true_inlier_fraction"] < 0.65
     assert rows["oracle"]["inlier_mass"] == pytest.approx(1.0)
     assert rows["uniform"]["inlier_mass"] == pytest.approx(res["true_inlier_fraction"], abs=1e-9)
+    # Effective points: every valid match for uniform weights, the true inliers for the oracle (equal
+    # weights: exactly their count), and a softmax weighting strictly inside (1, N).
+    assert rows["uniform"]["effective_points"] == pytest.approx(250.0)
+    f = lambda a: np.asarray(a, np.float64)[None]
+    counts = [int((true_distance(f(sc.x1), f(sc.x2), f(sc.K1), f(sc.K2), f(sc.R), f(sc.t))[0] < float(res["oracle_px"])).sum()) for sc in scenes]
+    assert rows["oracle"]["effective_points"] == pytest.approx(float(np.median(counts)))
+    assert all(1.0 < rows[f"pass_{k}"]["effective_points"] < 250.0 for k in range(1, D + 1))
     # Uniform weights are wrecked by the outliers; the oracle and RANSAC's inliers are not.
     assert rows["uniform"]["rot_median"] > 5 * rows["oracle"]["rot_median"]
     assert rows["oracle"]["rot_median"] < 0.2 and rows["oracle"]["trans_median"] < 2.0

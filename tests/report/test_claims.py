@@ -209,7 +209,7 @@ def test_pick_pairs_rotation_and_translation_dominated():
 
 def _diag(oracle: tuple[float, float], ransac: tuple[float, float], last: tuple[float, float], mass: float) -> dict:
     row = lambda name, rt, m: {"weights": name, "rot_median": rt[0], "trans_median": rt[1], "rot_inlier": 0.5, "trans_inlier": 0.5,
-                               "inlier_mass": m}
+                               "inlier_mass": m, "effective_points": 80.0}
     return {"n_pairs": 100, "oracle_px": 1.0, "mean_matches": 240.0, "true_inlier_fraction": 0.6, "rows": [row("uniform", (3.0, 40.0), 0.6), row("oracle (< 1 px)", oracle, 1.0),
                                                        row("ransac_inliers", ransac, 0.9), row("pass_1", (1.0, 9.0), 0.6),
                                                        row("pass_5", last, mass)]}
