@@ -7,7 +7,7 @@ Run it after the pipeline (the benchmarks read its rendered frames, caches and c
 --scaling adds bench_scaling.py on the classical part of the ci DAG (render -> SIFT cache ->
 RANSAC / MAGSAC evaluation) at 1x, 2x and 4x the frames (minutes); --scaling-full runs the whole
 ci DAG at each factor (about half an hour on 2 cores). --only runs the named benchmarks (render,
-features, pe, e2e, inference, scaling, scaling-full) and keeps the other sections already
+features, pe, e2e, inference, real-pair, scaling, scaling-full) and keeps the other sections already
 recorded in the file.
 """
 from __future__ import annotations
@@ -49,7 +49,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--scaling", action="store_true")
     ap.add_argument("--scaling-full", action="store_true")
-    ap.add_argument("--only", nargs="+", choices=["render", "features", "pe", "e2e", "inference", "scaling", "scaling-full"])
+    ap.add_argument("--only", nargs="+", choices=["render", "features", "pe", "e2e", "inference", "real-pair", "scaling", "scaling-full"])
     args = ap.parse_args()
     common = ["--configfile", *args.configfile, "--threads", str(args.threads)]
     runs = {"render": ("render", ["bench_render.py", "--configfile", *args.configfile]),
@@ -57,10 +57,11 @@ def main() -> None:
             "pe": ("DeepF: cache reading, training, inference", ["bench_pe.py", *common]),
             "e2e": ("end-to-end training step", ["bench_e2e.py", *common]),
             "inference": ("image pair to pose: Si-MAGSAC vs Sp-Df-fp-end", ["bench_inference.py", *common]),
+            "real-pair": ("every variant on a real calibrated photograph pair (sideways stereo)", ["bench_real_pair.py", *common]),
             "scaling": ("scaling with the number of frames (ci profile, classical part of the DAG)",
                         ["bench_scaling.py", "--target", *SCALING_TARGETS]),
             "scaling-full": ("scaling with the number of frames (ci profile, whole DAG)", ["bench_scaling.py"])}
-    chosen = args.only or ["render", "features", "pe", "e2e", "inference"] + ["scaling"] * args.scaling + ["scaling-full"] * args.scaling_full
+    chosen = args.only or ["render", "features", "pe", "e2e", "inference", "real-pair"] + ["scaling"] * args.scaling + ["scaling-full"] * args.scaling_full
     sections = _sections(OUT) if args.only else {}
     header = (f"on {platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}), "
               f"torch {torch.__version__}, {args.threads} thread(s), parameters {' + '.join(args.configfile)}")

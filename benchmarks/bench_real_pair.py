@@ -1,0 +1,70 @@
+"""Print every variant's pose error on a real, calibrated photograph pair with known pose.
+
+    python benchmarks/bench_real_pair.py [--configfile params.yaml ...] [--variants Sp-Ran Sp-Df-f ...] [--threads 1]
+
+The pair is scikit-image's ``stereo_motorcycle`` (Middlebury 2014, rectified, 500x741, shipped
+inside the package): the right view is the left one moved sideways by the baseline, with no
+rotation, so the true pose is R = I, t = (-1, 0, 0) (X2 = R X1 + t). Its calibration (focal
+length 994.978 px, principal point (311.193, 254.877), the right view's shifted by 31.086 px in x)
+is the one scikit-image documents for these down-sampled images. Every variant runs as
+``deepfepe estimate`` runs it, with the pipeline's checkpoints of the profile (run the pipeline
+first): learned variants at about the training frames' pixel count with the photograph's aspect
+ratio. Sideways motion is one the training never shows (it is forward driving only), so this
+measures how far each variant's learning carries off the training motion, on one pair.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from deepfepe.config import load_params
+from deepfepe.estimate import EstimateError, estimate_pair
+from deepfepe.geometry import pose_errors
+
+FOCAL_PX = 994.978
+PRINCIPAL = (311.193, 254.877)
+RIGHT_DX_PX = 31.086
+R_TRUE = np.eye(3)
+T_TRUE = np.array([-1.0, 0.0, 0.0])
+
+
+def intrinsics(dx: float = 0.0) -> np.ndarray:
+    """(3, 3) intrinsics of the left view, or of the right one with ``dx`` = its principal point shift."""
+    return np.array([[FOCAL_PX, 0.0, PRINCIPAL[0] + dx], [0.0, FOCAL_PX, PRINCIPAL[1]], [0.0, 0.0, 1.0]])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--configfile", nargs="+", default=["params.yaml"])
+    ap.add_argument("--variants", nargs="*", help="default: every variant of the profile")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    import skimage.data
+
+    left, right, _ = skimage.data.stereo_motorcycle()
+    p = load_params(args.configfile)
+    variants = args.variants or list(p["variants"])
+    print(f"stereo_motorcycle {left.shape[1]}x{left.shape[0]}, true pose R = I, t = (-1, 0, 0); profile {p['profile']}, "
+          f"seed {p['seeds'][0]}")
+    print("| variant | rotation error (deg) | translation error (deg) | resolution used | correspondences | DeepF effective points |")
+    print("|---|---|---|---|---|---|")
+    for v in variants:
+        try:
+            r = estimate_pair(p, v, left, right, intrinsics(), K2=intrinsics(RIGHT_DX_PX))
+        except EstimateError as e:
+            print(f"| {v} | not run: {e} | | | | |")
+            continue
+        if not r["ok"]:
+            print(f"| {v} | failed | failed | | {r['correspondences']} | |")
+            continue
+        rot, tr = pose_errors(np.array(r["R"])[None], np.array(r["t"])[None], R_TRUE[None], T_TRUE[None])
+        h, w = r["resolution"]["used"]
+        eff = r["deepf_weights"]["effective_points"] if r["deepf_weights"] else None
+        print(f"| {v} | {rot[0]:.2f} | {tr[0]:.1f} | {w}x{h} | {r['correspondences']} | {'' if eff is None else f'{eff:.0f}'} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,33 @@
+"""benchmarks/bench_real_pair.py: its ground truth for scikit-image's stereo_motorcycle pair (pose and
+intrinsics) is what a classical estimator finds on the real images."""
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import skimage.data
+
+from deepfepe.estimate import estimate_pair
+from deepfepe.geometry import pose_errors
+from tests.conftest import REPO
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_real_pair", REPO / "benchmarks/bench_real_pair.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_sift_magsac_recovers_the_documented_sideways_pose(default_params):
+    """SIFT + MAGSAC (OpenCV, no learned part) on the real pair lands within 0.5 deg / 2 deg of the
+    benchmark's R = I, t = (-1, 0, 0); with the sign of t flipped it would be ~180 deg off, and
+    without the right view's principal-point shift the rotation would absorb it."""
+    b = _bench()
+    left, right, _ = skimage.data.stereo_motorcycle()
+    r = estimate_pair(default_params, "Si-MAGSAC", left, right, b.intrinsics(), K2=b.intrinsics(b.RIGHT_DX_PX))
+    assert r["ok"] and r["resolution"]["used"] == [500, 741]
+    rot, tr = pose_errors(np.array(r["R"])[None], np.array(r["t"])[None], b.R_TRUE[None], b.T_TRUE[None])
+    assert rot[0] < 0.5 and tr[0] < 2.0, (rot, tr)
+    _, flipped = pose_errors(np.array(r["R"])[None], -np.array(r["t"])[None], b.R_TRUE[None], b.T_TRUE[None])
+    assert flipped[0] > 170.0
