@@ -385,7 +385,7 @@ properties:
           checkpoint_every: {type: integer, minimum: 1}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
           validate_start: {type: boolean}
-          publish: {type: string, enum: [best, last], description: "best.pt holds the best validated step's weights, or the last step's"}
+          publish: {type: string, enum: [best, last, last_if_init], description: "best.pt holds the best validated step's weights, the last step's, or the last step's for a variant that starts from an init and the best validated step's otherwise"}
           max_matches:
             description: each training pair keeps a random this many of its valid matches per step (null = all of them)
             type: [integer, "null"]

@@ -154,6 +154,17 @@ def pose_scores(R: np.ndarray, t: np.ndarray, ok: np.ndarray, R_gt: np.ndarray, 
             "trans_median": float(np.median(tr)), "failed": float((~ok).sum())}
 
 
+def published_choice(publish: str, from_init: bool) -> str:
+    """What ``best.pt`` holds, 'best' or 'last', for ``pe.train.publish`` and whether the run starts
+    from an init: ``last_if_init`` is 'last' for a fine-tuning phase (Si-Df-fp from Si-Df-f) and
+    'best' for a run from scratch."""
+    if publish == "last_if_init":
+        return "last" if from_init else "best"
+    if publish not in ("best", "last"):
+        raise ValueError(f"pe.train.publish must be best, last or last_if_init, got {publish!r}")
+    return publish
+
+
 def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mapping[str, Any], init: str | Path | None,
                 out_dir: str | Path, log: MetricsLogger | None = None, progress: bool = True) -> dict[str, Any]:
     """Train (or resume) DeepF; writes ``best.pt`` and ``last.pt`` under ``out_dir``.
@@ -163,12 +174,14 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
             max_grad_norm) plus ``model``, ``f_loss``, ``pose_loss`` and ``loss`` ('f' or 'pose').
         train, val: the pairs (:func:`read_pairs`).
         ev: ``evaluation`` (headline thresholds, failure error) for validation.
-        init: checkpoint to start from (the ``-fp`` variants start from ``-f``), or None.
+        init: checkpoint to start from (the ``-fp`` variants start from ``-f``), or None; with
+            ``publish: last_if_init`` it decides what ``best.pt`` holds (:func:`published_choice`).
     Returns:
         summary: best validation metrics, best step, skipped (non-finite) steps, steps.
     """
     dev = device()
     out_dir = Path(out_dir)
+    cfg = {**dict(cfg), "publish": published_choice(str(cfg.get("publish", "best")), init is not None)}
     # The evaluation thresholds pick the best checkpoint, so they belong to the configuration too.
     h = config_hash({**dict(cfg), "init": str(init) if init else None, "evaluation": dict(ev)})
 

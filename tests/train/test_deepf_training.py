@@ -327,3 +327,25 @@ def test_publish_last_writes_the_last_step_and_records_the_best(tmp_path):
         assert torch.equal(best.state_dict()[k], last.state_dict()[k])
         assert torch.equal(best.state_dict()[k], model.state_dict()[k])
     assert not torch.equal(best.state_dict()["weight"], start["weight"])
+
+
+def test_publish_last_if_init_publishes_the_last_step_of_a_fine_tuning_phase_only(caches, ci_params, tmp_path):
+    """`publish: last_if_init`: a run from scratch publishes its best validated step (here an early
+    one), a run from an init (Si-Df-fp from Si-Df-f) its last step, whatever validated best."""
+    from deepfepe.train.deepf import published_choice
+
+    assert [published_choice("last_if_init", b) for b in (False, True)] == ["best", "last"]
+    assert published_choice("best", True) == "best" and published_choice("last", False) == "last"
+    with pytest.raises(ValueError, match="last_if_init"):
+        published_choice("first", True)
+    p = _params(ci_params, iterations=30, val_every=10, checkpoint_every=10, validate_start=True, publish="last_if_init")
+    train, val = read_pairs(caches[0]), read_pairs(caches[1])
+    cfg_f = dict(trainer_config(p, "Si-Df-f"), lr=5.0e-2)  # so large that later steps get worse: the best is an early one
+    f = train_deepf(cfg_f, train, val, p["evaluation"], None, tmp_path / "f", progress=False)
+    assert f["best_step"] < 30 and f["published_step"] == f["best_step"], "the test needs a best step before the end"
+    assert not all(torch.equal(a, b) for a, b in zip(_weights(tmp_path / "f" / "best.pt", cfg_f), _weights(tmp_path / "f" / "last.pt", cfg_f)))
+    cfg_fp = dict(trainer_config(p, "Si-Df-fp"), lr=5.0e-2)
+    fp = train_deepf(cfg_fp, train, val, p["evaluation"], tmp_path / "f" / "best.pt", tmp_path / "fp", progress=False)
+    assert fp["published_step"] == 30
+    for a, b in zip(_weights(tmp_path / "fp" / "best.pt", cfg_fp), _weights(tmp_path / "fp" / "last.pt", cfg_fp)):
+        assert torch.equal(a, b)
