@@ -59,10 +59,13 @@ def default_checkpoints(params: Mapping[str, Any], variant: str) -> dict[str, Pa
 
 def weight_summary(w: np.ndarray) -> dict[str, float]:
     """DeepF's final weights (M,) summed to 1: the largest, the effective number of points
-    1 / sum(w^2), how many exceed the uniform weight 1 / M, and the mass of the top 10 %."""
+    (:func:`deepfepe.evaluate.diagnose.effective_points`, 1 / sum(w^2) here), how many exceed the
+    uniform weight 1 / M, and the mass of the top 10 %."""
+    from deepfepe.evaluate.diagnose import effective_points
+
     m = len(w)
     top = np.sort(w)[::-1][: max(1, int(np.ceil(0.1 * m)))]
-    return {"max": float(w.max()), "effective_points": float(1.0 / np.sum(w ** 2)), "above_uniform": int(np.sum(w > 1.0 / m)),
+    return {"max": float(w.max()), "effective_points": float(effective_points(w[None])[0]), "above_uniform": int(np.sum(w > 1.0 / m)),
             "top10_mass": float(top.sum())}
 
 

@@ -2,28 +2,19 @@
 intrinsics) is what a classical estimator finds on the real images."""
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import skimage.data
 
 from deepfepe.estimate import estimate_pair
 from deepfepe.geometry import pose_errors
-from tests.conftest import REPO
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_real_pair", REPO / "benchmarks/bench_real_pair.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.conftest import load_benchmark
 
 
 def test_sift_magsac_recovers_the_documented_sideways_pose(default_params):
     """SIFT + MAGSAC (OpenCV, no learned part) on the real pair lands within 0.5 deg / 2 deg of the
     benchmark's R = I, t = (-1, 0, 0); with the sign of t flipped it would be ~180 deg off, and
     without the right view's principal-point shift the rotation would absorb it."""
-    b = _bench()
+    b = load_benchmark("bench_real_pair")
     left, right, _ = skimage.data.stereo_motorcycle()
     r = estimate_pair(default_params, "Si-MAGSAC", left, right, b.intrinsics(), K2=b.intrinsics(b.RIGHT_DX_PX))
     assert r["ok"] and r["resolution"]["used"] == [500, 741]

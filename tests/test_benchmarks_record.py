@@ -1,17 +1,11 @@
 """benchmarks/run_all.py --only: re-running some benchmarks keeps the other recorded sections."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
+from tests.conftest import load_benchmark
 
 
 def _run_all():
-    spec = importlib.util.spec_from_file_location("run_all", REPO / "benchmarks/run_all.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("run_all")
 
 
 def test_recorded_sections_are_kept_with_their_date(tmp_path):
