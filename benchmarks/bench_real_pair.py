@@ -47,6 +47,9 @@ def main() -> None:
     left, right, _ = skimage.data.stereo_motorcycle()
     p = load_params(args.configfile)
     variants = args.variants or list(p["variants"])
+    unknown = [v for v in variants if v not in p["variants"]]
+    if unknown:
+        raise SystemExit(f"--variants: unknown variant(s) {', '.join(unknown)}; the profile has {', '.join(p['variants'])}")
     print(f"stereo_motorcycle {left.shape[1]}x{left.shape[0]}, true pose R = I, t = (-1, 0, 0); profile {p['profile']}, "
           f"seed {p['seeds'][0]}")
     print("| variant | rotation error (deg) | translation error (deg) | resolution used | correspondences | DeepF effective points |")
