@@ -918,6 +918,7 @@ stages:
   e2e_train_Sp-Df-f-end_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-f-end/seed0/superpoint.pt data/default/e2e/Sp-Df-f-end/seed0/deepf.pt data/default/e2e/Sp-Df-f-end/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-kitti/val.h5
     - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-f/seed0/best.pt
@@ -943,6 +944,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
+    - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
@@ -998,6 +1000,7 @@ stages:
   e2e_train_Sp-Df-fp-end_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-fp-end/seed0/superpoint.pt data/default/e2e/Sp-Df-fp-end/seed0/deepf.pt data/default/e2e/Sp-Df-fp-end/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-kitti/val.h5
     - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-fp/seed0/best.pt
@@ -1023,6 +1026,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
+    - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py
@@ -1078,6 +1082,7 @@ stages:
   e2e_train_Sp-Df-p-end_0:
     cmd: DEEPFEPE_FROM_DVC=1 snakemake -c1 --force --allowed-rules e2e_train -- data/default/e2e/Sp-Df-p-end/seed0/superpoint.pt data/default/e2e/Sp-Df-p-end/seed0/deepf.pt data/default/e2e/Sp-Df-p-end/seed0/metrics.json
     deps:
+    - data/default/cache/superpoint/synth-kitti/val.h5
     - data/default/fe/superpoint/best.pt
     - data/default/mlflow/init.json
     - data/default/pe/Sp-Df-p/seed0/best.pt
@@ -1103,6 +1108,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/features/__init__.py
     - deepfepe/features/cache.py
+    - deepfepe/features/correspondences.py
     - deepfepe/features/keypoints.py
     - deepfepe/features/matching.py
     - deepfepe/features/scaling.py

@@ -282,9 +282,10 @@ pe:
     # scored 0.240 / 2.81 (validated: 0.252 / 3.16) and the Sp-Df-fp started from it 0.247 / 2.82,
     # losing to it; from the validated Sp-Df-f it wins at every seed.
     publish: last_if_init
-    # Each training step keeps a random 384 of a pair's valid matches (SIFT pairs have 600-1000):
-    # a step costs about half, and Si-Df-f trained so scored 0.111 / 1.05 deg on the test split
-    # against 0.112 / 1.04 with every match. Evaluation always sees all of them. Paper: null (all).
+    # Each training step keeps a random 384 of a pair's valid matches. Chosen when SIFT pairs had
+    # 600-1000 (a step cost about half; Si-Df-f scored 0.111 / 1.05 deg on the test split against
+    # 0.112 / 1.04 with every match); today's have 141-549 (median 341), so it trims only the larger
+    # ones. Evaluation always sees all of them. Paper: null (all).
     max_matches: 384
   f_loss:
     grid: 10                      # virtual correspondences on a grid x grid lattice

@@ -553,11 +553,23 @@ def test_evaluate_of_a_deepf_variant_needs_its_model(repo, tmp_path, capsys, mon
     (["--variant", "Sp-Df-fp-end", "--superpoint", "missing/sp.pt", "--init", "df.pt"], "missing/sp.pt"),
     (["--variant", "Sp-Df-fp-end", "--superpoint", "sp.pt", "--init", "missing/df.pt"], "missing/df.pt"),
     (["--variant", "Sp-Df-nope-end", "--superpoint", "sp.pt", "--init", "df.pt"], "unknown variant 'Sp-Df-nope-end'"),
+    (["--variant", "Sp-Df-fp-end", "--superpoint", "sp.pt", "--init", "df.pt", "--val-cache", "missing/val.h5"], "missing/val.h5"),
+    (["--variant", "Sp-Df-fp-end", "--superpoint", "sp.pt", "--init", "df.pt", "--val-cache", "test.h5"],
+     "split 'test' (expected 'val')"),
 ])
 def test_e2e_train_bad_input_names_the_problem(args, needle, repo, tmp_path, capsys, monkeypatch):
+    from deepfepe.config import load_params
+    from deepfepe.features.cache import CacheWriter
+    from deepfepe.features.correspondences import feature_params
+
     monkeypatch.chdir(tmp_path)
     (tmp_path / "sp.pt").write_bytes(b"x")
     (tmp_path / "df.pt").write_bytes(b"x")
+    # A SuperPoint cache of pe.domain with the current settings, but of the test split.
+    fp = feature_params(load_params([repo / "params.yaml"]), "superpoint")
+    with CacheWriter(tmp_path / "test.h5", 0, 4, {"features": "superpoint", "feature_params": fp, "domain": "synth-kitti",
+                                                  "split": "test"}):
+        pass
     code, _, err = run(["e2e-train", "--configfile", str(repo / "params.yaml"), *args, "--out-dir", "out"], capsys)
     assert code == 2 and needle in err, err
     assert not (tmp_path / "out").exists()

@@ -10,7 +10,8 @@ from deepfepe.errors import UserError
 
 SUMMARY = "fine-tune SuperPoint and DeepF end to end from image pairs"
 DESCRIPTION = ("Reads: --superpoint (the superpoint stage), --init (the DeepF of variants.<variant>.init), the train\n"
-               "and val frames of pe.domain, params e2e, fe.extract, pe.model, pe.f_loss, pe.pose_loss.\n"
+               "and val frames of pe.domain, optionally --val-cache (its val-split SuperPoint cache, which scores the\n"
+               "starting networks), params e2e, fe.extract, pe.model, pe.f_loss, pe.pose_loss.\n"
                "Writes: --out-dir/superpoint.pt and deepf.pt (best validation score), best.pt / last.pt (both\n"
                "networks; last.pt resumes), metrics.json. Logged to MLflow.")
 
@@ -21,6 +22,8 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--superpoint", required=True)
     sp.add_argument("--init", required=True)
     sp.add_argument("--out-dir", required=True)
+    sp.add_argument("--val-cache", help="pe.domain's val-split SuperPoint cache, extracted with --superpoint: the starting "
+                                        "networks are validated on it instead of on the frames (the same matches)")
 
 
 def run(args: argparse.Namespace) -> None:
@@ -36,18 +39,28 @@ def run(args: argparse.Namespace) -> None:
         check_gradient_path(p["e2e"])
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    for f in (args.superpoint, args.init):
+    for f in (args.superpoint, args.init) + ((args.val_cache,) if args.val_cache else ()):
         if not Path(f).is_file():
             raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
     dom = p["pe"]["domain"]
+    if args.val_cache:
+        from deepfepe.features.correspondences import cache_mismatch
+
+        wrong = cache_mismatch(p, args.val_cache, "superpoint", dom, "val")
+        if wrong:
+            raise UserError(f"--val-cache {args.val_cache} is not pe.domain's ({dom}) val-split SuperPoint cache of the "
+                            f"current fe.extract settings: {wrong}")
     with stage_run(p, "e2e_train", args.variant, dom, variant=args.variant, seed=str(args.seed)) as tracked:
         try:
             train, val = read_image_pairs(p, dom, "train"), read_image_pairs(p, dom, "val")
         except ValueError as exc:
             raise UserError(str(exc)) from None
+        from deepfepe.train.deepf import read_pairs
+
+        start_val = read_pairs(args.val_cache) if args.val_cache else None
         log = tracked.step_logger()
         summary = train_end_to_end(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.superpoint, args.init,
-                                   args.out_dir, log, progress=not args.quiet)
+                                   args.out_dir, log, progress=not args.quiet, start_val=start_val)
         log.flush()
         record_training(tracked, Path(args.out_dir), summary, len(train), len(val), ("superpoint.pt", "deepf.pt", "last.pt"))
         register_pose_model(tracked, p, args.variant, args.seed,

@@ -83,6 +83,23 @@ def same_superpoint(a: str | Path, b: str | Path, width: float) -> bool:
     return sa.keys() == sb.keys() and all(sa[k].dtype == sb[k].dtype and torch.equal(sa[k], sb[k]) for k in sa)
 
 
+def cache_mismatch(params: Mapping[str, Any], path: str | Path, features: str, domain: str, split: str) -> str | None:
+    """None when the cache at ``path`` was written for these features, domain and split with the
+    current extraction settings (``feature_params``); otherwise what differs, for an error message."""
+    from deepfepe.features.cache import CorrespondenceCache
+
+    want = json.loads(json.dumps(dict(feature_params(params, features))))
+    with CorrespondenceCache(path) as c:
+        a = c.attrs
+    stored = json.loads(a["feature_params"]) if isinstance(a.get("feature_params"), str) else None
+    got = {"features": str(a.get("features")), "domain": str(a.get("domain")), "split": str(a.get("split"))}
+    expected = {"features": features, "domain": domain, "split": split}
+    wrong = [f"{k} {got[k]!r} (expected {expected[k]!r})" for k in expected if got[k] != expected[k]]
+    if stored != want:
+        wrong.append("extraction settings that differ from the current parameters")
+    return "; ".join(wrong) or None
+
+
 def reuse_cache(params: Mapping[str, Any], domain: str, split: str, model: str | Path, base_cache: str | Path,
                 base_model: str | Path, out: str | Path) -> bool:
     """Copy ``base_cache`` to ``out`` instead of extracting again, when that gives the same file.
@@ -94,18 +111,12 @@ def reuse_cache(params: Mapping[str, Any], domain: str, split: str, model: str |
     the base cache was written for this domain, split and these extraction settings; returns False
     and leaves ``out`` alone otherwise.
     """
-    from deepfepe.features.cache import CorrespondenceCache
     from deepfepe.io import atomic_path
 
     fp = feature_params(params, "superpoint")
     if not same_superpoint(model, base_model, float(fp["width"])):
         return False
-    with CorrespondenceCache(base_cache) as c:
-        a = c.attrs
-        stored = json.loads(a["feature_params"]) if isinstance(a.get("feature_params"), str) else None
-        matches = (str(a.get("features")) == "superpoint" and str(a.get("domain")) == domain and str(a.get("split")) == split
-                   and stored == json.loads(json.dumps(dict(fp))))
-    if not matches:
+    if cache_mismatch(params, base_cache, "superpoint", domain, split):
         return False
     with atomic_path(out) as tmp:
         shutil.copyfile(base_cache, tmp)

@@ -200,7 +200,8 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
 def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any, cfg: Mapping[str, Any], n_train: int,
                   step_loss: Callable[[np.ndarray, int], tuple[torch.Tensor, dict[str, float]]],
                   validate_fn: Callable[[], dict[str, float]], out_dir: Path, cfg_hash: str, desc: str,
-                  log: MetricsLogger | None = None, progress: bool = True) -> dict[str, Any]:
+                  log: MetricsLogger | None = None, progress: bool = True,
+                  start_validate_fn: Callable[[], dict[str, float]] | None = None) -> dict[str, Any]:
     """The step loop of the DeepF and end-to-end trainers, from ``state.step`` to ``cfg['iterations']``.
 
     Step k draws ``batch_size`` of the ``n_train`` training items from the (seed, k) generator,
@@ -209,11 +210,13 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     (:func:`deepfepe.train.checkpoint.end_of_step`, best by ``score``). With ``cfg['validate_start']``
     the starting weights are validated first and compete for the best checkpoint
     (:func:`deepfepe.train.checkpoint.validate_start`); with ``cfg['publish'] == 'last'`` the last
-    step's weights are ``best.pt`` whatever validated best. Returns :func:`summary` and
-    ``published_step``, the step whose weights ``best.pt`` holds.
+    step's weights are ``best.pt`` whatever validated best. ``start_validate_fn`` (default
+    ``validate_fn``) scores the starting weights: the end-to-end trainer reads them off the frozen
+    validation cache. Returns :func:`summary` and ``published_step``, the step whose weights
+    ``best.pt`` holds.
     """
     if cfg.get("validate_start"):
-        validate_start(state, model, out_dir, cfg_hash, validate_fn, "score", log)
+        validate_start(state, model, out_dir, cfg_hash, start_validate_fn or validate_fn, "score", log)
     model.train()
     bs = min(int(cfg["batch_size"]), n_train)
     bar = progress_bar(int(cfg["iterations"]), desc, enabled=progress, initial=state.step)

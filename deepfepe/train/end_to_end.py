@@ -37,7 +37,7 @@ from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.train.checkpoint import config_hash, start_or_resume
 from deepfepe.checkpoint_files import device, load_checkpoint, save_checkpoint
-from deepfepe.train.deepf import batch_loss, pose_scores, training_loop
+from deepfepe.train.deepf import PairSet, batch_loss, pose_scores, training_loop, validate
 from deepfepe.pose.deepf import make_model
 from deepfepe.progress import progress_iter
 
@@ -301,7 +301,8 @@ def check_gradient_path(cfg: Mapping[str, Any]) -> None:
 
 def train_end_to_end(cfg: Mapping[str, Any], train: ImagePairs, val: ImagePairs, ev: Mapping[str, Any],
                      superpoint_init: str | Path, deepf_init: str | Path, out_dir: str | Path,
-                     log: MetricsLogger | None = None, progress: bool = True) -> dict[str, Any]:
+                     log: MetricsLogger | None = None, progress: bool = True,
+                     start_val: PairSet | None = None) -> dict[str, Any]:
     """Fine-tune SuperPoint and DeepF together (or resume); writes under ``out_dir``:
     ``best.pt`` / ``last.pt`` (both networks), and from the best step ``superpoint.pt`` and
     ``deepf.pt`` in the formats of the ``superpoint`` and ``pe_train`` stages.
@@ -311,17 +312,27 @@ def train_end_to_end(cfg: Mapping[str, Any], train: ImagePairs, val: ImagePairs,
         train, val: image pairs (:func:`read_image_pairs`).
         ev: ``evaluation`` (headline thresholds, failure error), for validation.
         superpoint_init, deepf_init: the starting checkpoints.
+        start_val: the validation pairs' correspondence cache extracted with ``superpoint_init``
+            and these ``extract`` settings (:func:`deepfepe.train.deepf.read_pairs`), or None.
+            Given, the starting networks (``e2e.train.validate_start``) are scored on it with
+            :func:`deepfepe.train.deepf.validate`, not by running SuperPoint on every validation
+            frame again: at step 0 the end-to-end model's matches are the cache's (the same
+            matches in the same order, coordinates within float rounding), so it is the same
+            score in about a second instead of 20.
     Returns:
         summary: best validation metrics, best step, skipped (non-finite) steps, steps.
     """
     check_gradient_path(cfg)
     dev = device()
     out_dir = Path(out_dir)
-    h = config_hash({**dict(cfg), "init": [str(superpoint_init), str(deepf_init)], "evaluation": dict(ev)})
+    h = config_hash({**dict(cfg), "init": [str(superpoint_init), str(deepf_init)], "evaluation": dict(ev),
+                     "start_validation": "cache" if start_val is not None else "images"})
     model, opt, state = start_or_resume(lambda: build_model(cfg, superpoint_init, deepf_init).to(dev), cfg, out_dir / "last.pt", h,
                                         param_groups=lambda m: optimiser_groups(m, cfg))
+    start_fn = None if start_val is None else (lambda: validate(model.deepf, start_val, cfg, ev, dev))
     result = training_loop(model, opt, state, cfg, len(train), lambda idx, step: e2e_loss(model, train.take(idx, dev), cfg, step),
-                           lambda: validate_e2e(model, val, ev, dev), out_dir, h, f"end-to-end ({cfg['loss']}-loss)", log, progress)
+                           lambda: validate_e2e(model, val, ev, dev), out_dir, h, f"end-to-end ({cfg['loss']}-loss)", log, progress,
+                           start_validate_fn=start_fn)
     export_parts(cfg, out_dir, h)
     return result
 

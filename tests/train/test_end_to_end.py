@@ -295,3 +295,52 @@ def test_fe_lr_factor_scales_superpoint_steps_only(pairs, inits, ci_params, tmp_
     assert moves[1.0][0] == pytest.approx(1.0e-3, rel=0.05) and moves[0.1][0] == pytest.approx(1.0e-4, rel=0.05), moves
     for f in moves:
         assert moves[f][1] == pytest.approx(1.0e-3, rel=0.05), moves
+
+
+def _cache_pairs(pairs: ImagePairs, sp_path, extract: dict, width: float = 0.25):
+    """The pairs as the cache stage would store them: the cache's extractor on each frame, its
+    matches cropped / padded as the cache writes them (deepfepe.features.correspondences.build_cache)."""
+    from deepfepe.features.sift import fixed_size
+    from deepfepe.train.deepf import PairSet
+
+    sp = SuperPoint(width=width)
+    load_checkpoint(sp_path, sp)
+    ex = SuperPointExtractor(sp, {**extract, "softargmax": True})
+    n_max = int(extract["max_matches"])
+    rows = [fixed_size(ex.match(ex.detect(pairs.images[int(a)].numpy()), ex.detect(pairs.images[int(b)].numpy())), n_max)
+            for a, b in zip(pairs.first, pairs.second)]
+    st = lambda i, dt: torch.from_numpy(np.stack([r[i] for r in rows]).astype(dt))
+    return PairSet(st(0, np.float32), st(1, np.float32), st(2, np.float32), st(3, bool), pairs.K.clone(), pairs.K.clone(),
+                   pairs.R.clone(), pairs.t.clone(), pairs.image_size.clone())
+
+
+def test_start_validation_on_the_frozen_cache_scores_what_the_images_give(pairs, inits, ci_params, tmp_path):
+    """At step 0 the end-to-end model's matches are the cache's (same pairs, same order, float
+    rounding apart), so scoring the starting networks on the val cache (start_val) gives the
+    score that running SuperPoint on the frames gives; the run records it as its step 0."""
+    from deepfepe.train.deepf import validate
+    from deepfepe.train.end_to_end import validate_e2e
+
+    cfg = _cfg(ci_params, iterations=2, val_every=2, validate_start=True)
+    _, val = pairs
+    cache = _cache_pairs(val, inits[0], cfg["extract"])
+    model = build_model(cfg, *inits).eval()
+    with torch.no_grad():
+        for i in range(len(val)):
+            fr = (val.images[[int(val.first[i]), int(val.second[i])]].float() / 255.0)[:, None]
+            kps, desc = model.keypoints(fr)
+            p1, p2, _ = model.match(kps[0], desc[0], kps[1], desc[1])
+            n = int(cache.valid[i].sum())
+            assert n == len(p1) >= 8
+            np.testing.assert_allclose(cache.pts1[i, :n].numpy(), p1.numpy(), atol=1e-4)
+            np.testing.assert_allclose(cache.pts2[i, :n].numpy(), p2.numpy(), atol=1e-4)
+    ev = ci_params["evaluation"]
+    from_images = validate_e2e(model, val, ev, torch.device("cpu"))
+    from_cache = validate(model.deepf, cache, cfg, ev, torch.device("cpu"))
+    assert from_cache["score"] == from_images["score"]
+    for k in ("rot_median", "trans_median"):
+        assert from_cache[k] == pytest.approx(from_images[k], rel=1e-3), k
+    train_end_to_end(cfg, pairs[0], val, ev, *inits, tmp_path, progress=False, start_val=cache)
+    history = torch.load(tmp_path / "last.pt", weights_only=False)["state"]["history"]
+    step0 = next(e for e in history if e["step"] == 0.0)
+    assert {k: step0[k] for k in from_cache} == from_cache

@@ -5,11 +5,13 @@ E2E_VARIANTS = [v for v, d in config["variants"].items() if d["end_to_end"]]
 
 
 def e2e_inputs(wildcards):
-    """The pre-trained SuperPoint, the init variant's DeepF and pe.domain's train / val frames."""
+    """The pre-trained SuperPoint, the init variant's DeepF, pe.domain's train / val frames and its
+    val-split SuperPoint cache (extracted with that SuperPoint: it scores the starting networks)."""
     v = config["variants"][wildcards.variant]
     return {
         "superpoint": P("superpoint"),
         "init": P("pe_model", variant=v["init"], seed=wildcards.seed),
+        "val_cache": P("cache", features="superpoint", domain=PE_DOMAIN, split="val"),
         "poses": pose_files(PE_DOMAIN, "train") + pose_files(PE_DOMAIN, "val"),
         "images": sequence_dirs(PE_DOMAIN, "train") + sequence_dirs(PE_DOMAIN, "val"),
     }
@@ -37,7 +39,7 @@ rule e2e_train:
     priority: 40
     shell:
         "deepfepe e2e-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
-        "--superpoint {input.superpoint} --init {input.init} --out-dir {params.out_dir} > {log} 2>&1"
+        "--superpoint {input.superpoint} --init {input.init} --val-cache {input.val_cache} --out-dir {params.out_dir} > {log} 2>&1"
 
 
 rule e2e_cache:
