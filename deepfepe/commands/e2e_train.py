@@ -27,6 +27,7 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    from deepfepe.train.deepf import read_pairs
     from deepfepe.train.end_to_end import read_image_pairs, train_end_to_end, trainer_config
 
     p = load_params(args)
@@ -55,9 +56,8 @@ def run(args: argparse.Namespace) -> None:
             train, val = read_image_pairs(p, dom, "train"), read_image_pairs(p, dom, "val")
         except ValueError as exc:
             raise UserError(str(exc)) from None
-        from deepfepe.train.deepf import read_pairs
-
-        start_val = read_pairs(args.val_cache) if args.val_cache else None
+        # Only a run that validates its start reads the cache.
+        start_val = read_pairs(args.val_cache) if args.val_cache and p["e2e"]["train"]["validate_start"] else None
         log = tracked.step_logger()
         summary = train_end_to_end(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.superpoint, args.init,
                                    args.out_dir, log, progress=not args.quiet, start_val=start_val)
