@@ -973,6 +973,7 @@ stages:
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
+    - deepfepe/train/adaptation.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
     - deepfepe/train/end_to_end.py
@@ -983,6 +984,7 @@ stages:
     - fe.width
     - pe.domain
     - pe.model
+    - pe.train
     - pe.f_loss
     - pe.pose_loss
     - pe.inlier_loss
@@ -1055,6 +1057,7 @@ stages:
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
+    - deepfepe/train/adaptation.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
     - deepfepe/train/end_to_end.py
@@ -1065,6 +1068,7 @@ stages:
     - fe.width
     - pe.domain
     - pe.model
+    - pe.train
     - pe.f_loss
     - pe.pose_loss
     - pe.inlier_loss
@@ -1137,6 +1141,7 @@ stages:
     - deepfepe/stages.py
     - deepfepe/tracking.py
     - deepfepe/train/__init__.py
+    - deepfepe/train/adaptation.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
     - deepfepe/train/end_to_end.py
@@ -1147,6 +1152,7 @@ stages:
     - fe.width
     - pe.domain
     - pe.model
+    - pe.train
     - pe.f_loss
     - pe.pose_loss
     - pe.inlier_loss

@@ -320,23 +320,40 @@ e2e:
   train_fe: true                  # false freezes SuperPoint
   train_pe: true                  # false freezes DeepF (the paper's Fig. 5 experiment: only FE learns)
   softargmax: true                # the only gradient path into SuperPoint (matching is not differentiable)
+  # The mean true epipolar distance (px) of the matched keypoints within threshold_px of their line,
+  # times weight, added to the variant's loss: the paper's losses reach the keypoints only through
+  # DeepF's weighted solve. Measured on Sp-Df-fp-end (seed 0, synth-kitti test split, from the run
+  # at bd4c84e): 50 image steps without it left 60.7 % of the fine-tuned SuperPoint's matches within
+  # 1 px (65.3 % before), with it 68.1 %, and 100 steps with it 68.2 % at 288 matches per pair,
+  # lowering the solver's oracle ceiling from 0.165 / 1.69 deg to 0.103 / 0.90. Paper: weight 0.
+  keypoint_loss: {weight: 1.0, threshold_px: 2.0}
   train:
-    # At the 2x extraction scale a step costs ~3x what it did at 1x. From the lattice-F-loss Sp-Df-f
-    # (and with DeepF at 1e-3, SuperPoint at 0.01-0.1 of it) validation was worse at steps 50 and 100
-    # than at the start; 50 steps keep the stage's cost down (docs/learned-pipeline.md).
-    iterations: 50
+    # At the 2x extraction scale a step costs ~3x what it did at 1x. Without the keypoint loss no
+    # step count validated better than the start; with it (and e2e.adapt), Sp-Df-fp-end reached
+    # 0.207 / 2.26 deg after 50 steps and 0.179 / 2.00 after 100 (docs/learned-pipeline.md).
+    iterations: 100
     batch_size: 2                 # image pairs per step
     lr: 1.0e-4                    # the reference's rate for every PE and end-to-end stage
     fe_lr_factor: 1.0             # SuperPoint's rate is lr times this (DeepF's is lr)
     lr_schedule: {kind: constant, final_fraction: 1.0}
     seed: 0
-    val_every: 50
+    val_every: 100
     checkpoint_every: 25
     max_grad_norm: 10.0
     # The starting point (the pre-trained networks) is validated too and competes for best.pt:
     # fine-tuning that only makes validation worse publishes its start, not a degraded model
-    # (paper: the last step).
+    # (paper: the last step). With e2e.adapt on, the image steps publish their last step and the
+    # start competes with the adapted networks instead.
     validate_start: true
+  # After the image steps, DeepF continues for `iterations` steps on pe.domain's train / val splits
+  # extracted with the fine-tuned SuperPoint (pe.train's other settings), and the adapted networks
+  # are published unless the start validates at least as well. The image steps barely move DeepF:
+  # the fine-tuned SuperPoint's matches under the image steps' own DeepF scored 0.218 / 2.40 deg
+  # (Sp-Df-fp-end, 100 steps) and 0.179 / 2.00 after 300 adapted steps; 300 more steps on the
+  # frozen cache from Sp-Df-fp (the control) gave 0.232 / 2.66 against its 0.220 / 2.55.
+  # Sp-Df-f-end, whose image steps validate worse than its start, scored 0.176 / 1.87 adapted
+  # against the start's 0.252 / 3.16. Paper: 0 (none).
+  adapt: {iterations: 300}
 
 # Classical pose estimators (the -Ran and -MAGSAC variants).
 estimators:

@@ -106,7 +106,7 @@ def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _e2e_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{p['pe']['domain']}"
-    keys = ["e2e", "fe.extract", "fe.width", "pe.domain", "pe.model", "pe.f_loss", "pe.pose_loss", "pe.inlier_loss",
+    keys = ["e2e", "fe.extract", "fe.width", "pe.domain", "pe.model", "pe.train", "pe.f_loss", "pe.pose_loss", "pe.inlier_loss",
             f"variants.{w['variant']}",
             f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", "evaluation.rotation_threshold_deg",
             "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]

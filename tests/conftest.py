@@ -67,6 +67,17 @@ def ci_run(tmp_path_factory) -> Path:
 
 
 @pytest.fixture
+def one_thread():
+    """torch on one thread for the test (float32 sums that depend on the thread count), restored after."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture
 def keep_thread_settings():
     """deepfepe.cli.main() sets torch / OpenCV thread counts (and OMP/MKL_NUM_THREADS) for the
     process; restore them for the tests that follow (some compare float32 results that depend on

@@ -433,11 +433,19 @@ properties:
     description: end-to-end fine-tuning of SuperPoint + DeepF (the *-end variants)
     type: object
     additionalProperties: false
-    required: [train_fe, train_pe, softargmax, train]
+    required: [train_fe, train_pe, softargmax, keypoint_loss, train, adapt]
     properties:
       train_fe: {type: boolean}
       train_pe: {type: boolean}
       softargmax: {type: boolean}
+      keypoint_loss:
+        description: mean true epipolar distance of the matched keypoints within threshold_px, added to the variant's loss (0 = the paper)
+        type: object
+        additionalProperties: false
+        required: [weight, threshold_px]
+        properties:
+          weight: {type: number, minimum: 0}
+          threshold_px: {type: number, exclusiveMinimum: 0}
       train:
         type: object
         additionalProperties: false
@@ -453,6 +461,13 @@ properties:
           checkpoint_every: {type: integer, minimum: 1}
           max_grad_norm: {type: number, exclusiveMinimum: 0}
           validate_start: {type: boolean}
+      adapt:
+        description: DeepF continued on the fine-tuned SuperPoint's train / val caches after the image steps (0 = the paper)
+        type: object
+        additionalProperties: false
+        required: [iterations]
+        properties:
+          iterations: {type: integer, minimum: 0}
   features:
     type: object
     additionalProperties: false

@@ -77,6 +77,7 @@ __all__ = [
     "REFERENCE_CLAMP_SCHEDULE",
     "inlier_labels",
     "inlier_loss",
+    "keypoint_epipolar_loss",
     "SELECTION_RULES",
     "clamp_schedule",
     "f_loss",
@@ -301,6 +302,34 @@ def inlier_labels(pts1: Tensor, pts2: Tensor, valid: Tensor, K1: Tensor, K2: Ten
     x2 = torch.where(valid[..., None], pts2.detach().to(dt), centre)
     d = symmetric_epipolar_distance(F, x1, x2)
     return valid & (d < threshold_px)
+
+
+def keypoint_epipolar_loss(pts1: Tensor, pts2: Tensor, valid: Tensor, K1: Tensor, K2: Tensor, R: Tensor, t: Tensor,
+                           threshold_px: float) -> Tensor:
+    """Mean symmetric epipolar distance (pixels, against the true ``F(R, t, K1, K2)``) of the
+    matches within ``threshold_px`` of it: a direct geometric signal for the keypoint coordinates.
+
+    End to end, the F- and pose-losses reach SuperPoint's keypoints only through DeepF's weighted
+    solve; this term pulls each matched keypoint towards its true epipolar line (the one direction
+    that changes the pose), and the threshold leaves wrong matches out (their distance is not a
+    localisation error). Which matches count is decided without gradient.
+
+    Args:
+        pts1, pts2: ``(B, N, 2)`` pixels (differentiable); valid ``(B, N)`` bool; K1, K2, R
+            ``(B, 3, 3)``; t ``(B, 3)``.
+        threshold_px: matches at or beyond this distance are left out.
+    Returns:
+        scalar in pixels, in ``pts1``'s dtype; 0 (still connected to ``pts1``) when no match is within it.
+    """
+    dt = torch.float64
+    F = fundamental_from_pose(R.to(dt), t.to(dt), K1.to(dt), K2.to(dt))
+    # Padding may hold anything: replace it by (0, 0) (masked out below) so that it cannot make a NaN.
+    centre = torch.zeros((), dtype=pts1.dtype, device=pts1.device)
+    x1 = torch.where(valid[..., None], pts1, centre).to(dt)
+    x2 = torch.where(valid[..., None], pts2, centre).to(dt)
+    d = symmetric_epipolar_distance(F, x1, x2)
+    keep = valid & (d.detach() < threshold_px)
+    return ((d * keep).sum() / keep.sum().clamp_min(1)).to(pts1.dtype)
 
 
 def inlier_loss(logits: Tensor, labels: Tensor, valid: Tensor) -> Tensor:

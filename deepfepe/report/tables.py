@@ -92,7 +92,10 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     if e2e:
         t = params["e2e"]["train"]
         parts.append(f"{', '.join(e2e)} fine-tuned end to end {t['iterations']} steps of {t['batch_size']} image pairs from their "
-                     f"init variant on the {params['pe']['domain']} train split")
+                     f"init variant on the {params['pe']['domain']} train split"
+                     + (f", then DeepF adapted {int(params['e2e']['adapt']['iterations'])} steps on that split's matches of the "
+                        f"fine-tuned SuperPoint (kept only where it validated better than the start)"
+                        if int(params["e2e"]["adapt"]["iterations"]) > 0 else ""))
     if any(var[v]["features"] == "superpoint" for v in variants):
         ha = params["fe"]["adaptation"]
         parts.append(f"SuperPoint trained on homography-adaptation labels of the {ha['domain']} {' and '.join(ha['splits'])} frames")

@@ -212,8 +212,9 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     (:func:`deepfepe.train.checkpoint.validate_start`); with ``cfg['publish'] == 'last'`` the last
     step's weights are ``best.pt`` whatever validated best. ``start_validate_fn`` (default
     ``validate_fn``) scores the starting weights: the end-to-end trainer reads them off the frozen
-    validation cache. Returns :func:`summary` and ``published_step``, the step whose weights
-    ``best.pt`` holds.
+    validation cache. Returns :func:`summary`, ``published_step`` (the step whose weights
+    ``best.pt`` holds), and the validation metrics of the start (``start``, None when not
+    validated) and of the published step (``published``, None when it was not validated).
     """
     if cfg.get("validate_start"):
         validate_start(state, model, out_dir, cfg_hash, start_validate_fn or validate_fn, "score", log)
@@ -243,7 +244,9 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     publish = cfg.get("publish", "best")
     if publish == "last":  # end_of_step published the best validated step; the last one replaces it
         save_checkpoint(out_dir / "best.pt", model, None, state, cfg_hash)
-    return {**summary(state), "published_step": state.step if publish == "last" else state.best_step}
+    published = state.step if publish == "last" else state.best_step
+    scored = {e["step"]: e for e in state.history}
+    return {**summary(state), "published_step": published, "start": scored.get(0.0), "published": scored.get(float(published))}
 
 
 def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:

@@ -4,7 +4,9 @@ Gradients reach SuperPoint only through the Softargmax sub-pixel keypoint coordi
 heatmap-weighted centroid of the 5x5 window around each NMS keypoint): NMS, the descriptor
 sampling and the mutual-nearest-neighbour matching choose *which* points are paired and are not
 differentiable, exactly as in the paper (REFERENCE.md item 9). DeepF gets gradients through its
-weights as in :mod:`deepfepe.train.deepf`; the losses are the same.
+weights as in :mod:`deepfepe.train.deepf`; the losses are the same, plus (``e2e.keypoint_loss``)
+the true epipolar distance of the matched keypoints, a direct signal for their coordinates. After
+the image steps, :mod:`deepfepe.train.adaptation` continues DeepF on the fine-tuned features.
 
 Keypoints, descriptors and matches use the ``fe.extract`` settings of the correspondence cache
 (NMS radius, threshold, border, top-k, descriptor distance bound, best ``max_matches`` matches by
@@ -35,6 +37,7 @@ from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint
 from deepfepe.paths import domain_root
 from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
+from deepfepe.pose.losses import keypoint_epipolar_loss
 from deepfepe.train.checkpoint import config_hash, start_or_resume
 from deepfepe.checkpoint_files import device, load_checkpoint, save_checkpoint
 from deepfepe.train.deepf import PairSet, batch_loss, pose_scores, training_loop, validate
@@ -227,11 +230,18 @@ def with_correspondences(model: EndToEnd, b: Mapping[str, Tensor], c: Mapping[st
 
 
 def e2e_loss(model: EndToEnd, b: Mapping[str, Tensor], cfg: Mapping[str, Any], step: int) -> tuple[Tensor, dict[str, float]]:
-    """The variant's loss (F-loss or pose-loss) of one image batch; NaN when no pair has 8 matches."""
+    """The variant's loss (F-loss or pose-loss) of one image batch, plus ``keypoint_loss.weight``
+    times the epipolar distance of its matched keypoints (:func:`deepfepe.pose.losses.keypoint_epipolar_loss`);
+    NaN when no pair has 8 matches."""
     c, keep = with_correspondences(model, b)
     if not bool(keep.any()):
         return torch.tensor(float("nan")), {"pairs_used": 0.0}
     loss, parts = batch_loss(model.deepf, c, cfg, step)
+    kl = cfg["keypoint_loss"]
+    if float(kl["weight"]) > 0:
+        aux = keypoint_epipolar_loss(c["pts1"], c["pts2"], c["valid"], c["K1"], c["K2"], c["R"], c["t"], float(kl["threshold_px"]))
+        loss = loss + float(kl["weight"]) * aux
+        parts["keypoint_loss"] = float(aux.detach())
     return loss, {**parts, "pairs_used": float(keep.sum()), "matches_mean": float(c["valid"].sum(1).float().mean())}
 
 
@@ -277,6 +287,9 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
     e2e, pe = params["e2e"], params["pe"]
     return {**e2e["train"], "seed": int(e2e["train"]["seed"]) + int(run_seed), "train_fe": e2e["train_fe"], "train_pe": e2e["train_pe"], "softargmax": e2e["softargmax"],
             "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"],
+            "keypoint_loss": e2e["keypoint_loss"],
+            # With the adaptation on, the start competes after it (deepfepe.train.adaptation.publish_better).
+            "publish": "last" if int(e2e["adapt"]["iterations"]) > 0 else "best",
             "extract": params["fe"]["extract"], "width": params["fe"]["width"],
             "loss": params["variants"][variant]["loss"]}
 

@@ -20,12 +20,7 @@ H, W = 64, 96
 K = np.array([[80.0, 0, 47.5], [0, 80.0, 31.5], [0, 0, 1]])
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _texture(rng: np.random.Generator) -> np.ndarray:
@@ -344,3 +339,52 @@ def test_start_validation_on_the_frozen_cache_scores_what_the_images_give(pairs,
     history = torch.load(tmp_path / "last.pt", weights_only=False)["state"]["history"]
     step0 = next(e for e in history if e["step"] == 0.0)
     assert {k: step0[k] for k in from_cache} == from_cache
+
+
+def test_keypoint_loss_adds_the_weighted_epipolar_distance_of_the_batch_matches(pairs, inits, ci_params):
+    """e2e.keypoint_loss: the loss grows by weight x the mean distance (OpenCV's epipolar lines) of
+    the matches under the threshold, and that term alone moves SuperPoint, not DeepF."""
+    cfg0 = _cfg(ci_params, keypoint_loss={"weight": 0.0, "threshold_px": 3.0})
+    cfg1 = _cfg(ci_params, keypoint_loss={"weight": 0.5, "threshold_px": 3.0})
+    model = build_model(cfg1, *inits).train()
+    b = pairs[0].take(torch.arange(2), torch.device("cpu"))
+    loss0, parts0 = e2e_loss(model, b, cfg0, 0)
+    loss1, parts1 = e2e_loss(model, b, cfg1, 0)
+    assert "keypoint_loss" not in parts0
+    with torch.no_grad():
+        c = model.correspondences(b["img1"], b["img2"])
+    d = []
+    for i in range(2):
+        K, R, t = (b[k][i].numpy() for k in ("K1", "R", "t"))
+        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+        F = np.linalg.inv(K).T @ tx @ R @ np.linalg.inv(K)
+        m = c["valid"][i].numpy()
+        x1, x2 = (c[k][i][m].double().numpy() for k in ("pts1", "pts2"))
+        l2 = cv2.computeCorrespondEpilines(x1.reshape(-1, 1, 2), 1, F).reshape(-1, 3)
+        l1 = cv2.computeCorrespondEpilines(x2.reshape(-1, 1, 2), 2, F).reshape(-1, 3)
+        d.append(np.abs((l2[:, :2] * x2).sum(1) + l2[:, 2]) + np.abs((l1[:, :2] * x1).sum(1) + l1[:, 2]))
+    d = np.concatenate(d)
+    assert 0 < (d < 3.0).sum() < len(d)
+    np.testing.assert_allclose(parts1["keypoint_loss"], d[d < 3.0].mean(), rtol=1e-4)
+    torch.testing.assert_close(loss1 - loss0, torch.tensor(0.5 * parts1["keypoint_loss"]), rtol=1e-4, atol=1e-6)
+    # The term's gradient reaches SuperPoint's detector through the Softargmax keypoints, never DeepF.
+    model.zero_grad()
+    (loss1 - loss0).backward()
+    assert all(p.grad is None or not p.grad.abs().any() for p in model.deepf.parameters())
+    assert any(p.grad is not None and p.grad.abs().any() for p in model.superpoint.detector.parameters())
+
+
+def test_with_the_adaptation_on_the_image_steps_publish_their_last_step(pairs, inits, ci_params, tmp_path):
+    """e2e.adapt on: best.pt holds the last image step whatever validated best, and the summary
+    carries the start's and the published step's validation (publish_better compares them after
+    the adaptation); with it off, the best validated step is published."""
+    off = copy.deepcopy(ci_params)
+    off["e2e"]["adapt"]["iterations"] = 0
+    assert trainer_config(off, "Sp-Df-fp-end")["publish"] == "best"
+    cfg = _cfg(ci_params, iterations=2, val_every=1, checkpoint_every=1, validate_start=True)
+    assert cfg["publish"] == "last"
+    summary = train_end_to_end(cfg, *pairs, ci_params["evaluation"], *inits, tmp_path, progress=False)
+    history = {e["step"]: e for e in torch.load(tmp_path / "last.pt", weights_only=False)["state"]["history"]}
+    assert summary["start"] == history[0.0] and summary["published"] == history[2.0] and summary["published_step"] == 2
+    best, last = (torch.load(tmp_path / f, weights_only=False)["model"] for f in ("best.pt", "last.pt"))
+    assert best.keys() == last.keys() and all(torch.equal(best[k], last[k]) for k in best)

@@ -55,3 +55,4 @@ e2e:
     val_every: 3
     checkpoint_every: 3
     validate_start: false          # 6 steps rarely beat the start; the tests check the fine-tuned export
+  adapt: {iterations: 10}         # the DeepF adaptation runs, on caches of the fine-tuned SuperPoint

@@ -80,6 +80,8 @@ pe:
   pose_loss:
     schedule: [{from_step: 3000, c_r: 0.01, c_t: 0.3}, {from_step: 6000, c_r: 0.001, c_t: 0.1}]
 e2e:
+  keypoint_loss: {weight: 0.0, threshold_px: 2.0}   # only the variant's loss reaches the keypoints
+  adapt: {iterations: 0}                # DeepF is not continued on the fine-tuned features' cache
   train:
     validate_start: false               # the paper keeps the fine-tuned model
 # The paper's end-to-end "F then pose" starts its pose phase from Sp-Df-f (params.yaml runs most of
