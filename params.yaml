@@ -342,8 +342,8 @@ e2e:
     max_grad_norm: 10.0
     # The starting point (the pre-trained networks) is validated too and competes for best.pt:
     # fine-tuning that only makes validation worse publishes its start, not a degraded model
-    # (paper: the last step). With e2e.adapt on, the image steps publish their last step and the
-    # start competes with the adapted networks instead.
+    # (paper: the last step). With e2e.adapt on, the image steps publish their last step and
+    # e2e.adapt.publish decides whether the start competes with the adapted networks.
     validate_start: true
   # After the image steps, DeepF continues for `iterations` steps on pe.domain's train / val splits
   # extracted with the fine-tuned SuperPoint (pe.train's other settings), and the adapted networks
@@ -353,7 +353,13 @@ e2e:
   # frozen cache from Sp-Df-fp (the control) gave 0.232 / 2.66 against its 0.220 / 2.55.
   # Sp-Df-f-end, whose image steps validate worse than its start, scored 0.176 / 1.87 adapted
   # against the start's 0.252 / 3.16. Paper: 0 (none).
-  adapt: {iterations: 300}
+  # publish: `last` publishes the adapted networks, as pe.train.publish (last_if_init) publishes a
+  # fine-tuning phase's last step; `better` keeps them only where they validate better than the
+  # start. The 159 validation pairs decide that poorly: with `better` (seed 0, run from clean at
+  # 66b83a3) Sp-Df-p-end published its start, its adapted networks validating at 0.368 against
+  # the start's 0.381, 2 of 159 pairs, where the same networks score 0.249 / 2.71 deg on the test
+  # split against the start's 0.268 / 3.09 (docs/learned-pipeline.md, "End-to-end fine-tuning").
+  adapt: {iterations: 300, publish: last}
 
 # Classical pose estimators (the -Ran and -MAGSAC variants).
 estimators:

@@ -14,8 +14,8 @@ DESCRIPTION = ("Reads: --superpoint (the superpoint stage), --init (the DeepF of
                "starting networks), params e2e, fe.extract, pe.model, pe.train, pe.f_loss, pe.pose_loss.\n"
                "Writes: --out-dir/superpoint.pt and deepf.pt (best validation score), best.pt / last.pt (both\n"
                "networks; last.pt resumes), metrics.json. With e2e.adapt.iterations > 0 and a fine-tuned SuperPoint,\n"
-               "DeepF then continues on pe.domain's train / val splits extracted with it (--out-dir/adapt/); the\n"
-               "adapted networks are published unless the start validated at least as well. Logged to MLflow.")
+               "DeepF then continues on pe.domain's train / val splits extracted with it (--out-dir/adapt/), and\n"
+               "e2e.adapt.publish says whether the adapted networks or the start are published. Logged to MLflow.")
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:
@@ -29,7 +29,7 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from deepfepe.train.adaptation import adapt_deepf, publish_better
+    from deepfepe.train.adaptation import adapt_deepf, choose_publication
     from deepfepe.train.deepf import read_pairs
     from deepfepe.train.end_to_end import read_image_pairs, train_end_to_end, trainer_config
 
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> None:
         log.flush()
         adapted = adapt_deepf(p, args.variant, args.seed, args.out_dir, args.superpoint, log, progress=not args.quiet)
         log.flush()
-        summary = publish_better(summary, adapted, args.out_dir, args.superpoint, args.init)
+        summary = choose_publication(summary, adapted, args.out_dir, args.superpoint, args.init, p["e2e"]["adapt"]["publish"])
         record_training(tracked, Path(args.out_dir), summary, len(train), len(val), ("superpoint.pt", "deepf.pt", "last.pt"))
         register_pose_model(tracked, p, args.variant, args.seed,
                              {"superpoint": Path(args.out_dir) / "superpoint.pt", "deepf": Path(args.out_dir) / "deepf.pt"})

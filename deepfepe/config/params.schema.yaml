@@ -465,9 +465,10 @@ properties:
         description: DeepF continued on the fine-tuned SuperPoint's train / val caches after the image steps (0 = the paper)
         type: object
         additionalProperties: false
-        required: [iterations]
+        required: [iterations, publish]
         properties:
           iterations: {type: integer, minimum: 0}
+          publish: {type: string, enum: [last, better], description: "last: the adapted networks are published (the image steps and the adaptation publish their last steps); better: only where they validate better than the start, which is published otherwise"}
   features:
     type: object
     additionalProperties: false

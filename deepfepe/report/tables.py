@@ -94,7 +94,8 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
         parts.append(f"{', '.join(e2e)} fine-tuned end to end {t['iterations']} steps of {t['batch_size']} image pairs from their "
                      f"init variant on the {params['pe']['domain']} train split"
                      + (f", then DeepF adapted {int(params['e2e']['adapt']['iterations'])} steps on that split's matches of the "
-                        f"fine-tuned SuperPoint (kept only where it validated better than the start)"
+                        f"fine-tuned SuperPoint" + (" (kept only where it validated better than the start)"
+                                                    if params["e2e"]["adapt"]["publish"] == "better" else "")
                         if int(params["e2e"]["adapt"]["iterations"]) > 0 else ""))
     if any(var[v]["features"] == "superpoint" for v in variants):
         ha = params["fe"]["adaptation"]

@@ -8,11 +8,12 @@ DeepF on them with the variant's loss for ``e2e.adapt.iterations`` steps (``pe.t
 settings, its publish rule included). A run that published its start holds the pre-trained
 SuperPoint, whose matches DeepF was trained on: there is nothing to adapt to, and it is skipped.
 
-With the adaptation on, the image steps publish their last step (:func:`deepfepe.train.end_to_end.trainer_config`)
-and the start competes afterwards (:func:`publish_better`): the image steps alone leave DeepF
-weighing matches it was not trained on, so their validation score says little about what the
-adapted pair of networks scores. The two scores compared are those of the same validation
-function on the val split extracted by the cache stage's extractor, each with its own SuperPoint.
+With the adaptation on, the image steps publish their last step (:func:`deepfepe.train.end_to_end.trainer_config`):
+they alone leave DeepF weighing matches it was not trained on, so their validation score says
+little about what the adapted pair of networks scores. ``e2e.adapt.publish`` then decides
+(:func:`choose_publication`): ``last`` publishes the adapted networks; ``better`` lets the start
+compete, scored by the same validation function on the val split extracted by the cache stage's
+extractor, each pair of networks with its own SuperPoint.
 """
 from __future__ import annotations
 
@@ -84,9 +85,10 @@ def adapt_deepf(params: Mapping[str, Any], variant: str, run_seed: int, e2e_dir:
     return summary
 
 
-def publish_better(summary: dict[str, Any], adapted: Mapping[str, Any] | None, e2e_dir: str | Path,
-                   superpoint_init: str | Path, deepf_init: str | Path) -> dict[str, Any]:
-    """Keep the adapted networks in ``e2e_dir`` or publish the start, whichever validated better.
+def choose_publication(summary: dict[str, Any], adapted: Mapping[str, Any] | None, e2e_dir: str | Path,
+                       superpoint_init: str | Path, deepf_init: str | Path, rule: str) -> dict[str, Any]:
+    """Keep the adapted networks in ``e2e_dir`` (``rule`` 'last', or 'better' where they validated
+    better than the start) or publish the start.
 
     Args:
         summary: the image steps' summary (:func:`deepfepe.train.end_to_end.train_end_to_end`);
@@ -95,19 +97,22 @@ def publish_better(summary: dict[str, Any], adapted: Mapping[str, Any] | None, e
         adapted: :func:`adapt_deepf`'s summary, or None when it was skipped.
         e2e_dir: the ``e2e-train`` output folder; with the start published, its ``superpoint.pt``
             and ``deepf.pt`` become copies of ``superpoint_init`` and ``deepf_init``.
+        rule: ``e2e.adapt.publish``, 'last' or 'better'.
     Returns:
         the run's summary: ``adapt`` (the adaptation's best / published steps and metrics, or None)
         and ``published``: 'adapted', 'start', or 'image steps' (no adaptation). With the start
         published, ``published_step`` and ``best_step`` are 0 and ``best`` is the start's metrics,
         as when the image steps publish it themselves.
     """
+    if rule not in ("last", "better"):
+        raise ValueError(f"e2e.adapt.publish must be last or better, got {rule!r}")
     out = {**summary, "adapt": None, "published": "image steps"}
     if adapted is None:
         return out
     out["adapt"] = {k: adapted[k] for k in ("best", "best_step", "published_step", "published", "steps", "skipped_steps")}
     start, mine = summary.get("start"), adapted.get("published")
     # The adapted networks must beat the start, as every fine-tuning step must (ties keep the start).
-    if start is not None and mine is not None and float(start["score"]) >= float(mine["score"]):
+    if rule == "better" and start is not None and mine is not None and float(start["score"]) >= float(mine["score"]):
         e2e_dir = Path(e2e_dir)
         for src, name in ((superpoint_init, "superpoint.pt"), (deepf_init, "deepf.pt")):
             with atomic_path(e2e_dir / name) as tmp:

@@ -288,7 +288,7 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
     return {**e2e["train"], "seed": int(e2e["train"]["seed"]) + int(run_seed), "train_fe": e2e["train_fe"], "train_pe": e2e["train_pe"], "softargmax": e2e["softargmax"],
             "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"],
             "keypoint_loss": e2e["keypoint_loss"],
-            # With the adaptation on, the start competes after it (deepfepe.train.adaptation.publish_better).
+            # With the adaptation on, the start may compete after it (deepfepe.train.adaptation.choose_publication).
             "publish": "last" if int(e2e["adapt"]["iterations"]) > 0 else "best",
             "extract": params["fe"]["extract"], "width": params["fe"]["width"],
             "loss": params["variants"][variant]["loss"]}

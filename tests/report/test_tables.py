@@ -195,6 +195,9 @@ def test_pose_table_real_data_caption(repo):
     assert "DeepF (Sp-Df-f) trained" in cap and "on the kitti train split, checkpoint chosen on its val split" in cap
     assert "Sp-Df-fp-end fine-tuned end to end" in cap and "from their init variant on the kitti train split" in cap
     assert f"then DeepF adapted {p['e2e']['adapt']['iterations']} steps on that split's matches" in cap
+    assert "validated better than the start" not in cap
+    p["e2e"]["adapt"]["publish"] = "better"
+    assert "(kept only where it validated better than the start)" in caption(pose_table(p, m, "learned", "apollo", "T.", "tab:x"))
     p["e2e"]["adapt"]["iterations"] = 0
     assert "adapted" not in caption(pose_table(p, m, "learned", "apollo", "T.", "tab:x"))
     assert "SuperPoint trained on homography-adaptation labels of the kitti train and val frames" in cap

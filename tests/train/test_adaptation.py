@@ -17,7 +17,7 @@ from deepfepe.features.correspondences import build_cache
 from deepfepe.features.superpoint import SuperPoint
 from deepfepe.pose.deepf import make_model
 from deepfepe.sequences.kitti import write_sequence
-from deepfepe.train.adaptation import adapt_deepf, publish_better
+from deepfepe.train.adaptation import adapt_deepf, choose_publication
 
 K = np.array([[241.0, 0.0, 207.5], [0.0, 241.0, 63.5], [0.0, 0.0, 1.0]])
 
@@ -119,19 +119,21 @@ def _adapted(score: float) -> dict:
             "published": {"step": 4.0, "score": score}}
 
 
-@pytest.mark.parametrize("start_score, adapted_score, published", [(0.6, 0.5, "start"), (0.5, 0.5, "start"), (0.4, 0.5, "adapted"),
-                                                                   (None, 0.1, "adapted")])
-def test_the_start_is_published_unless_the_adapted_networks_validate_better(run_dir, default_params, tmp_path, start_score, adapted_score,
-                                                                            published):
-    """publish_better: the adapted networks stay only when their published step's validation
-    score beats the start's (ties keep the start, as for every fine-tuning step); publishing the
-    start puts the two starting files in place and reports it as step 0, as blockers.py reads it."""
+@pytest.mark.parametrize("rule, start_score, adapted_score, published", [
+    ("better", 0.6, 0.5, "start"), ("better", 0.5, 0.5, "start"), ("better", 0.4, 0.5, "adapted"), ("better", None, 0.1, "adapted"),
+    ("last", 0.6, 0.5, "adapted"), ("last", 0.9, 0.1, "adapted")])
+def test_the_publish_rule_keeps_the_adapted_networks_or_the_start(run_dir, default_params, tmp_path, rule, start_score, adapted_score,
+                                                                  published):
+    """choose_publication: with `better` the adapted networks stay only when their published
+    step's validation score beats the start's (ties keep the start, as for every fine-tuning
+    step), with `last` always; publishing the start puts the two starting files in place and
+    reports it as step 0, as blockers.py reads it."""
     out, base = run_dir
     init = tmp_path / "init_deepf.pt"
     torch.manual_seed(1)
     save_checkpoint(init, make_model({"model": default_params["pe"]["model"]}), None, TrainState(), "y")
     before = {n: (out / n).read_bytes() for n in ("superpoint.pt", "deepf.pt")}
-    got = publish_better(_summary(start_score), _adapted(adapted_score), out, base, init)
+    got = choose_publication(_summary(start_score), _adapted(adapted_score), out, base, init, rule)
     assert got["published"] == published
     assert got["adapt"]["published"]["score"] == adapted_score
     if published == "start":
@@ -145,6 +147,8 @@ def test_the_start_is_published_unless_the_adapted_networks_validate_better(run_
 def test_without_adaptation_the_image_steps_publish(run_dir, tmp_path):
     out, base = run_dir
     before = (out / "deepf.pt").read_bytes()
-    got = publish_better(_summary(0.9), None, out, base, tmp_path / "absent.pt")
+    got = choose_publication(_summary(0.9), None, out, base, tmp_path / "absent.pt", "better")
     assert got["published"] == "image steps" and got["adapt"] is None and got["published_step"] == 6
     assert (out / "deepf.pt").read_bytes() == before
+    with pytest.raises(ValueError, match="e2e.adapt.publish"):
+        choose_publication(_summary(0.9), None, out, base, tmp_path / "absent.pt", "best")

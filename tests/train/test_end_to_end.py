@@ -376,7 +376,7 @@ def test_keypoint_loss_adds_the_weighted_epipolar_distance_of_the_batch_matches(
 
 def test_with_the_adaptation_on_the_image_steps_publish_their_last_step(pairs, inits, ci_params, tmp_path):
     """e2e.adapt on: best.pt holds the last image step whatever validated best, and the summary
-    carries the start's and the published step's validation (publish_better compares them after
+    carries the start's and the published step's validation (choose_publication may compare them after
     the adaptation); with it off, the best validated step is published."""
     off = copy.deepcopy(ci_params)
     off["e2e"]["adapt"]["iterations"] = 0
