@@ -5,7 +5,8 @@ Two mechanisms are read from the training stages' ``metrics.json`` (best validat
 
 - a fine-tuning run (a variant with an ``init``) that published step 0 (``published_step``, or
   before that field the best validation step) published its start, so the variant *is* its init:
-  its comparisons with the init tie;
+  its comparisons with the init tie (an end-to-end run with ``e2e.adapt.publish: better`` says so
+  after its adaptation, ``published: start``, with the adapted networks' validation score);
 - a run whose best validation is its last step was still improving when it stopped.
 
 Each is followed by the diagnose stage's numbers for the variant's test cache (its own diagnosis,
@@ -75,7 +76,12 @@ def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], t
         if init != "none" and start:
             b = runs[seeds.index(start[0])]["best"]
             which = "every seed" if len(start) == len(seeds) else f"seed(s) {', '.join(map(str, start))} of {len(seeds)}"
-            text += (f" It published its start at {which}: none of its {int(runs[0]['steps'])} fine-tuning steps validated better "
+            r0 = runs[seeds.index(start[0])]
+            ad = r0.get("adapt") if r0.get("published") == "start" else None
+            what = (f"neither its {int(r0['steps'])} image steps nor its {int(ad['steps'])} adapted DeepF steps after them "
+                    f"(validation score {float(ad['published']['score']):.3f})" if ad and ad.get("published")
+                    else f"none of its {int(runs[0]['steps'])} fine-tuning steps")
+            text += (f" It published its start at {which}: {what} validated better "
                      f"than the `{init}` weights it starts from (validation score {b['score']:.3f}; rotation / translation medians "
                      f"{b['rot_median']:.3f} / {b['trans_median']:.2f} deg on the validation pairs), so it is scored as `{init}`"
                      + (" and ties with it." if any(r["b"] == init for r in comps) else "."))

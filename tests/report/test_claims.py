@@ -266,3 +266,21 @@ def test_a_run_that_publishes_its_last_step_is_not_read_as_its_start(default_par
     section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0]
     si = next(l for l in section.splitlines() if l.startswith("- **Si-Df-fp**"))
     assert "published its start at every seed" in si
+
+
+def test_an_end_to_end_run_that_published_its_start_after_its_adaptation_says_so(default_params):
+    """e2e.adapt.publish: better, and the start validated better than the adapted networks: the
+    line names both phases and the adapted networks' validation score."""
+    p = copy.deepcopy(default_params)
+    pose = _pose(p, {"Sp-Df-f", "Si-Ran", "Si-Df-fp", "Sp-Df-fp-end", "Sp-Df-f-end"})
+    pose["Sp-Df-p-end"] = pose["Sp-Df-p"]
+    start = {"score": 0.381, "rot_median": 0.208, "trans_median": 1.53}
+    training = {v: [{"best_step": 600, "published_step": 600, "steps": 600, "best": start}] for v in p["variants"]
+                if p["variants"][v]["pose"] == "deepf"}
+    adapt = {"best_step": 0, "published_step": 300, "steps": 300, "skipped_steps": 0, "best": start, "published": {"score": 0.368}}
+    training["Sp-Df-p-end"] = [{"best_step": 0, "published_step": 0, "steps": 100, "best": start, "published": "start", "adapt": adapt}]
+    md = summary_markdown(p, pose, {}, None, {}, training)
+    section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0]
+    line = next(l for l in section.splitlines() if l.startswith("- **Sp-Df-p-end**"))
+    assert "neither its 100 image steps nor its 300 adapted DeepF steps after them (validation score 0.368)" in line
+    assert "`Sp-Df-p` weights" in line and "0.381" in line and "ties with it" in line
