@@ -3881,6 +3881,7 @@ stages:
     - pe.train.batch_size
     - e2e.train.iterations
     - e2e.train.batch_size
+    - e2e.adapt
     - fe.adaptation.domain
     - fe.adaptation.splits
     outs:

@@ -126,7 +126,7 @@ def _none(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 def _tables(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     # The captions say how each learned variant was trained.
     return ["profile", "seeds", "variants", "report", "evaluation", "domains", "pe.domain", "pe.train.iterations",
-            "pe.train.batch_size", "e2e.train.iterations", "e2e.train.batch_size", "fe.adaptation.domain", "fe.adaptation.splits"]
+            "pe.train.batch_size", "e2e.train.iterations", "e2e.train.batch_size", "e2e.adapt", "fe.adaptation.domain", "fe.adaptation.splits"]
 
 
 def _summary(p: Mapping[str, Any], w: Wildcards) -> list[str]:

@@ -426,3 +426,19 @@ def test_tables_stage_writes_tex_and_metrics(repo, pose, tmp_path, monkeypatch):
     main(["tables", "--configfile", str(repo / "params.yaml"), "--out", "out/tables.tex", "--metrics", "out/metrics.json"])
     assert (tmp_path / "out/tables.tex").read_text() == render_tables(p, pose, vo, corr)
     assert json.loads((tmp_path / "out/metrics.json").read_text()) == headline_metrics(p, pose, vo, corr)
+
+
+@pytest.mark.parametrize("publish", ["last", "better"])
+def test_the_learned_caption_reads_only_what_the_tables_stage_declares(default_params, publish):
+    """The caption reads e2e.adapt: the tables stage must declare it, or a change of it would not
+    rerun the tables (and the stage fails under the strict check)."""
+    from deepfepe.param_reads import RecordingDict, undeclared
+    from deepfepe.stages import stage_keys
+
+    p = copy.deepcopy(default_params)
+    p["e2e"]["adapt"]["publish"] = publish
+    rec = RecordingDict(p)
+    m = {v: {"synth-kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0, n_pairs=300)} for v in ("Sp-Ran", "Sp-Df-f", "Sp-Df-fp-end")}
+    assert "then DeepF adapted" in caption(pose_table(rec, m, "learned", "synth-kitti", "T.", "tab:x"))
+    assert any(r.startswith("e2e.adapt") for r in rec.reads)
+    assert undeclared(rec.reads, stage_keys(p, "tables", {})) == []
