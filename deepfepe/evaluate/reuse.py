@@ -8,17 +8,9 @@ diagnose stages call :func:`identical_inputs` and copy the init's results when i
 """
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
-
-def file_digest(path: str | Path) -> str:
-    """SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+from deepfepe.io import file_digest
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:

@@ -17,13 +17,11 @@ extractor, each pair of networks with its own SuperPoint.
 """
 from __future__ import annotations
 
-import hashlib
-import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
 from deepfepe.features.correspondences import build_cache, same_superpoint
-from deepfepe.io import atomic_path
+from deepfepe.io import copy_file, file_digest
 from deepfepe.train.deepf import MetricsLogger, read_pairs, train_deepf
 from deepfepe.train.deepf import trainer_config as deepf_trainer_config
 
@@ -34,10 +32,6 @@ def adaptation_config(params: Mapping[str, Any], variant: str, run_seed: int, fe
     to other features is never resumed."""
     return {**deepf_trainer_config(params, variant, run_seed), "iterations": int(params["e2e"]["adapt"]["iterations"]),
             "features_sha256": features_sha}
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _prefixed(log: MetricsLogger | None, prefix: str) -> MetricsLogger | None:
@@ -75,13 +69,11 @@ def adapt_deepf(params: Mapping[str, Any], variant: str, run_seed: int, e2e_dir:
     dom = params["pe"]["domain"]
     caches = {s: build_cache(params, "superpoint", dom, s, out / f"{s}.h5", progress=progress, model=sp) for s in ("train", "val")}
     # The image steps' DeepF: deepf.pt is replaced below, and a rerun exports it again before coming here.
-    with atomic_path(out / "init.pt") as tmp:
-        shutil.copyfile(e2e_dir / "deepf.pt", tmp)
-    cfg = adaptation_config(params, variant, run_seed, _sha256(sp))
+    copy_file(e2e_dir / "deepf.pt", out / "init.pt")
+    cfg = adaptation_config(params, variant, run_seed, file_digest(sp))
     summary = train_deepf(cfg, read_pairs(caches["train"]), read_pairs(caches["val"]), params["evaluation"], out / "init.pt", out,
                           _prefixed(log, "adapt_"), progress=progress)
-    with atomic_path(e2e_dir / "deepf.pt") as tmp:
-        shutil.copyfile(out / "best.pt", tmp)
+    copy_file(out / "best.pt", e2e_dir / "deepf.pt")
     return summary
 
 
@@ -113,10 +105,8 @@ def choose_publication(summary: dict[str, Any], adapted: Mapping[str, Any] | Non
     start, mine = summary.get("start"), adapted.get("published")
     # The adapted networks must beat the start, as every fine-tuning step must (ties keep the start).
     if rule == "better" and start is not None and mine is not None and float(start["score"]) >= float(mine["score"]):
-        e2e_dir = Path(e2e_dir)
-        for src, name in ((superpoint_init, "superpoint.pt"), (deepf_init, "deepf.pt")):
-            with atomic_path(e2e_dir / name) as tmp:
-                shutil.copyfile(src, tmp)
+        copy_file(superpoint_init, Path(e2e_dir) / "superpoint.pt")
+        copy_file(deepf_init, Path(e2e_dir) / "deepf.pt")
         out.update(published="start", published_step=0, best_step=0, best=start)
     else:
         out["published"] = "adapted"
