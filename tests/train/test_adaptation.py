@@ -152,3 +152,13 @@ def test_without_adaptation_the_image_steps_publish(run_dir, tmp_path):
     assert (out / "deepf.pt").read_bytes() == before
     with pytest.raises(ValueError, match="e2e.adapt.publish"):
         choose_publication(_summary(0.9), None, out, base, tmp_path / "absent.pt", "best")
+
+
+@pytest.mark.parametrize("key, value", [("publish", "best"), ("iterations", -1), ("publish", 1)])
+def test_a_bad_adapt_setting_is_rejected_naming_its_key(default_params, key, value):
+    from deepfepe.config import ConfigError
+
+    p = copy.deepcopy(default_params)
+    p["e2e"]["adapt"][key] = value
+    with pytest.raises(ConfigError, match=f"e2e.adapt.{key}"):
+        validate(p)
