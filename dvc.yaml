@@ -26,6 +26,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -67,6 +68,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -112,6 +114,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -151,6 +154,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -193,6 +197,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -236,6 +241,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -283,6 +289,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -324,6 +331,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -364,6 +372,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -396,6 +405,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -433,6 +443,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -481,6 +492,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -530,6 +542,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -578,6 +591,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -623,6 +637,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -668,6 +683,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -713,6 +729,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -758,6 +775,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -803,6 +821,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -843,6 +862,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -875,6 +895,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -907,6 +928,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -957,6 +979,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -1041,6 +1064,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -1125,6 +1149,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -1194,6 +1219,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1240,6 +1266,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1289,6 +1316,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1338,6 +1366,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1384,6 +1413,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1430,6 +1460,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1475,6 +1506,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1520,6 +1552,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1565,6 +1598,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1610,6 +1644,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1656,6 +1691,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1702,6 +1738,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1752,6 +1789,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1802,6 +1840,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1851,6 +1890,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1900,6 +1940,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1950,6 +1991,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2000,6 +2042,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2046,6 +2089,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2092,6 +2136,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2142,6 +2187,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2192,6 +2238,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2237,6 +2284,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2282,6 +2330,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2336,6 +2385,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2397,6 +2447,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2459,6 +2510,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -2512,6 +2564,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -2562,6 +2615,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2622,6 +2676,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2676,6 +2731,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -2711,6 +2767,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
     outs:
@@ -2770,6 +2827,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2834,6 +2892,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -2885,6 +2944,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -2935,6 +2995,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -2985,6 +3046,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -3036,6 +3098,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -3086,6 +3149,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -3123,6 +3187,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3167,6 +3232,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3211,6 +3277,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3255,6 +3322,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3299,6 +3367,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3343,6 +3412,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3387,6 +3457,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3431,6 +3502,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3475,6 +3547,7 @@ stages:
     - deepfepe/config/__init__.py
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3534,6 +3607,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3579,6 +3653,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3624,6 +3699,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3725,6 +3801,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -3777,6 +3854,7 @@ stages:
     - deepfepe/features/sift.py
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/mlflow_model.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
@@ -3850,6 +3928,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/report/__init__.py
@@ -3915,6 +3994,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -3957,6 +4037,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -3999,6 +4080,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -4041,6 +4123,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -4083,6 +4166,7 @@ stages:
     - deepfepe/geometry/linalg.py
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
+    - deepfepe/memory.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from deepfepe.config import load_params
+from deepfepe.memory import keep_freed_memory
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
 from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
 from deepfepe.train.deepf import batch_loss
@@ -35,6 +36,7 @@ def main() -> None:
     ap.add_argument("--variant", default="Sp-Df-fp-end")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory()  # as the deepfepe command does: time what the pipeline runs
     p = load_params(args.configfile)
     cfg = trainer_config(p, args.variant)
     t0 = time.perf_counter()

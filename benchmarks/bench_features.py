@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from deepfepe.config import load_params
+from deepfepe.memory import keep_freed_memory
 from deepfepe.fe_data.homography import sample_homographies
 from deepfepe.fe_data.shapes import generate_split
 from deepfepe.features.adaptation import homography_adaptation
@@ -46,6 +47,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory()  # as the deepfepe command does: time what the pipeline runs
     p = load_params(args.configfile)
     fe = p["fe"]
     h, w = p["domains"][fe["adaptation"]["domain"]]["render"]["image_size"]

@@ -19,6 +19,7 @@ import torch
 
 from deepfepe import paths
 from deepfepe.config import load_params
+from deepfepe.memory import keep_freed_memory
 from deepfepe.evaluate.pose_eval import estimate_pairs
 from deepfepe.features.correspondences import build_cache
 
@@ -31,6 +32,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory()  # as the deepfepe command does: time what the pipeline runs
     p = load_params(args.configfile)
     runs = [("Si-MAGSAC", "sift", None, None),
             ("Sp-Df-fp-end", "superpoint", paths.path(p, "e2e_superpoint", variant="Sp-Df-fp-end", seed=args.seed),

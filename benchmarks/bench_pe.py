@@ -19,6 +19,7 @@ import torch
 
 from deepfepe import paths
 from deepfepe.config import load_params
+from deepfepe.memory import keep_freed_memory
 from deepfepe.train.deepf import batch_loss, predict_fundamentals, read_pairs, trainer_config
 from deepfepe.pose.deepf import make_model
 
@@ -31,6 +32,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=30)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory()  # as the deepfepe command does: time what the pipeline runs
     p = load_params(args.configfile)
     cache = args.cache or paths.path(p, "cache", features="sift", domain=p["pe"]["domain"], split="train")
 

@@ -16,6 +16,7 @@ from typing import Any, Sequence
 from deepfepe import package_version
 from deepfepe.commands import COMMANDS, module_name
 from deepfepe.errors import UserError
+from deepfepe.memory import keep_freed_memory
 
 CONFIG_HELP = ("parameter files merged in order (default: params.yaml); the same files Snakemake takes "
                "with --configfile, e.g. params.yaml workflow/params/ci.yaml")
@@ -98,6 +99,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     # A terminated job (Snakemake stopping on Ctrl-C or an error, Slurm's scancel) unwinds like
     # Ctrl-C, so the writers remove their temporary files instead of leaving them behind.
     signal.signal(signal.SIGTERM, _terminated)
+    keep_freed_memory()  # before the first large tensor: speed only (deepfepe/memory.py)
     try:
         _threads(args.threads, args.command)
         args.func(args)

@@ -13,11 +13,11 @@ from tests.conftest import REPO
 PACKAGE = REPO / "deepfepe"
 # Lowest first. A module may import its own room and any lower layer.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("deepfepe", "errors", "io", "progress", "paths", "config", "checkpoint_files", "param_reads", "tracking", "stages"),
+    ("deepfepe", "errors", "io", "memory", "progress", "paths", "config", "checkpoint_files", "param_reads", "tracking", "stages"),
     ("geometry", "scenes", "sequences", "fe_data"),
     ("features", "pose"),
     ("train", "evaluate", "report"),
-    ("estimate", "trajectory", "registry", "mlflow_model", "dvc_yaml", "code_deps", "commands", "cli"),
+    ("estimate", "trajectory", "registry", "mlflow_model", "dvc_yaml", "code_deps", "schedule", "commands", "cli"),
 )
 # The stage packages neither import each other: what they share lives below them.
 INDEPENDENT = ("train", "evaluate", "report")

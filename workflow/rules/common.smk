@@ -6,7 +6,7 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
-from deepfepe import code_deps, paths, tracking
+from deepfepe import code_deps, paths, schedule, tracking
 from deepfepe.config import ConfigError, load_params, validate
 from deepfepe.dvc_yaml import record_in_dvc as _record_in_dvc
 from deepfepe.stages import stage_values
@@ -60,6 +60,11 @@ def LOG(rule):
 def BENCHMARK(rule):
     """The benchmark file pattern of a rule: its log path under benchmarks/, as .tsv."""
     return LOG(rule).replace(f"{DATA}/logs/", f"{BENCH}/", 1)[: -len(".log")] + ".tsv"
+
+
+def PRIORITY(rule):
+    """A rule's ``priority:``: the jobs of the pipeline's longest chain start first (deepfepe/schedule.py)."""
+    return lambda wildcards: schedule.priority(config, rule, dict(wildcards.items()))
 
 
 def reads(stage):

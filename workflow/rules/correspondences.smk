@@ -18,7 +18,7 @@ rule cache:
     benchmark:
         BENCHMARK("cache")
     threads: 1
-    priority: 20
+    priority: PRIORITY("cache")
     shell:
         "deepfepe cache --configfile {CFG} --threads {threads} --features {wildcards.features} "
         "--domain {wildcards.domain} --split {wildcards.split} --out {output} "

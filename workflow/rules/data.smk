@@ -29,6 +29,7 @@ rule render:
     benchmark:
         BENCHMARK("render")
     threads: 1
+    priority: PRIORITY("render")
     shell:
         "deepfepe render --configfile {CFG} --threads {threads} --domain {wildcards.domain} "
         "--sequence {wildcards.seq} > {log} 2>&1"

@@ -36,7 +36,7 @@ rule e2e_train:
     benchmark:
         BENCHMARK("e2e_train")
     threads: 1
-    priority: 40
+    priority: PRIORITY("e2e_train")
     shell:
         "deepfepe e2e-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
         "--superpoint {input.superpoint} --init {input.init} --val-cache {input.val_cache} --out-dir {params.out_dir} > {log} 2>&1"
@@ -63,7 +63,7 @@ rule e2e_cache:
     benchmark:
         BENCHMARK("e2e_cache")
     threads: 1
-    priority: 30
+    priority: PRIORITY("e2e_cache")
     shell:
         "deepfepe cache --configfile {CFG} --threads {threads} --features superpoint --variant {wildcards.variant} --seed {wildcards.seed} "
         "--domain {wildcards.domain} --split {wildcards.split} --out {output} --model {input.model} "

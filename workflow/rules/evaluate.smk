@@ -44,6 +44,7 @@ rule diagnose:
     benchmark:
         BENCHMARK("diagnose")
     threads: 1
+    priority: PRIORITY("diagnose")
     shell:
         "deepfepe diagnose --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
         "--domain {wildcards.domain} --cache {input.cache} --model {input.model} --out {output} {params.reuse} > {log} 2>&1"

@@ -25,7 +25,7 @@ rule shapes:
     benchmark:
         BENCHMARK("shapes")
     threads: 1
-    priority: 50
+    priority: PRIORITY("shapes")
     shell:
         "deepfepe shapes --configfile {CFG} --threads {threads} --split {wildcards.split} --out {output} > {log} 2>&1"
 
@@ -47,7 +47,7 @@ rule magicpoint:
     benchmark:
         BENCHMARK("magicpoint")
     threads: FE_TRAIN_THREADS
-    priority: 50
+    priority: PRIORITY("magicpoint")
     shell:
         "deepfepe magicpoint --configfile {CFG} --threads {threads} --train {input.train} --val {input.val} "
         "--out-dir {params.out_dir} > {log} 2>&1"
@@ -69,7 +69,7 @@ rule ha_labels:
     benchmark:
         BENCHMARK("ha_labels")
     threads: 1
-    priority: 50
+    priority: PRIORITY("ha_labels")
     shell:
         "deepfepe ha-labels --configfile {CFG} --threads {threads} --domain {wildcards.domain} --split {wildcards.split} "
         "--model {input.model} --out {output} > {log} 2>&1"
@@ -93,7 +93,7 @@ rule superpoint:
     benchmark:
         BENCHMARK("superpoint")
     threads: FE_TRAIN_THREADS
-    priority: 50
+    priority: PRIORITY("superpoint")
     shell:
         "deepfepe superpoint --configfile {CFG} --threads {threads} --train {input.train} --val {input.val} "
         "--init {input.init} --out-dir {params.out_dir} > {log} 2>&1"

@@ -32,9 +32,7 @@ rule pe_train:
     benchmark:
         BENCHMARK("pe_train")
     threads: 1
-    # Above e2e_train (40): Sp-Df-fp-end's images wait for Sp-Df-fp, which waits for Sp-Df-f, the
-    # longest chain after SuperPoint; at 20 the other end-to-end runs went first (about 2.5 min).
-    priority: 45
+    priority: PRIORITY("pe_train")
     shell:
         "deepfepe pe-train --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} --train {input.train} "
         "--val {input.val} {params.init_flag} --out-dir {params.out_dir} > {log} 2>&1"

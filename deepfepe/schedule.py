@@ -1,0 +1,79 @@
+"""Job priorities for Snakemake's scheduler: the longest chain of the pipeline goes first.
+
+Among the jobs whose inputs are ready, Snakemake starts the highest ``priority:`` first and breaks
+ties by input size, which favours the large SIFT caches and their evaluations. The wall time of a
+run on few cores is bounded below by its longest chain of dependent jobs:
+
+    shapes -> magicpoint -> (renders of the labelled sequences) -> ha_labels -> superpoint
+    -> SuperPoint caches of pe.domain's train / val -> DeepF trainings, each from its `init`
+    -> end-to-end training -> its test caches -> diagnose -> summary / tables
+
+so a job on that chain is started before any job off it, and among the trainings the one with
+the most trainings waiting on it goes first (Sp-Df-f before Sp-Df-p: Sp-Df-fp, then Sp-Df-fp-end
+and its caches wait on it). Measured on the default profile at 66b83a3 (priorities by rule only):
+the labels of the train split waited 53 s for a render that SIFT jobs had pushed back, and
+Sp-Df-f started 215 s after its caches were ready, behind Sp-Df-p and Si-Df-fp.
+
+Priorities change only the order of jobs, never their outputs.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any, Mapping
+
+FE_CHAIN = 60  # FE pre-training and what it waits for
+FE_CACHE = 55  # the SuperPoint caches DeepF trains and validates on
+TRAINING = 40  # a training with nothing downstream but evaluation; + STEP per job waiting on it
+STEP = 5
+E2E_CACHE = 30  # an end-to-end variant's test caches
+DIAGNOSE = 25  # the longest job after the caches (a RANSAC pass over the test split)
+OTHER_CACHE = 20
+DEFAULT = 0
+
+
+def downstream_depth(params: Mapping[str, Any], variant: str) -> int:
+    """The number of heavy jobs (trainings, and an end-to-end variant's test-cache extraction)
+    that wait on ``variant``'s training, along its longest chain: 0 for a variant nothing starts
+    from, e.g. Sp-Df-f -> Sp-Df-fp -> Sp-Df-fp-end -> its caches is 3."""
+    variants = params["variants"]
+    if variant not in variants:
+        raise KeyError(f"no variant {variant!r} in params.yaml `variants`")
+
+    @lru_cache(maxsize=None)
+    def depth(v: str) -> int:
+        own = 1 if variants[v]["end_to_end"] else 0  # its test caches are extracted after it
+        children = [c for c, d in variants.items() if d["init"] == v]
+        return max([own] + [1 + depth(c) for c in children])
+
+    return depth(variant)
+
+
+def labelled_sequences(params: Mapping[str, Any]) -> set[tuple[str, str]]:
+    """(domain, sequence) of every frame sequence homography adaptation labels (SuperPoint trains on them)."""
+    ad = params["fe"]["adaptation"]
+    domain = ad["domain"]
+    return {(domain, s) for split in ad["splits"] for s in params["domains"][domain]["splits"][split]}
+
+
+def uses_superpoint(params: Mapping[str, Any]) -> bool:
+    """Whether any variant runs on SuperPoint features (otherwise no FE job is in the DAG)."""
+    return any(v["features"] == "superpoint" for v in params["variants"].values())
+
+
+def priority(params: Mapping[str, Any], rule: str, wildcards: Mapping[str, str]) -> int:
+    """Snakemake ``priority:`` of a job of ``rule`` with these wildcards (higher starts first)."""
+    if rule in ("shapes", "magicpoint", "ha_labels", "superpoint"):
+        return FE_CHAIN
+    if rule == "render":
+        labelled = uses_superpoint(params) and (wildcards["domain"], wildcards["seq"]) in labelled_sequences(params)
+        return FE_CHAIN if labelled else DEFAULT
+    if rule == "cache":
+        pe_split = wildcards["domain"] == params["pe"]["domain"] and wildcards["split"] in ("train", "val")
+        return FE_CACHE if wildcards["features"] == "superpoint" and pe_split else OTHER_CACHE
+    if rule in ("pe_train", "e2e_train"):
+        return TRAINING + STEP * downstream_depth(params, wildcards["variant"])
+    if rule == "e2e_cache":
+        return E2E_CACHE
+    if rule == "diagnose":
+        return DIAGNOSE
+    return DEFAULT
