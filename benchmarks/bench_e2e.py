@@ -4,10 +4,11 @@
 
 Reads the rendered train frames of ``pe.domain`` (render them first, e.g. with
 ``snakemake -c2 reports/tables.tex`` or the render rules) and random SuperPoint / DeepF weights at
-the profile's widths. One step is timed part by part, in the order training runs them: data
-loading, SuperPoint forward, heatmap + NMS + keypoint extraction, Softargmax refinement,
-descriptor sampling + mutual-NN matching, DeepF forward (its weighted eight-point SVDs are
-reported separately, from the torch profiler), the loss, backward, and the optimiser step.
+the profile's widths. One step is timed part by part, in the order training runs them (the steps
+of ``EndToEnd.keypoints`` and ``e2e_loss``, at the extraction scale): data loading, SuperPoint
+forward, heatmap + NMS + keypoint extraction, Softargmax refinement, descriptor sampling + mutual-NN matching, DeepF forward and the loss (the variant's plus the
+keypoint loss; the weighted eight-point SVDs are reported separately, from the torch profiler),
+backward, and the optimiser step.
 The non-network share (data, NMS, Softargmax, matching, SVD) should stay under a quarter.
 """
 from __future__ import annotations
@@ -22,9 +23,12 @@ import torch
 from deepfepe.config import load_params
 from deepfepe.memory import keep_freed_memory
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
-from deepfepe.features.superpoint import CELL, SuperPoint, heatmap_from_logits
+from deepfepe.features.matching import shift_averaged_heatmap
+from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
+from deepfepe.features.superpoint import CELL, SuperPoint
 from deepfepe.train.deepf import batch_loss
 from deepfepe.pose.deepf import make_model
+from deepfepe.pose.losses import keypoint_epipolar_loss
 from deepfepe.train.end_to_end import EndToEnd, read_image_pairs, trainer_config, with_correspondences
 
 
@@ -60,23 +64,33 @@ def main() -> None:
         t = time.perf_counter()
         b = pairs.take(torch.as_tensor(rng.choice(len(pairs), bs, replace=False)), dev)
         imgs = torch.cat([b["img1"], b["img2"]])
+        frame_hw = tuple(imgs.shape[-2:])
+        hw = scaled_size(*frame_hw, model.scale)
         t = tick("data loading", t)
-        out = model.superpoint(imgs)
+        # The steps of EndToEnd.keypoints, timed one by one: SuperPoint at the extraction scale
+        # (its heatmap averaged over the shifted copies, if any), NMS in scaled pixels, ...
+        heat, out = shift_averaged_heatmap(model.superpoint, resize_images(imgs, hw), model.shifts)
         t = tick("SuperPoint forward", t)
-        heat = heatmap_from_logits(out["logits"])
-        kps, _ = extract_keypoints(heat, model.nms_radius, model.threshold, model.border, model.top_k)
+        kps, _ = extract_keypoints(heat, scaled_pixels(model.nms_radius, model.scale), model.threshold,
+                                   scaled_pixels(model.border, model.scale), model.top_k)
         t = tick("heatmap + NMS + extraction", t)
         if model.softargmax:
             kps = softargmax_refine(heat, kps, patch=5)
         t = tick("Softargmax", t)
         with torch.no_grad():
             desc = sample_descriptors(out["desc_coarse"], [k.detach() for k in kps], stride=CELL)
+        kps = [to_frame(k, frame_hw, hw) for k in kps]
         m = [model.match(kps[i], desc[i], kps[bs + i], desc[bs + i]) for i in range(bs)]
         c, keep = with_correspondences(model, b, model.pad_matches(m, dev))
         t = tick("descriptors + matching", t)
         if not bool(keep.any()):
             return
+        # ... and the loss of e2e_loss: the variant's, plus the keypoint loss.
         loss, _ = batch_loss(model.deepf, c, cfg, 0)
+        kl = cfg["keypoint_loss"]
+        if float(kl["weight"]) > 0:
+            loss = loss + float(kl["weight"]) * keypoint_epipolar_loss(c["pts1"], c["pts2"], c["valid"], c["K1"], c["K2"], c["R"],
+                                                                       c["t"], float(kl["threshold_px"]))
         t = tick("DeepF forward + loss", t)
         opt.zero_grad()
         loss.backward()

@@ -12,7 +12,10 @@ so a job on that chain is started before any job off it, and among the trainings
 the most trainings waiting on it goes first (Sp-Df-f before Sp-Df-p: Sp-Df-fp, then Sp-Df-fp-end
 and its caches wait on it). Measured on the default profile at 66b83a3 (priorities by rule only):
 the labels of the train split waited 53 s for a render that SIFT jobs had pushed back, and
-Sp-Df-f started 215 s after its caches were ready, behind Sp-Df-p and Si-Df-fp.
+Sp-Df-f started 215 s after its caches were ready, behind Sp-Df-p and Si-Df-fp. With the renders
+of the labelled sequences at the priority of MagicPoint, they went first and MagicPoint started
+after 74 s instead of 20: the renders are needed only once MagicPoint is trained, so they rank
+just below it.
 
 Priorities change only the order of jobs, never their outputs.
 """
@@ -21,7 +24,8 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any, Mapping
 
-FE_CHAIN = 60  # FE pre-training and what it waits for
+FE_HEAD = 65  # the synthetic shapes and MagicPoint: the chain's first 7-8 minutes
+FE_CHAIN = 60  # homography adaptation, SuperPoint, and the renders the labels wait for
 FE_CACHE = 55  # the SuperPoint caches DeepF trains and validates on
 TRAINING = 40  # a training with nothing downstream but evaluation; + STEP per job waiting on it
 STEP = 5
@@ -62,7 +66,9 @@ def uses_superpoint(params: Mapping[str, Any]) -> bool:
 
 def priority(params: Mapping[str, Any], rule: str, wildcards: Mapping[str, str]) -> int:
     """Snakemake ``priority:`` of a job of ``rule`` with these wildcards (higher starts first)."""
-    if rule in ("shapes", "magicpoint", "ha_labels", "superpoint"):
+    if rule in ("shapes", "magicpoint"):
+        return FE_HEAD
+    if rule in ("ha_labels", "superpoint"):
         return FE_CHAIN
     if rule == "render":
         labelled = uses_superpoint(params) and (wildcards["domain"], wildcards["seq"]) in labelled_sequences(params)

@@ -35,7 +35,8 @@ def test_chain_jobs_outrank_the_jobs_beside_them(default_params):
     train = lambda v: p("pe_train", variant=v, seed="0")
     # SuperPoint's labels wait for the renders of the labelled sequences, not for the test ones.
     assert p("render", domain="synth-kitti", seq="00") > p("render", domain="synth-kitti", seq="09")
-    assert p("render", domain="synth-kitti", seq="04") == p("magicpoint") > p("render", domain="synth-apollo", seq="00")
+    assert p("shapes", split="train") == p("magicpoint") > p("render", domain="synth-kitti", seq="04") > p("render", domain="synth-apollo", seq="00")
+    assert p("render", domain="synth-kitti", seq="04") == p("ha_labels", domain="synth-kitti", split="train")
     # The SuperPoint caches DeepF trains on go before the SIFT ones and the test caches.
     assert p("cache", features="superpoint", domain="synth-kitti", split="train") > p("cache", features="sift", domain="synth-kitti", split="train")
     assert p("cache", features="superpoint", domain="synth-kitti", split="val") > p("cache", features="superpoint", domain="synth-kitti", split="test")
@@ -70,4 +71,4 @@ def test_snakemake_gives_the_jobs_these_priorities(tmp_path):
     assert jobs[("pe_train", "variant=Si-Df-p, seed=0")] == 40
     assert jobs[("render", "domain=synth-kitti, seq=00")] == 60
     assert jobs[("render", "domain=synth-kitti, seq=09")] == 0
-    assert jobs[("magicpoint", "")] == 60
+    assert jobs[("magicpoint", "")] == 65
