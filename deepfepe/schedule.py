@@ -24,6 +24,9 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any, Mapping
 
+from deepfepe.config import sequences
+from deepfepe.paths import uses_superpoint
+
 FE_HEAD = 65  # the synthetic shapes and MagicPoint: the chain's first 7-8 minutes
 FE_CHAIN = 60  # homography adaptation, SuperPoint, and the renders the labels wait for
 FE_CACHE = 55  # the SuperPoint caches DeepF trains and validates on
@@ -55,13 +58,7 @@ def downstream_depth(params: Mapping[str, Any], variant: str) -> int:
 def labelled_sequences(params: Mapping[str, Any]) -> set[tuple[str, str]]:
     """(domain, sequence) of every frame sequence homography adaptation labels (SuperPoint trains on them)."""
     ad = params["fe"]["adaptation"]
-    domain = ad["domain"]
-    return {(domain, s) for split in ad["splits"] for s in params["domains"][domain]["splits"][split]}
-
-
-def uses_superpoint(params: Mapping[str, Any]) -> bool:
-    """Whether any variant runs on SuperPoint features (otherwise no FE job is in the DAG)."""
-    return any(v["features"] == "superpoint" for v in params["variants"].values())
+    return {(ad["domain"], s) for split in ad["splits"] for s in sequences(params, ad["domain"], split)}
 
 
 def priority(params: Mapping[str, Any], rule: str, wildcards: Mapping[str, str]) -> int:
