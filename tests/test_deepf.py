@@ -16,6 +16,7 @@ from deepfepe.geometry import rotation_error_deg, translation_error_deg, weighte
 from deepfepe.pose.deepf import (
     DeepF,
     MaskedInstanceNorm1d,
+    PointwiseWeightNet,
     fundamental_to_normalized,
     normalization_matrix,
     normalize_points,
@@ -124,6 +125,60 @@ def test_masked_instance_norm_equals_torch_instance_norm_on_valid_points():
     y = ours(x, mask)
     torch.testing.assert_close(y[:1, :, :20], ref(x[:1, :, :20]), atol=1e-5, rtol=1e-5)
     assert (y[0, :, 20:] == 0).all()
+
+
+def test_packed_norm_equals_torch_instance_norm_per_sample():
+    """The packed form: each sample's rows normalised on their own, as InstanceNorm1d on that
+    sample alone; a one-point sample is its own mean (output: the bias) and an empty one is skipped."""
+    torch.manual_seed(3)
+    C = 5
+    ours = MaskedInstanceNorm1d(C)
+    ref = nn.InstanceNorm1d(C, affine=True)
+    with torch.no_grad():
+        for m in (ours, ref):
+            m.weight.copy_(torch.linspace(0.5, 2.0, C))
+            m.bias.copy_(torch.linspace(-1.0, 1.0, C))
+    counts = [7, 0, 1, 12]
+    x = torch.randn(sum(counts), C) * 2 + 0.5
+    y = ours.packed(x, counts)
+    assert y.shape == x.shape
+    torch.testing.assert_close(y[:7], ref(x[:7].T[None])[0].T, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(y[7], ours.bias.detach())
+    torch.testing.assert_close(y[8:], ref(x[8:].T[None])[0].T, atol=1e-5, rtol=1e-5)
+
+
+def test_packed_network_equals_padded_form_with_gradients():
+    """forward (packed valid points) against forward_padded (masked norms over the padded batch):
+    the same valid logits and the same parameter gradients, with NaN/inf padding interleaved."""
+    torch.manual_seed(4)
+    net = PointwiseWeightNet(6, [8, 16, 32, 16, 8])
+    B, N = 3, 50
+    x = torch.randn(B, 6, N)
+    valid = torch.rand(B, N) > 0.3
+    valid[2, :] = False
+    valid[2, 5] = True  # a one-point sample
+    x[~valid[:, None, :].expand_as(x)] = float("nan")
+    x[0, :, ~valid[0]] = float("inf")
+    g = torch.randn(B, N)
+
+    def run(forward):
+        net.zero_grad()
+        out = forward(x, valid)
+        torch.where(valid, out * g, torch.zeros_like(out)).sum().backward()
+        grads = {k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None}
+        return out.detach(), grads
+
+    out, grads = run(net.forward)
+    ref, ref_grads = run(net.forward_padded)
+    assert torch.isfinite(out).all() and (out[~valid] == 0).all()
+    torch.testing.assert_close(out[valid], ref[valid], atol=1e-5, rtol=1e-5)
+    # The conv biases feed a norm, which subtracts them again: their gradient is 0 up to rounding.
+    for k, v in ref_grads.items():
+        if k.startswith("convs") and k.endswith("bias"):
+            assert v.abs().max() < 1e-5 and grads[k].abs().max() < 1e-5
+        else:
+            torch.testing.assert_close(grads[k], v, atol=1e-5, rtol=1e-4)
+    assert any(v.abs().max() > 1e-2 for k, v in grads.items() if k.startswith("norms"))
 
 
 def test_widths_and_structure():

@@ -141,6 +141,11 @@ $defs:
       loss: {type: string, enum: [none, f, pose]}
       init: {type: string, minLength: 1}
       end_to_end: {type: boolean}
+      steps_fraction:
+        description: share of pe.train.iterations this DeepF variant trains on the cache (absent = 1)
+        type: number
+        exclusiveMinimum: 0
+        maximum: 10
   prob: {type: number, minimum: 0, maximum: 1}
   range_any:
     type: array

@@ -71,12 +71,16 @@ def nms(heatmap: torch.Tensor, radius: int) -> torch.Tensor:
     candidate = heat > 0
     if radius == 0 or n == 0:
         return torch.where(candidate, heatmap, torch.zeros_like(heatmap))
-    # Unique rank per image: n for the best pixel down to 1 (stable sort: lower index wins ties).
+    # Unique rank per image among its candidates: m for the best of its m candidates down to 1
+    # (stable sort: lower raster index wins ties); other pixels never enter a comparison. Sorting
+    # only the candidates (a few thousand of 213k pixels on 256 x 832) is most of the NMS saved.
     flat = heat.reshape(b, n)
-    order = torch.argsort(flat, dim=1, descending=True, stable=True)
     rank_dtype = torch.float32 if n < 2**24 else torch.float64  # integers stay exact
-    ranks = torch.arange(n, 0, -1, device=heat.device, dtype=rank_dtype).expand(b, n)
-    key = torch.empty((b, n), device=heat.device, dtype=rank_dtype).scatter_(1, order, ranks)
+    key = torch.zeros((b, n), device=heat.device, dtype=rank_dtype)
+    for i in range(b):
+        idx = torch.nonzero(flat[i] > 0, as_tuple=True)[0]  # ascending raster index
+        order = torch.argsort(flat[i, idx], descending=True, stable=True)
+        key[i, idx[order]] = torch.arange(len(idx), 0, -1, device=heat.device, dtype=rank_dtype)
     key = key.reshape(b, 1, h, w)
     background = torch.full_like(key, -1.0)
 

@@ -28,8 +28,9 @@ Network (one per role, as in the reference: ``net_init`` for pass 1, ``net_iter`
     size 1, affine instance norm (IN) and LeakyReLU(0.01); every hidden width is multiplied by
     ``width``, rounded, and at least 8. The instance norm is the only place where points interact
     (it provides the global context); it is a :class:`MaskedInstanceNorm1d` whose statistics use the
-    valid points only, and invalid rows are zeroed at the input and after every norm, so padding
-    rows (whatever their coordinates, NaN included) never change the valid outputs.
+    valid points only, and the network runs on the valid points alone (packed, see
+    :class:`PointwiseWeightNet`), so padding rows (whatever their coordinates, NaN included) never
+    change the valid outputs.
 
 Input channels
     * pass 1 (``C = 4``, or 5 with ``score_input``): ``x1_n, y1_n, x2_n, y2_n`` and, with
@@ -241,6 +242,20 @@ class MaskedInstanceNorm1d(nn.Module):
         # bias * m keeps invalid rows at exactly 0; one fused multiply-add over (B, C, N).
         return torch.addcmul(self.bias[:, None] * m, d, scale)
 
+    def packed(self, x: Tensor, counts: Sequence[int]) -> Tensor:
+        """The same norm on packed points: x ``(T, C)`` holds the valid points of every sample, sample
+        after sample, ``counts[b]`` rows for sample ``b`` (``sum(counts) == T``). Returns ``(T, C)``.
+
+        Each sample is a ``batch_norm`` over its rows (batch statistics, biased variance: the
+        instance norm of its valid points), whose forward and backward are single fused kernels;
+        the padded form's masked arithmetic made about 85 memory-bound passes over the
+        ``(B, 256, N)`` activations and was most of a DeepF training step. A sample of one point is
+        its own mean, so its output is the bias (as in the padded form).
+        """
+        segs = [nnf.batch_norm(s, None, None, self.weight, self.bias, True, 0.0, self.eps) if s.shape[0] > 1
+                else self.bias.expand(s.shape[0], -1) for s in torch.split(x, list(counts))]
+        return torch.cat(segs) if len(segs) > 1 else segs[0].contiguous()
+
 
 def scaled_widths(width: float, base: Sequence[int] = REFERENCE_WIDTHS) -> list[int]:
     """Hidden widths ``round(width * c)``, at least 8 each."""
@@ -253,7 +268,14 @@ class PointwiseWeightNet(nn.Module):
     """Per-correspondence logit network: 1x1 convolutions, masked instance norm, LeakyReLU.
 
     ``forward(x (B, C, N), valid (B, N) bool) -> logits (B, N)``; the logits at invalid points are
-    meaningless (the caller masks them).
+    0 and meaningless (the caller masks them).
+
+    The parameters are 1x1 ``Conv1d`` layers (the reference's layout, so checkpoints keep their
+    keys), but the forward pass packs the valid points of the batch into one ``(T, C)`` matrix:
+    each layer is then one matrix product over real points only (no padding computed) and each
+    norm a fused per-sample ``batch_norm`` (:meth:`MaskedInstanceNorm1d.packed`). On 8 pairs of
+    up to 384 matches this is a third faster forward and backward than the padded masked form,
+    which gives the same outputs up to float rounding (``tests/test_deepf.py``).
     """
 
     def __init__(self, in_channels: int, widths: Sequence[int]) -> None:
@@ -265,6 +287,17 @@ class PointwiseWeightNet(nn.Module):
         self.head = nn.Conv1d(chans[-1], 1, kernel_size=1)
 
     def forward(self, x: Tensor, valid: Tensor) -> Tensor:
+        b, _, n = x.shape
+        h = x.transpose(1, 2)[valid]  # (T, C), sample after sample; padding (NaN/inf too) never enters
+        counts = valid.sum(1).tolist()
+        for conv, norm in zip(self.convs, self.norms):
+            h = nnf.leaky_relu_(norm.packed(nnf.linear(h, conv.weight[:, :, 0], conv.bias), counts), 0.01)
+        out = nnf.linear(h, self.head.weight[:, :, 0], self.head.bias)[:, 0]
+        return out.new_zeros(b, n).masked_scatter(valid, out)
+
+    def forward_padded(self, x: Tensor, valid: Tensor) -> Tensor:
+        """The padded form of :meth:`forward` (masked norms over ``(B, C, N)``): the same logits at
+        valid points up to float rounding; kept as the reference the packed form is tested against."""
         mask = valid[:, None, :]
         h = torch.where(mask, x, torch.zeros_like(x))  # padding may hold NaN/inf: never let it in
         for conv, norm in zip(self.convs, self.norms):

@@ -251,9 +251,13 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
 
 def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:
     """``pe.train`` plus the model and loss settings, and the variant's loss ('f' or 'pose'); run
-    ``run_seed`` (one of ``seeds``) trains with seed ``pe.train.seed + run_seed``."""
+    ``run_seed`` (one of ``seeds``) trains with seed ``pe.train.seed + run_seed``. A variant's
+    ``steps_fraction`` scales ``pe.train.iterations`` (rounded, at least 1; the schedules stretch
+    with it)."""
     pe = params["pe"]
-    return {**pe["train"], "seed": int(pe["train"]["seed"]) + int(run_seed), "model": pe["model"], "f_loss": pe["f_loss"],
-            "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": params["variants"][variant]["loss"]}
+    v = params["variants"][variant]
+    steps = max(1, int(round(int(pe["train"]["iterations"]) * float(v.get("steps_fraction", 1.0)))))
+    return {**pe["train"], "iterations": steps, "seed": int(pe["train"]["seed"]) + int(run_seed), "model": pe["model"],
+            "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"]}
 
 

@@ -132,7 +132,9 @@ def test_best_step_before_the_kill_survives_snakemake_removing_outputs(caches, c
 
 
 def test_trained_deepf_beats_the_unweighted_eight_point(caches, ci_params, tmp_path):
-    p = _params(ci_params, iterations=300, lr=1.0e-3, val_every=100, checkpoint_every=100)
+    # 450 steps: at 300 the outcome hung on the float rounding of the run (seeds 0-9 ended at
+    # translation medians of 1.2 to 19 deg); at 450, seeds 0-4 ended at 0.17-0.45 / 1.7-5.2 deg.
+    p = _params(ci_params, iterations=450, lr=1.0e-3, val_every=150, checkpoint_every=150)
     # 40 % gross outliers: at the reference clamp (0.02) nearly every virtual point of a random
     # start's estimate is clamped and there is no gradient; real caches have far fewer outliers.
     p["pe"]["f_loss"]["clamp"] = 0.5
@@ -150,8 +152,8 @@ def test_trained_deepf_beats_the_unweighted_eight_point(caches, ci_params, tmp_p
     assert after["trans_median"] < 0.5 * before["trans_median"], (before, after)
     # Absolute bounds against the ground-truth poses (the ratios above pass with any pose recovery
     # that is merely better than a random start's, e.g. one that uses F^T: 4.7 deg here). This run
-    # reaches a rotation median of 0.72 deg, below the 2.15 deg of always predicting no rotation
-    # on these validation pairs; the translation bound is a sanity bound (5.8 deg reached).
+    # reaches a rotation median of 0.43 deg, below the 2.15 deg of always predicting no rotation
+    # on these validation pairs; the translation bound is a sanity bound (5.2 deg reached).
     assert after["rot_median"] < 1.2, (before, after)
     assert after["trans_median"] < 10.0, (before, after)
 

@@ -367,10 +367,16 @@ def test_keypoint_loss_adds_the_weighted_epipolar_distance_of_the_batch_matches(
     assert 0 < (d < 3.0).sum() < len(d)
     np.testing.assert_allclose(parts1["keypoint_loss"], d[d < 3.0].mean(), rtol=1e-4)
     torch.testing.assert_close(loss1 - loss0, torch.tensor(0.5 * parts1["keypoint_loss"]), rtol=1e-4, atol=1e-6)
-    # The term's gradient reaches SuperPoint's detector through the Softargmax keypoints, never DeepF.
+    # The term's gradient reaches SuperPoint's detector through the Softargmax keypoints, never DeepF:
+    # DeepF's share of loss1 - loss0 is the rounding of two equal gradients (each norm weight sums a
+    # contribution per sample), against loss1's own gradient.
+    model.zero_grad()
+    loss1.backward(retain_graph=True)
+    full = max(float(p.grad.abs().max()) for p in model.deepf.parameters() if p.grad is not None)
     model.zero_grad()
     (loss1 - loss0).backward()
-    assert all(p.grad is None or not p.grad.abs().any() for p in model.deepf.parameters())
+    assert full > 0
+    assert all(p.grad is None or float(p.grad.abs().max()) <= 1e-5 * full for p in model.deepf.parameters())
     assert any(p.grad is not None and p.grad.abs().any() for p in model.superpoint.detector.parameters())
 
 

@@ -88,6 +88,7 @@ e2e:
 # that phase on the frozen cache first, as Sp-Df-fp).
 variants:
   Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true}
+  Si-Df-fp: {steps_fraction: 1.0}        # the whole pose-loss schedule
 # The reference's RANSAC: 0.1 px for SuperPoint as for SIFT.
 estimators:
   ransac:
