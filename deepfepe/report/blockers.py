@@ -92,7 +92,8 @@ def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], t
             best = ", ".join(f"{int(r['best_step'])}" for r in runs)
             text += f" Its best validation step (of {int(runs[0]['steps'])}): {best}."
             if all(int(r.get("published_step", r["best_step"])) == int(r["steps"]) for r in runs):
-                text += " It publishes its last step (`pe.train.publish`)."
+                text += (" It publishes its last step (`e2e.adapt.publish` where DeepF is adapted, `e2e.train` otherwise)."
+                         if params["variants"][v]["end_to_end"] else " It publishes its last step (`pe.train.publish`).")
         lines.append(text)
         own = diagnostics.get(v)
         if own is None and start and len(start) == len(seeds) and init in diagnostics:

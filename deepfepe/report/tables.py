@@ -86,8 +86,16 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     frozen = [v for v in variants if var[v]["pose"] == "deepf" and not var[v]["end_to_end"]]
     if frozen:
         t = params["pe"]["train"]
-        parts.append(f"DeepF ({', '.join(frozen)}) trained {t['iterations']} steps of batch {t['batch_size']} on the "
-                     f"{params['pe']['domain']} train split, checkpoint chosen on its val split")
+        by_steps: dict[int, list[str]] = {}
+        for v in frozen:  # a variant's steps_fraction scales pe.train.iterations, as train.deepf.trainer_config does
+            steps = max(1, int(round(int(t["iterations"]) * float(var[v].get("steps_fraction", 1.0)))))
+            by_steps.setdefault(steps, []).append(v)
+        if len(by_steps) == 1:
+            words = f"DeepF ({', '.join(frozen)}) trained {next(iter(by_steps))} steps"
+        else:
+            words = "DeepF trained " + ", ".join(f"{n} steps ({', '.join(vs)})" for n, vs in by_steps.items())
+        parts.append(f"{words} of batch {t['batch_size']} on the {params['pe']['domain']} train split, "
+                     f"checkpoint chosen on its val split")
     e2e = [v for v in variants if var[v]["end_to_end"]]
     if e2e:
         t = params["e2e"]["train"]

@@ -259,7 +259,10 @@ def test_a_run_that_publishes_its_last_step_is_not_read_as_its_start(default_par
     section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0]
     si = next(l for l in section.splitlines() if l.startswith("- **Si-Df-fp**"))
     assert "published its start" not in si
-    assert "best validation step (of 600): 0" in si and "publishes its last step" in si
+    assert "best validation step (of 600): 0" in si and "publishes its last step (`pe.train.publish`)" in si
+    # An end-to-end variant's publication is the end-to-end stage's setting, not pe.train's.
+    fe = next(l for l in section.splitlines() if l.startswith("- **Sp-Df-f-end**"))
+    assert "publishes its last step (`e2e.adapt.publish`" in fe and "pe.train.publish" not in fe
     # The same record without `published_step` (best.pt = the best step) is its start.
     training["Si-Df-fp"] = [{"best_step": 0, "steps": 600, "best": best}]
     md = summary_markdown(p, pose, {}, None, {}, training)

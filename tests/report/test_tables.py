@@ -204,6 +204,24 @@ def test_pose_table_real_data_caption(repo):
     assert "kitti models" in t and "synth" not in t
 
 
+def test_pose_table_caption_gives_each_deepf_variant_its_own_step_count(repo):
+    """variants.<v>.steps_fraction: the caption names the steps each frozen DeepF variant trained."""
+    from deepfepe.config import load_params
+    from deepfepe.train.deepf import trainer_config
+
+    p = load_params([repo / "params.yaml"])
+    n = int(p["pe"]["train"]["iterations"])
+    def deepf_steps(p, v):  # what the training stage trains
+        return trainer_config(p, v)["iterations"]
+    assert deepf_steps(p, "Si-Df-f") == n and deepf_steps(p, "Si-Df-fp") != n
+    m = {v: {"synth-kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0, n_pairs=100)} for v in ("Si-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp")}
+    cap = caption(pose_table(p, m, "sift", "synth-kitti", "T.", "tab:x"))
+    assert f"DeepF trained {n} steps (Si-Df-f, Si-Df-p), {deepf_steps(p, 'Si-Df-fp')} steps (Si-Df-fp) of batch" in cap
+    p["variants"]["Si-Df-fp"].pop("steps_fraction")
+    cap = caption(pose_table(p, m, "sift", "synth-kitti", "T.", "tab:x"))
+    assert f"DeepF (Si-Df-f, Si-Df-p, Si-Df-fp) trained {n} steps of batch" in cap
+
+
 def test_pose_table_heading_names_both_training_domains_when_they_differ(params, pose):
     p = copy.deepcopy(params)
     p["domains"]["other"] = copy.deepcopy(p["domains"]["synth-kitti"])

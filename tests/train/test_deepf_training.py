@@ -351,3 +351,18 @@ def test_publish_last_if_init_publishes_the_last_step_of_a_fine_tuning_phase_onl
     assert fp["published_step"] == 30
     for a, b in zip(_weights(tmp_path / "fp" / "best.pt", cfg_fp), _weights(tmp_path / "fp" / "last.pt", cfg_fp)):
         assert torch.equal(a, b)
+
+
+def test_steps_fraction_scales_a_variants_training_steps(ci_params):
+    """variants.<v>.steps_fraction: trainer_config trains that share of pe.train.iterations (the
+    schedules stretch with it); other variants keep pe.train.iterations."""
+    import copy
+
+    p = copy.deepcopy(ci_params)
+    p["pe"]["train"]["iterations"] = 30
+    p["variants"]["Si-Df-fp"]["steps_fraction"] = 0.5
+    p["variants"]["Si-Df-f"].pop("steps_fraction", None)
+    assert trainer_config(p, "Si-Df-fp")["iterations"] == 15
+    assert trainer_config(p, "Si-Df-f")["iterations"] == 30
+    p["variants"]["Si-Df-fp"]["steps_fraction"] = 0.01
+    assert trainer_config(p, "Si-Df-fp")["iterations"] == 1
