@@ -181,20 +181,27 @@ def test_figures_are_pngs(ci_run):
 def test_deepf_training_runs_log_steps_validations_and_checkpoints(ci_run):
     from mlflow.tracking import MlflowClient
 
+    from deepfepe.config import load_params
+
+    p = load_params([ci_run / "params.yaml", ci_run / "workflow/params/ci.yaml"])
     c = MlflowClient(f"sqlite:///{ci_run / 'mlflow.db'}")
     exp = c.get_experiment_by_name("deepfepe")
+    every = int(p["pe"]["train"]["val_every"])
     for v in DEEPF:
+        # pe.train.iterations (20), times the variant's steps_fraction (Si-Df-fp: 0.5).
+        n = max(1, round(int(p["pe"]["train"]["iterations"]) * float(p["variants"][v].get("steps_fraction", 1.0))))
+        assert n == (10 if v == "Si-Df-fp" else 20)
         (run,) = c.search_runs([exp.experiment_id], f"tags.stage = 'pe_train' and tags.variant = '{v}'")
         assert run.data.params["variants." + v + ".loss"] in ("f", "pose")
         losses = c.get_metric_history(run.info.run_id, "loss")
-        assert [m.step for m in losses] == list(range(1, 21)) and all(math.isfinite(m.value) for m in losses)
-        assert len(c.get_metric_history(run.info.run_id, "grad_norm")) == 20
-        assert [m.step for m in c.get_metric_history(run.info.run_id, "val_score")] == [10, 20]
+        assert [m.step for m in losses] == list(range(1, n + 1)) and all(math.isfinite(m.value) for m in losses)
+        assert len(c.get_metric_history(run.info.run_id, "grad_norm")) == n
+        assert [m.step for m in c.get_metric_history(run.info.run_id, "val_score")] == list(range(every, n + 1, every))
         assert run.data.metrics["skipped_steps"] == 0
         arts = {a.path for a in c.list_artifacts(run.info.run_id, "checkpoints")}
         assert arts == {"checkpoints/best.pt", "checkpoints/last.pt"}
         m = json.loads((ci_run / f"data/ci/pe/{v}/seed0/metrics.json").read_text())
-        assert m["steps"] == 20 and m["best_step"] in (10, 20)
+        assert m["steps"] == n and m["best_step"] in range(every, n + 1, every)
 
 
 def test_end_to_end_runs_log_steps_validations_and_both_networks(ci_run):
