@@ -108,15 +108,21 @@ def test_normalization_maps_image_to_unit_square():
     np.testing.assert_allclose(np.linalg.norm(Fu[0, 0].numpy()), 1.0, rtol=1e-12)
 
 
-def test_masked_instance_norm_equals_torch_instance_norm_on_valid_points():
-    torch.manual_seed(0)
-    C, N = 6, 30
+def _norm_pair(C: int) -> tuple[MaskedInstanceNorm1d, nn.InstanceNorm1d]:
+    """Our masked norm and torch's InstanceNorm1d with the same (non-trivial) affine parameters."""
     ours = MaskedInstanceNorm1d(C)
     ref = nn.InstanceNorm1d(C, affine=True)
     with torch.no_grad():
         for m in (ours, ref):
             m.weight.copy_(torch.linspace(0.5, 2.0, C))
             m.bias.copy_(torch.linspace(-1.0, 1.0, C))
+    return ours, ref
+
+
+def test_masked_instance_norm_equals_torch_instance_norm_on_valid_points():
+    torch.manual_seed(0)
+    C, N = 6, 30
+    ours, ref = _norm_pair(C)
     x = torch.randn(2, C, N) * 3 + 1
     full = torch.ones(2, 1, N, dtype=torch.bool)
     torch.testing.assert_close(ours(x, full), ref(x), atol=1e-5, rtol=1e-5)
@@ -132,12 +138,7 @@ def test_packed_norm_equals_torch_instance_norm_per_sample():
     sample alone; a one-point sample is its own mean (output: the bias) and an empty one is skipped."""
     torch.manual_seed(3)
     C = 5
-    ours = MaskedInstanceNorm1d(C)
-    ref = nn.InstanceNorm1d(C, affine=True)
-    with torch.no_grad():
-        for m in (ours, ref):
-            m.weight.copy_(torch.linspace(0.5, 2.0, C))
-            m.bias.copy_(torch.linspace(-1.0, 1.0, C))
+    ours, ref = _norm_pair(C)
     counts = [7, 0, 1, 12]
     x = torch.randn(sum(counts), C) * 2 + 0.5
     y = ours.packed(x, counts)
