@@ -257,8 +257,9 @@ def record_in_dvc(configfiles: Sequence[str], root: str | Path = ".") -> None:
     # With no target DVC rewrites dvc.lock once; with targets it re-parses and rewrites it once per
     # target (165 s instead of 15 s for the default profile's 78 stages).
     targets = [] if len(ready) == len(stages) else ready
-    r = subprocess.run([sys.executable, "-m", "dvc", "commit", "--force", "--quiet", *targets], cwd=root, capture_output=True, text=True,
-                       env=dict(os.environ, DVC_NO_ANALYTICS="1"))
+    # deepfepe.dvc_commit: `dvc commit` with each parameter file parsed once (the same dvc.lock, faster).
+    r = subprocess.run([sys.executable, "-m", "deepfepe.dvc_commit", "--force", "--quiet", *targets], cwd=root, capture_output=True,
+                       text=True, env=dict(os.environ, DVC_NO_ANALYTICS="1"))
     for f, (atime, mtime) in times.items():
         if f.exists():
             os.utime(f, ns=(atime, mtime), follow_symlinks=False)

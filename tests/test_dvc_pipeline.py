@@ -64,6 +64,25 @@ def test_snakemake_recorded_every_stage_in_dvc_lock(repo):
     assert "up to date" in sh(repo, "dvc", "status")
 
 
+def test_the_memoised_commit_writes_what_plain_dvc_commit_writes(repo, tmp_path):
+    # record_in_dvc commits through deepfepe.dvc_commit (each parameter file parsed once). On a
+    # copy, plain `dvc commit` must leave the lock it recorded as it is, and both must write the
+    # same bytes when a stage has to be recorded anew.
+    work = tmp_path / "work"
+    shutil.copytree(repo, work, symlinks=True)
+    lock = work / "dvc.lock"
+    recorded = lock.read_bytes()
+    sh(work, sys.executable, "-m", "dvc", "commit", "--force", "--quiet")
+    assert lock.read_bytes() == recorded
+    edit(lock, "\n  mlflow_init:\n", "\n  mlflow_init_renamed:\n")
+    edited = lock.read_bytes()
+    sh(work, sys.executable, "-m", "dvc", "commit", "--force", "--quiet")
+    plain = lock.read_bytes()
+    lock.write_bytes(edited)
+    sh(work, sys.executable, "-m", "deepfepe.dvc_commit", "--force", "--quiet")
+    assert b"\n  mlflow_init:\n" in plain and lock.read_bytes() == plain
+
+
 def test_second_repro_runs_nothing_and_snakemake_agrees(repo):
     out = sh(repo, "dvc", "repro")
     assert ran_stages(out) == set() and "up to date" in out

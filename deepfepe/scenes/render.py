@@ -136,6 +136,27 @@ class Renderer:
             return None
         return r0, r1, c0, c1
 
+    def _bboxes(self, corners_c: np.ndarray) -> list[tuple[int, int, int, int] | None]:
+        """:meth:`_bbox` of Q quads, corners_c (Q, 4, 3): projected at once where every corner is in
+        front of the near plane, one by one (with clipping) where one is not."""
+        z = corners_c[..., 2]
+        front = (z >= NEAR).all(1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.hi.fx * corners_c[..., 0] / z + self.hi.cx
+            v = self.hi.fy * corners_c[..., 1] / z + self.hi.cy
+        c0 = np.maximum(np.floor(u.min(1, initial=np.inf)), 0.0)
+        c1 = np.minimum(np.ceil(u.max(1, initial=-np.inf)) + 1, float(self.hi.width))
+        r0 = np.maximum(np.floor(v.min(1, initial=np.inf)), 0.0)
+        r1 = np.minimum(np.ceil(v.max(1, initial=-np.inf)) + 1, float(self.hi.height))
+        empty = (c0 >= c1) | (r0 >= r1)
+        out: list[tuple[int, int, int, int] | None] = []
+        for k in range(len(z)):
+            if not front[k]:
+                out.append(self._bbox(corners_c[k]))
+            else:
+                out.append(None if empty[k] else (int(r0[k]), int(r1[k]), int(c0[k]), int(c1[k])))
+        return out
+
     def cast(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ray-cast one view at the supersampled resolution.
 
@@ -168,12 +189,13 @@ class Renderer:
         O, Us, Vs = (sc.origin[qs] - c) @ R_wc, sc.U[qs] @ R_wc, sc.V[qs] @ R_wc
         Ns = self.uxv[qs] @ R_wc
         on, ou, ov = (O * Ns).sum(1), (O * Us).sum(1) / self.u2[qs], (O * Vs).sum(1) / self.v2[qs]
+        boxes = self._bboxes(np.stack([O, O + Us, O + Us + Vs, O + Vs], axis=1))
         for k, q in enumerate(qs):
-            o, U, V = O[k], Us[k], Vs[k]
-            box = self._bbox(np.stack([o, o + U, o + U + V, o + V]))
+            box = boxes[k]
             if box is None:
                 continue
             r0, r1, c0, c1 = box
+            U, V = Us[k], Vs[k]
             d = self.rays[r0:r1, c0:c1]
             # One matmul gives d.n, d.U, d.V per ray; then t = (o.n)/(d.n), a = t d.U/|U|^2 - o.U/|U|^2.
             dots = d @ np.stack([Ns[k], U / self.u2[q], V / self.v2[q]], axis=1).astype(f32)
@@ -181,14 +203,16 @@ class Renderer:
                 t = f32(on[k]) / dots[..., 0]
                 a = t * dots[..., 1] - f32(ou[k])
                 b = t * dots[..., 2] - f32(ov[k])
-            m = (t > NEAR) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (t < depth[r0:r1, c0:c1]) & (t < self.max_depth)
+            dview = depth[r0:r1, c0:c1]
+            m = (t > NEAR) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (t < dview) & (t < self.max_depth)
             if not m.any():
                 continue
-            depth[r0:r1, c0:c1][m] = t[m]
-            sid[r0:r1, c0:c1][m] = q
-            tu[r0:r1, c0:c1][m] = a[m] * f32(np.sqrt(self.u2[q])) + f32(sc.u_offset[q])
+            # Masked copies of whole-box arrays: the same values as boolean-index assignment, faster.
+            np.copyto(dview, t, where=m)
+            np.copyto(sid[r0:r1, c0:c1], q, where=m)
+            np.copyto(tu[r0:r1, c0:c1], a * f32(np.sqrt(self.u2[q])) + f32(sc.u_offset[q]), where=m)
             # Texture rows run top-down, b runs along V (upwards on facades): hence the sign.
-            tv[r0:r1, c0:c1][m] = -b[m] * f32(np.sqrt(self.v2[q]))
+            np.copyto(tv[r0:r1, c0:c1], -b * f32(np.sqrt(self.v2[q])), where=m)
         # Footprint of a pixel on the surface (metres), for mip selection: grows with depth and
         # with grazing incidence (capped so grazing road pixels do not blur to nothing).
         normals_c = np.zeros((H, W, 3), f32)

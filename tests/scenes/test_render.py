@@ -171,3 +171,19 @@ def test_a_kitti_poses_file_can_drive_the_camera(ci_params, tmp_path):
     dom["render"]["frames"]["test"] = 200
     with pytest.raises(ValueError, match="fewer than the 200 frames"):
         sequence_poses(dom, "09", np.random.default_rng(0))
+
+
+def test_quad_boxes_at_once_match_the_one_by_one_boxes(ci_params):
+    """The batched bounding boxes of the ray caster equal the per-polygon ones (with near-plane
+    clipping), for quads in front of the camera, behind it, straddling it and off the image."""
+    renderer, _, _ = make_renderer(ci_params["domains"]["synth-kitti"], "09")
+    rng = np.random.default_rng(3)
+    o = rng.uniform([-30, -10, -5], [30, 10, 60], (400, 3))
+    U, V = rng.normal(0, 4, (400, 3)), rng.normal(0, 4, (400, 3))
+    corners = np.stack([o, o + U, o + U + V, o + V], axis=1)
+    corners[:5, :, 2] = -1.0  # wholly behind the near plane
+    batched = renderer._bboxes(corners)
+    single = [renderer._bbox(c) for c in corners]
+    assert batched == single
+    kinds = {"none": sum(b is None for b in single), "straddling": int(((corners[..., 2] < 0.05).any(1) & (corners[..., 2] >= 0.05).any(1)).sum())}
+    assert kinds["none"] >= 5 and kinds["straddling"] >= 20 and len(single) - kinds["none"] >= 100
