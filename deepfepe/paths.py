@@ -102,6 +102,13 @@ def variant_seeds(params: Mapping[str, Any], variant: str) -> list[int]:
     return seeds if params["variants"][variant]["pose"] == "deepf" else seeds[:1]
 
 
+def variant_iterations(params: Mapping[str, Any], variant: str) -> int:
+    """The DeepF steps a variant trains on the cache: ``pe.train.iterations`` times its
+    ``steps_fraction`` (default 1), rounded, at least 1."""
+    fraction = float(params["variants"][variant].get("steps_fraction", 1.0))
+    return max(1, int(round(int(params["pe"]["train"]["iterations"]) * fraction)))
+
+
 def diagnosed_variants(params: Mapping[str, Any]) -> list[str]:
     """The variants the diagnose stage runs for: those of ``evaluation.diagnose.variants`` that are
     configured and estimate with DeepF, in that order."""

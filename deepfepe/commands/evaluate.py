@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 
 from deepfepe.commands.common import (check_choice, load_params, reuse_args, reuse_requested, seed_tag, stage_run, unrecorded,
                                      variant_cache_args)
@@ -27,7 +26,7 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from deepfepe.evaluate.pose_eval import estimate_pairs, summarize
     from deepfepe.evaluate.reuse import identical_inputs
-    from deepfepe.io import atomic_path, read_json, write_json
+    from deepfepe.io import atomic_path, copy_file, read_json, write_json
 
     p = load_params(args)
     check_choice(args.variant, list(unrecorded(p)["variants"]), "variant")
@@ -40,8 +39,7 @@ def run(args: argparse.Namespace) -> None:
             metrics = read_json(args.reuse_metrics)
             if metrics.get("domain") != args.domain:
                 raise UserError(f"{args.reuse_metrics} scores domain {metrics.get('domain')!r}, not {args.domain!r}")
-            with atomic_path(args.pairs) as tmp:
-                shutil.copyfile(args.reuse_pairs, tmp)
+            copy_file(args.reuse_pairs, args.pairs)
             print(f"{args.cache} and {args.model} are identical to {args.reuse_cache} and {args.reuse_model}: copied {args.reuse_pairs}")
         else:
             df = estimate_pairs(p, args.variant, args.cache, progress=not args.quiet, model=args.model)

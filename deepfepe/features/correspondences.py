@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -111,13 +110,12 @@ def reuse_cache(params: Mapping[str, Any], domain: str, split: str, model: str |
     the base cache was written for this domain, split and these extraction settings; returns False
     and leaves ``out`` alone otherwise.
     """
-    from deepfepe.io import atomic_path
+    from deepfepe.io import copy_file
 
     fp = feature_params(params, "superpoint")
     if not same_superpoint(model, base_model, float(fp["width"])):
         return False
     if cache_mismatch(params, base_cache, "superpoint", domain, split):
         return False
-    with atomic_path(out) as tmp:
-        shutil.copyfile(base_cache, tmp)
+    copy_file(base_cache, out)
     return True

@@ -87,9 +87,8 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     if frozen:
         t = params["pe"]["train"]
         by_steps: dict[int, list[str]] = {}
-        for v in frozen:  # a variant's steps_fraction scales pe.train.iterations, as train.deepf.trainer_config does
-            steps = max(1, int(round(int(t["iterations"]) * float(var[v].get("steps_fraction", 1.0)))))
-            by_steps.setdefault(steps, []).append(v)
+        for v in frozen:
+            by_steps.setdefault(paths.variant_iterations(params, v), []).append(v)
         if len(by_steps) == 1:
             words = f"DeepF ({', '.join(frozen)}) trained {next(iter(by_steps))} steps"
         else:

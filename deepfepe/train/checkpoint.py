@@ -10,8 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import shutil
 import sys
 from pathlib import Path
 from typing import Any, Mapping
@@ -21,6 +19,7 @@ import torch
 
 from deepfepe.checkpoint_files import TrainState, load_checkpoint, save_checkpoint
 from deepfepe.errors import CheckpointError  # noqa: F401  (raised here; defined apart for the CLI)
+from deepfepe.io import copy_file
 
 
 def step_generators(seed: int, step: int, dev: torch.device | None = None) -> tuple[np.random.Generator, torch.Generator]:
@@ -140,9 +139,7 @@ def end_of_step(state: TrainState, cfg: Mapping[str, Any], model: torch.nn.Modul
     if last_step:
         if not running.is_file():
             raise CheckpointError(f"{running} is missing: the best weights of this run are lost; delete {out_dir / 'last.pt'} to train again")
-        tmp = out_dir / f".best.pt.tmp-{os.getpid()}"
-        shutil.copyfile(running, tmp)
-        os.replace(tmp, out_dir / "best.pt")
+        copy_file(running, out_dir / "best.pt")
 
 
 def validate_start(state: TrainState, model: torch.nn.Module, out_dir: Path, cfg_hash: str, validate, metric: str,

@@ -25,6 +25,7 @@ from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_l
 from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, learning_rate, validate_start, start_or_resume, step_generators, summary
 from deepfepe.checkpoint_files import device, save_checkpoint
 from deepfepe.geometry import pose_errors
+from deepfepe.paths import variant_iterations
 from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
@@ -252,12 +253,11 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
 def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:
     """``pe.train`` plus the model and loss settings, and the variant's loss ('f' or 'pose'); run
     ``run_seed`` (one of ``seeds``) trains with seed ``pe.train.seed + run_seed``. A variant's
-    ``steps_fraction`` scales ``pe.train.iterations`` (rounded, at least 1; the schedules stretch
-    with it)."""
+    ``steps_fraction`` scales ``pe.train.iterations`` (:func:`deepfepe.paths.variant_iterations`;
+    the schedules stretch with it)."""
     pe = params["pe"]
     v = params["variants"][variant]
-    steps = max(1, int(round(int(pe["train"]["iterations"]) * float(v.get("steps_fraction", 1.0)))))
-    return {**pe["train"], "iterations": steps, "seed": int(pe["train"]["seed"]) + int(run_seed), "model": pe["model"],
-            "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"]}
+    return {**pe["train"], "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),
+            "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"]}
 
 
