@@ -128,34 +128,25 @@ class Renderer:
                     t = (NEAR - a[2]) / (b[2] - a[2])
                     poly.append(a + t * (b - a))
             corners_c = np.array(poly)
-        u = self.hi.fx * corners_c[:, 0] / corners_c[:, 2] + self.hi.cx
-        v = self.hi.fy * corners_c[:, 1] / corners_c[:, 2] + self.hi.cy
-        c0, c1 = max(0, int(np.floor(u.min()))), min(self.hi.width, int(np.ceil(u.max())) + 1)
-        r0, r1 = max(0, int(np.floor(v.min()))), min(self.hi.height, int(np.ceil(v.max())) + 1)
-        if c0 >= c1 or r0 >= r1:
-            return None
-        return r0, r1, c0, c1
+        return self._projected_boxes(corners_c[None])[0]
+
+    def _projected_boxes(self, corners_c: np.ndarray) -> list[tuple[int, int, int, int] | None]:
+        """Pixel boxes (r0, r1, c0, c1), None where empty, of Q polygons corners_c (Q, n, 3) whose
+        corners all lie in front of the near plane."""
+        u = self.hi.fx * corners_c[..., 0] / corners_c[..., 2] + self.hi.cx
+        v = self.hi.fy * corners_c[..., 1] / corners_c[..., 2] + self.hi.cy
+        c0, c1 = np.maximum(np.floor(u.min(1)), 0.0), np.minimum(np.ceil(u.max(1)) + 1, float(self.hi.width))
+        r0, r1 = np.maximum(np.floor(v.min(1)), 0.0), np.minimum(np.ceil(v.max(1)) + 1, float(self.hi.height))
+        return [None if c0[k] >= c1[k] or r0[k] >= r1[k] else (int(r0[k]), int(r1[k]), int(c0[k]), int(c1[k]))
+                for k in range(len(corners_c))]
 
     def _bboxes(self, corners_c: np.ndarray) -> list[tuple[int, int, int, int] | None]:
         """:meth:`_bbox` of Q quads, corners_c (Q, 4, 3): projected at once where every corner is in
         front of the near plane, one by one (with clipping) where one is not."""
-        z = corners_c[..., 2]
-        front = (z >= NEAR).all(1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = self.hi.fx * corners_c[..., 0] / z + self.hi.cx
-            v = self.hi.fy * corners_c[..., 1] / z + self.hi.cy
-        c0 = np.maximum(np.floor(u.min(1, initial=np.inf)), 0.0)
-        c1 = np.minimum(np.ceil(u.max(1, initial=-np.inf)) + 1, float(self.hi.width))
-        r0 = np.maximum(np.floor(v.min(1, initial=np.inf)), 0.0)
-        r1 = np.minimum(np.ceil(v.max(1, initial=-np.inf)) + 1, float(self.hi.height))
-        empty = (c0 >= c1) | (r0 >= r1)
-        out: list[tuple[int, int, int, int] | None] = []
-        for k in range(len(z)):
-            if not front[k]:
-                out.append(self._bbox(corners_c[k]))
-            else:
-                out.append(None if empty[k] else (int(r0[k]), int(r1[k]), int(c0[k]), int(c1[k])))
-        return out
+        front = (corners_c[..., 2] >= NEAR).all(1)
+        boxes = self._projected_boxes(corners_c[front]) if front.any() else []
+        at = np.cumsum(front) - 1
+        return [boxes[at[k]] if front[k] else self._bbox(corners_c[k]) for k in range(len(corners_c))]
 
     def cast(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ray-cast one view at the supersampled resolution.
