@@ -27,6 +27,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -69,6 +70,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -115,6 +117,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -155,6 +158,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -198,6 +202,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -242,6 +247,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -290,6 +296,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -332,6 +339,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -373,6 +381,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -406,6 +415,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -444,6 +454,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -493,6 +504,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -543,6 +555,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -592,6 +605,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -638,6 +652,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -684,6 +699,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -730,6 +746,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -776,6 +793,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -822,6 +840,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -863,6 +882,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -896,6 +916,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -929,6 +950,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/stages.py
     - deepfepe/tracking.py
@@ -981,6 +1003,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -1066,6 +1089,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -1151,6 +1175,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -1220,6 +1245,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1267,6 +1293,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1317,6 +1344,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1367,6 +1395,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1414,6 +1443,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1461,6 +1491,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1507,6 +1538,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1553,6 +1585,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1599,6 +1632,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1645,6 +1679,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1692,6 +1727,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1739,6 +1775,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1790,6 +1827,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1841,6 +1879,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1891,6 +1930,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1941,6 +1981,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -1992,6 +2033,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2043,6 +2085,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2090,6 +2133,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2137,6 +2181,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2188,6 +2233,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2239,6 +2285,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2285,6 +2332,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2331,6 +2379,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
@@ -2386,6 +2435,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2448,6 +2498,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2511,6 +2562,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -2565,6 +2617,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -2616,6 +2669,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2677,6 +2731,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2733,6 +2788,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -2768,6 +2824,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/tracking.py
     - workflow/rules/data.smk
     outs:
@@ -2828,6 +2885,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2894,6 +2952,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2946,6 +3005,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -2997,6 +3057,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -3048,6 +3109,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -3100,6 +3162,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -3151,6 +3214,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -3188,6 +3252,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3233,6 +3298,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3278,6 +3344,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3323,6 +3390,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3368,6 +3436,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3413,6 +3482,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3458,6 +3528,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3503,6 +3574,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3548,6 +3620,7 @@ stages:
     - deepfepe/config/params.schema.yaml
     - deepfepe/errors.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3608,6 +3681,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3654,6 +3728,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3700,6 +3775,7 @@ stages:
     - deepfepe/features/superpoint.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3803,6 +3879,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/registry.py
@@ -3856,6 +3933,7 @@ stages:
     - deepfepe/io.py
     - deepfepe/memory.py
     - deepfepe/mlflow_model.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/progress.py
@@ -3929,6 +4007,7 @@ stages:
     - deepfepe/errors.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/report/__init__.py
@@ -3995,6 +4074,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -4038,6 +4118,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -4081,6 +4162,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -4124,6 +4206,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
@@ -4167,6 +4250,7 @@ stages:
     - deepfepe/geometry/pose.py
     - deepfepe/io.py
     - deepfepe/memory.py
+    - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py

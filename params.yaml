@@ -20,7 +20,11 @@ domains:
       test: ["09", "10"]
     render:
       seed: 11
-      frames: {train: 200, val: 160, test: 640}   # val 80 had no turn and no slow driving (test: 20 % turns)
+      # val 80 had no turn and no slow driving (test: 20 % turns). A shorter test path is another scene
+      # (the scene follows the whole path): at 560 frames Sp-Ran scored 0.308 / 4.11 deg against
+      # 0.299 / 3.64 here, and these scenes' first 559 pairs 0.299 / 3.64; the scene draw moves the
+      # medians more than the pairs dropped save (docs/learned-pipeline.md, "Budget").
+      frames: {train: 200, val: 160, test: 640}
       image_size: [128, 416]           # height, width (both divisible by 8)
       intrinsics: [241.0, 241.0, 207.5, 63.5]   # fx, fy, cx, cy in pixels (KITTI 1241x376 scaled)
       supersample: 2                    # anti-aliasing: rays per pixel along each axis
@@ -64,7 +68,7 @@ domains:
       test: ["00", "01"]
     render:
       seed: 23
-      frames: {train: 0, val: 0, test: 160}
+      frames: {train: 0, val: 0, test: 128}   # 2 x 127 pairs; 160 cost about 60 s more of the budget
       image_size: [192, 240]
       intrinsics: [163.4, 163.4, 119.5, 95.5]   # ApolloScape camera 5 resized: narrower FOV, 5:4
       supersample: 2
@@ -241,7 +245,10 @@ pe:
   domain: synth-kitti             # trains on this domain's train split, validates on its val split
   model:
     width: 0.25                   # DeepF width multiplier (1.0 = the reference 64-128-1024-512-256-1)
-    passes: 5                     # D: weight prediction + weighted 8-point, iterated
+    # D: weight prediction + weighted 8-point, iterated. The paper's 5 passes cost a DeepF step 30 %
+    # more than 4 (7.9 against 10.2 steps/s); the diagnosis of 5-pass networks found pass 5 within
+    # 1-3 % of pass 4 (Sp-Df-f 0.247 / 2.99 -> 0.239 / 2.89 deg), so 4 buy about 200 s of the budget.
+    passes: 4
     residual_clamp: 0.5           # clamp of the epipolar residual fed to passes 2..D
     # The match score (SIFT: 1 - Lowe ratio; SuperPoint: 1 - descriptor distance / 2) as a fifth
     # input of every pass, as DFE feeds side information; the paper feeds coordinates only.
@@ -390,14 +397,17 @@ variants:
   Sp-Ran:    {features: superpoint, pose: ransac, loss: none, init: none, end_to_end: false}
   # DeepF: `loss` is what it is trained with; `init` names the variant whose checkpoint it starts from.
   Si-Df-f:   {features: sift, pose: deepf, loss: f, init: none, end_to_end: false}
-  Si-Df-p:   {features: sift, pose: deepf, loss: pose, init: none, end_to_end: false}
+  # The pose-loss runs from scratch train half the schedule (cosine over 600 steps), which buys about
+  # 150 s of the budget. At 1200 steps, seed 0: Sp-Df-p validated best at step 600 (0.418, then
+  # 0.32-0.39); Si-Df-p was still rising (0.597 at 600, 0.711 at 1200), and loses to Si-Df-f either way.
+  Si-Df-p:   {features: sift, pose: deepf, loss: pose, init: none, end_to_end: false, steps_fraction: 0.5}
   # steps_fraction: share of pe.train.iterations trained on the cache. Si-Df-fp's pose-loss phase
   # from Si-Df-f ends where it does after 1200 steps with 600 (test split, seed 0: 0.097 / 0.99 deg
   # against 0.100 / 0.98), which buys about 100 s of the budget; Sp-Df-fp needs all 1200 (600
   # left it at its start, 0.256 / 3.15 against 0.220 / 2.55). Paper: 1 (the whole schedule).
   Si-Df-fp:  {features: sift, pose: deepf, loss: pose, init: Si-Df-f, end_to_end: false, steps_fraction: 0.5}
   Sp-Df-f:   {features: superpoint, pose: deepf, loss: f, init: none, end_to_end: false}
-  Sp-Df-p:   {features: superpoint, pose: deepf, loss: pose, init: none, end_to_end: false}
+  Sp-Df-p:   {features: superpoint, pose: deepf, loss: pose, init: none, end_to_end: false, steps_fraction: 0.5}
   # Not in the paper's tables: the pose-loss phase of "F then pose" on the frozen SuperPoint cache.
   # Sp-Df-fp-end continues from it on images. Measured from the default run's Sp-Df-f (600 pose-loss
   # steps on the cache, validation score 0.333 -> 0.425): test medians 0.267 / 3.22 deg against

@@ -159,20 +159,14 @@ class StageRun:
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         """Log scalar metrics (keys may be nested dicts: flattened with dots)."""
-        from mlflow.entities import Metric
-
-        now = int(time.time() * 1000)
-        flat = {k: float(v) for k, v in flatten(metrics).items() if _is_number(v)}
-        batch = [Metric(k, v, now, step or 0) for k, v in flat.items()]
-        for i in range(0, len(batch), 900):
-            _retry(lambda: self.client.log_batch(self.run_id, metrics=batch[i : i + 900]))
+        self.log_metric_rows([(metrics, step or 0)])
 
     def log_metric_rows(self, rows: list[tuple[Mapping[str, float], int]]) -> None:
         """Log many (metrics, step) rows in as few store transactions as possible."""
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
-        batch = [Metric(k, float(v), now, step) for metrics, step in rows for k, v in flatten(metrics).items() if _is_number(v)]
+        batch = [Metric(k, v, now, int(step)) for metrics, step in rows for k, v in numeric_items(metrics)]
         for i in range(0, len(batch), 900):
             _retry(lambda: self.client.log_batch(self.run_id, metrics=batch[i : i + 900]))
 
@@ -182,6 +176,36 @@ class StageRun:
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         _retry(lambda: self.client.log_artifact(self.run_id, str(path), artifact_path))
+
+    def end(self, status: str) -> None:
+        _retry(lambda: self.client.set_terminated(self.run_id, status))
+
+
+class SpooledRun:
+    """A run written to the pipeline's spool folder (:mod:`deepfepe.mlflow_spool`), which the
+    pipeline's process logs: what :class:`StageRun` offers, less ``client`` and ``run_id`` (the
+    jobs that need those log to the store themselves)."""
+
+    def __init__(self, spool_dir: str | Path, tags: Mapping[str, str], params: Mapping[str, str]):
+        from deepfepe.mlflow_spool import SpoolWriter
+
+        self.writer = SpoolWriter(spool_dir, tags, params)
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        self.log_metric_rows([(metrics, step or 0)])
+
+    def log_metric_rows(self, rows: list[tuple[Mapping[str, float], int]]) -> None:
+        now = int(time.time() * 1000)
+        self.writer.metrics([(k, v, now, int(step)) for metrics, step in rows for k, v in numeric_items(metrics)])
+
+    def step_logger(self, flush_every: int = 50) -> "StepLogger":
+        return StepLogger(self, flush_every)
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        self.writer.artifact(path, artifact_path)
+
+    def end(self, status: str) -> None:
+        self.writer.end(status)
 
 
 class StepLogger:
@@ -212,6 +236,11 @@ def _is_number(v: str) -> bool:
         return False
 
 
+def numeric_items(metrics: Mapping[str, Any]) -> list[tuple[str, float]]:
+    """The scalar metrics of a (nested) dict as (dotted key, float); non-numbers are dropped."""
+    return [(k, float(v)) for k, v in flatten(metrics).items() if _is_number(v)]
+
+
 # The id of the open MLflow run of the pipeline invocation (Snakemake's onstart sets it; the jobs
 # it starts inherit it and nest their runs under it).
 PIPELINE_RUN_ENV = "DEEPFEPE_PIPELINE_RUN"
@@ -232,11 +261,63 @@ def start_pipeline_run(params: Mapping[str, Any], argv: Sequence[str]) -> str:
 
     _retry(lambda: client.log_batch(run_id, params=[Param("snakemake_args", " ".join(argv)[:6000] or "(none)")]))
     os.environ[PIPELINE_RUN_ENV] = run_id
+    _start_spool(client, exp_id, run_id)
     return run_id
 
 
+# The spool logger of this process's pipeline run (deepfepe.mlflow_spool), or None.
+_SPOOL_LOGGER = None
+
+
+def spool_root() -> Path:
+    """Where pipeline runs keep their spool folders, one per run: ``<repo>/.mlflow-spool``."""
+    return repo_root() / ".mlflow-spool"
+
+
+def _start_spool(client, exp_id: str, run_id: str) -> None:
+    """Log what pipelines that died left in their spool folders, then open this run's folder,
+    export it to the jobs (``DEEPFEPE_MLFLOW_SPOOL``) and start logging it."""
+    global _SPOOL_LOGGER
+    from deepfepe import mlflow_spool
+
+    for d in mlflow_spool.orphaned(spool_root()):
+        n = mlflow_spool.SpoolLogger(client, exp_id, d, _retry).poll(final=True)
+        print(f"MLflow: logged {n} event(s) an earlier pipeline left in {d}")
+        _remove_spool_dir(d)
+    d = mlflow_spool.claim(spool_root() / run_id)
+    _SPOOL_LOGGER = mlflow_spool.SpoolLogger(client, exp_id, d, _retry)
+    _SPOOL_LOGGER.start()
+    os.environ[mlflow_spool.SPOOL_ENV] = str(d)
+
+
+def _remove_spool_dir(d: Path) -> None:
+    """Remove a drained spool folder (its owner file; anything else left stays, with the folder)."""
+    from deepfepe.mlflow_spool import OWNER_FILE
+
+    (d / OWNER_FILE).unlink(missing_ok=True)
+    try:
+        d.rmdir()
+    except OSError:
+        pass
+
+
+def stop_spool() -> None:
+    """Log everything left in this process's spool folder and stop its logger (nothing when none runs)."""
+    global _SPOOL_LOGGER
+    from deepfepe.mlflow_spool import SPOOL_ENV
+
+    if _SPOOL_LOGGER is None:
+        return
+    logger, _SPOOL_LOGGER = _SPOOL_LOGGER, None
+    os.environ.pop(SPOOL_ENV, None)
+    logger.stop()
+    _remove_spool_dir(logger.dir)
+
+
 def end_pipeline_run(ok: bool) -> None:
-    """Mark this process's pipeline run FINISHED or FAILED (nothing when none was opened)."""
+    """Log what the jobs left in the spool, then mark this process's pipeline run FINISHED or
+    FAILED (nothing when none was opened)."""
+    stop_spool()
     run_id = os.environ.get(PIPELINE_RUN_ENV)
     if run_id:
         _retry(lambda: _client().set_terminated(run_id, "FINISHED" if ok else "FAILED"))
@@ -244,7 +325,7 @@ def end_pipeline_run(ok: bool) -> None:
 
 @contextmanager
 def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, logged_params: Mapping[str, Any],
-              extra_tags: Mapping[str, str] | None = None) -> Iterator[StageRun]:
+              extra_tags: Mapping[str, str] | None = None, spool: bool = True) -> Iterator[StageRun]:
     """Open a new run tagged variant / stage / domain / profile, with MLflow's standard source tags
     (``mlflow.source.git.commit``, ``mlflow.source.name``) and the environment (:func:`environment`).
 
@@ -255,11 +336,13 @@ def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, 
             into the run name, ``<stage>/<variant>/<domain>[/seed<s>]``.
     The run ends FINISHED when the block succeeds and FAILED when it raises, so a crashed job
     never leaves a run that looks complete. Every call makes a new run (reruns never overwrite).
-    """
-    from mlflow.entities import Param
 
-    client = _client()
-    exp_id = init_store()
+    ``spool``: inside a pipeline run (``DEEPFEPE_MLFLOW_SPOOL`` set), write the run to the spool
+    for the pipeline's process to log (:mod:`deepfepe.mlflow_spool`; the job then never imports
+    MLflow). Jobs that need the store themselves (model registration) pass False.
+    """
+    from deepfepe.mlflow_spool import SPOOL_ENV
+
     extra = dict(extra_tags or {})
     name = f"{stage}/{variant}/{domain}" + (f"/seed{extra['seed']}" if extra.get("seed") not in (None, "") else "")
     tags = {"variant": variant, "stage": stage, "domain": domain, "profile": str(params["profile"]),
@@ -267,18 +350,27 @@ def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, 
             "mlflow.source.type": "LOCAL", "mlflow.runName": name, **environment(), **extra}
     if os.environ.get(PIPELINE_RUN_ENV):
         tags["mlflow.parentRunId"] = os.environ[PIPELINE_RUN_ENV]
-    run = _retry(lambda: client.create_run(exp_id, tags=tags))
-    run_id = run.info.run_id
     flat = flatten(logged_params)
-    batch = [Param(k, v) for k, v in flat.items()]
+    run = SpooledRun(os.environ[SPOOL_ENV], tags, flat) if spool and os.environ.get(SPOOL_ENV) else _open_run(tags, flat)
+    try:
+        yield run
+    except BaseException:
+        run.end("FAILED")
+        raise
+    run.end("FINISHED")
+
+
+def _open_run(tags: Mapping[str, str], params: Mapping[str, str]) -> StageRun:
+    """A new run in the store with ``tags`` and ``params`` (flat strings)."""
+    from mlflow.entities import Param
+
+    client = _client()
+    exp_id = init_store()
+    run_id = _retry(lambda: client.create_run(exp_id, tags=dict(tags))).info.run_id
+    batch = [Param(k, v) for k, v in params.items()]
     for i in range(0, len(batch), 90):
         _retry(lambda: client.log_batch(run_id, params=batch[i : i + 90]))
-    try:
-        yield StageRun(client, run_id)
-    except BaseException:
-        _retry(lambda: client.set_terminated(run_id, "FAILED"))
-        raise
-    _retry(lambda: client.set_terminated(run_id, "FINISHED"))
+    return StageRun(client, run_id)
 
 
 def latest_runs(stage: str | None = None) -> list[dict[str, Any]]:

@@ -69,7 +69,8 @@ def test_stages_depend_on_what_they_run_and_not_on_the_rest():
     # shapes generator (whose error type the CLI catches) must not rerun the whole pipeline.
     assert src["mlflow_init"] == ["deepfepe/__init__.py", "deepfepe/cli.py", "deepfepe/commands/__init__.py",
                                   "deepfepe/commands/mlflow_init.py", "deepfepe/config/__init__.py",
-                                  "deepfepe/config/params.schema.yaml", "deepfepe/errors.py", "deepfepe/io.py", "deepfepe/memory.py", "deepfepe/tracking.py"]
+                                  "deepfepe/config/params.schema.yaml", "deepfepe/errors.py", "deepfepe/io.py", "deepfepe/memory.py",
+                                  "deepfepe/mlflow_spool.py", "deepfepe/tracking.py"]
     # The other commands' modules are not part of a stage: an edit of `deepfepe estimate` reruns nothing.
     assert not any(f.startswith("deepfepe/commands/") and f != "deepfepe/commands/__init__.py" and not f.endswith(("/evaluate.py", "/common.py"))
                    for f in src["evaluate"]), src["evaluate"]

@@ -310,3 +310,18 @@ def test_snakemake_refuses_config_key_value_and_takes_the_same_value_from_an_ove
     ok = dry_run("other.yaml")  # --configfile workflow/params/ci.yaml other.yaml
     assert ok.returncode == 0 and "This was a dry-run" in ok.stdout + ok.stderr, (ok.stdout + ok.stderr)[-3000:]
     assert "data/other/" in ok.stdout + ok.stderr  # the overlay's profile names the data folder
+
+
+def test_the_fast_yaml_loader_reads_every_parameter_file_as_the_safe_loader_does():
+    """config.safe_load (libyaml where available) against PyYAML's pure-Python safe loader."""
+    import yaml
+
+    from deepfepe import config
+
+    files = [REPO / "params.yaml", *sorted((REPO / "workflow/params").glob("*.yaml")),
+             REPO / "deepfepe/config/params.schema.yaml"]
+    for f in files:
+        text = f.read_text()
+        assert repr(config.safe_load(text)) == repr(yaml.safe_load(text)), f
+    # PyYAML's YAML 1.1 resolver: 1e-4 (no dot) stays a string, which the schema then rejects.
+    assert config.safe_load("a: 1e-4\nb: 1.0e-4\nc: on\n") == {"a": "1e-4", "b": 1.0e-4, "c": True}

@@ -188,9 +188,9 @@ def test_deepf_training_runs_log_steps_validations_and_checkpoints(ci_run):
     exp = c.get_experiment_by_name("deepfepe")
     every = int(p["pe"]["train"]["val_every"])
     for v in DEEPF:
-        # pe.train.iterations (20), times the variant's steps_fraction (Si-Df-fp: 0.5).
+        # pe.train.iterations (20), times the variant's steps_fraction (Si-Df-fp, Si-Df-p, Sp-Df-p: 0.5).
         n = max(1, round(int(p["pe"]["train"]["iterations"]) * float(p["variants"][v].get("steps_fraction", 1.0))))
-        assert n == (10 if v == "Si-Df-fp" else 20)
+        assert n == (10 if v in ("Si-Df-fp", "Si-Df-p", "Sp-Df-p") else 20)
         (run,) = c.search_runs([exp.experiment_id], f"tags.stage = 'pe_train' and tags.variant = '{v}'")
         assert run.data.params["variants." + v + ".loss"] in ("f", "pose")
         losses = c.get_metric_history(run.info.run_id, "loss")

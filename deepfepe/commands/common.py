@@ -26,9 +26,10 @@ def load_params(args: argparse.Namespace) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def stage_run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, **wildcards: str) -> Iterator[Any]:
+def stage_run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, spool: bool = True, **wildcards: str) -> Iterator[Any]:
     """The MLflow run of this job, with the stage's parameters (deepfepe.stages); the job's
-    wildcards beyond variant and domain (sequence, split, features) become tags too.
+    wildcards beyond variant and domain (sequence, split, features) become tags too. ``spool``:
+    see :func:`deepfepe.tracking.stage_run` (False for the jobs that register models).
 
     When the block succeeds, the parameters the job read are checked against those it declares
     (:func:`check_declared_reads`)."""
@@ -36,7 +37,7 @@ def stage_run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, 
 
     extra = {k: v for k, v in wildcards.items() if k not in ("variant", "domain")}
     declared, values = job_parameters(p, stage, wildcards)
-    with tracking.stage_run(p, stage, tag_variant, tag_domain, values, extra_tags=extra) as run:
+    with tracking.stage_run(p, stage, tag_variant, tag_domain, values, extra_tags=extra, spool=spool) as run:
         yield run
         check_declared_reads(p, stage, declared)
 

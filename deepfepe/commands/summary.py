@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> None:
     from deepfepe.report.tables import collect
 
     p = load_params(args)
-    with stage_run(p, "summary", "all", "all") as tracked:
+    with stage_run(p, "summary", "all", "all", spool=False) as tracked:  # moves model aliases
         pose, _, _ = collect(p)
         pairs = claim_pairs(p)
         boot = bootstrap_all(p, pairs)

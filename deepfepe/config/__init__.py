@@ -22,6 +22,16 @@ PAPER_VARIANTS = (
 )
 
 
+# libyaml's safe loader where PyYAML was built with it (its wheels are): the same documents, parsed
+# about ten times faster than the pure-Python loader, which took ~0.2 s of every job's start-up.
+_SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def safe_load(text: str) -> Any:
+    """``yaml.safe_load`` with :data:`_SafeLoader`."""
+    return yaml.load(text, Loader=_SafeLoader)
+
+
 class ConfigError(ValueError):
     """A parameter file is missing, unreadable or violates the schema."""
 
@@ -30,7 +40,7 @@ class ConfigError(ValueError):
 def schema() -> dict[str, Any]:
     """The JSON schema of the merged parameters (``workflow/schemas/params.schema.yaml``)."""
     text = resources.files("deepfepe.config").joinpath("params.schema.yaml").read_text()
-    return yaml.safe_load(text)
+    return safe_load(text)
 
 
 def deep_merge(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
@@ -53,7 +63,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"parameter file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
     if data is None:

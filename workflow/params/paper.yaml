@@ -61,6 +61,7 @@ fe:
 pe:
   model:
     width: 1.0
+    passes: 5                           # the reference's D
     score_input: false
     residual_features: clamped
     detach_passes: false
@@ -89,6 +90,8 @@ e2e:
 variants:
   Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true}
   Si-Df-fp: {steps_fraction: 1.0}        # the whole pose-loss schedule
+  Si-Df-p: {steps_fraction: 1.0}
+  Sp-Df-p: {steps_fraction: 1.0}
 # The reference's RANSAC: 0.1 px for SuperPoint as for SIFT.
 estimators:
   ransac:

@@ -1,0 +1,237 @@
+"""MLflow runs of a pipeline's short jobs, logged by the pipeline's own process.
+
+Importing MLflow and opening its SQLite store costs a job about 2.5 s of CPU, more than many jobs
+compute (an evaluation of a DeepF variant, a VO evaluation, a figure). Under ``snakemake`` the jobs
+that register no model therefore do not talk to MLflow: each appends its run, as JSON lines, to a
+file of the spool folder that Snakemake's process exports in ``DEEPFEPE_MLFLOW_SPOOL``
+(:func:`deepfepe.tracking.start_pipeline_run`). A thread of that process (:class:`SpoolLogger`),
+which has MLflow open already, logs each line as it appears, so the UI shows a job's run while
+it runs, with the job's own timestamps. The end of the pipeline drains what is left.
+
+File format: one file per run, ``<spool>/<name>.jsonl``, one event per line:
+
+- ``{"event": "start", "time": ms, "tags": {...}, "params": {...}}`` (first line);
+- ``{"event": "metrics", "rows": [[key, value, ms, step], ...]}``;
+- ``{"event": "artifact", "path": absolute file, "artifact_path": folder or null}``;
+- ``{"event": "end", "time": ms, "status": "FINISHED" | "FAILED"}`` (last line).
+
+Only complete lines are read. The logger keeps its progress in ``<name>.state`` (the bytes read and
+the MLflow run id, written atomically after every batch), so a pipeline process that dies and a
+later one that drains the folder log no event twice. A run whose job died without its ``end`` line
+is marked FAILED when the folder is drained for good. Without ``DEEPFEPE_MLFLOW_SPOOL`` (``dvc
+repro``, a command run by hand, the tests' direct calls) a job logs to MLflow itself.
+"""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+SPOOL_ENV = "DEEPFEPE_MLFLOW_SPOOL"
+OWNER_FILE = "owner.json"  # {"pid", "host"} of the process that logs the folder
+
+
+def now_ms() -> int:
+    return int(time.time() * 1000)
+
+
+class SpoolWriter:
+    """The job side: one run's spool file (:class:`deepfepe.tracking.SpooledRun` writes through it).
+
+    Args:
+        spool_dir: the pipeline's spool folder (``DEEPFEPE_MLFLOW_SPOOL``).
+        tags, params: the run's tags and flat parameters (strings), the ``start`` event.
+    """
+
+    def __init__(self, spool_dir: str | Path, tags: Mapping[str, str], params: Mapping[str, str]) -> None:
+        d = Path(spool_dir)
+        if not d.is_dir():
+            raise FileNotFoundError(f"{SPOOL_ENV}={d}: no such folder (the pipeline process creates it)")
+        self.path = d / f"{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}-{uuid.uuid4().hex[:8]}.jsonl"
+        self._f = open(self.path, "a", encoding="utf-8")
+        self.write({"event": "start", "time": now_ms(), "tags": dict(tags), "params": dict(params)})
+
+    def write(self, event: Mapping[str, Any]) -> None:
+        """Append one event as one line, flushed: the logger reads complete lines only."""
+        self._f.write(json.dumps(event) + "\n")
+        self._f.flush()
+
+    def metrics(self, rows: list[tuple[str, float, int, int]]) -> None:
+        """(key, value, timestamp ms, step) rows."""
+        if rows:
+            self.write({"event": "metrics", "rows": [list(r) for r in rows]})
+
+    def artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        """A file to log when the event is read: it must still be there then (the jobs log their outputs)."""
+        p = Path(path).resolve()
+        if not p.is_file():
+            raise FileNotFoundError(f"artifact {p}: no such file")
+        self.write({"event": "artifact", "path": str(p), "artifact_path": artifact_path})
+
+    def end(self, status: str) -> None:
+        self.write({"event": "end", "time": now_ms(), "status": status})
+        self._f.close()
+
+
+def _read_state(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {"offset": 0, "run_id": None}
+
+
+def _write_state(path: Path, state: Mapping[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, path)
+
+
+class SpoolLogger:
+    """The pipeline side: logs the spool folder's runs to MLflow.
+
+    Args:
+        client: an ``MlflowClient`` of the project's store.
+        experiment_id: the experiment the runs go to.
+        spool_dir: the folder the jobs write to.
+        retry: wraps each store call (``deepfepe.tracking._retry``: SQLite lock retries).
+    """
+
+    def __init__(self, client, experiment_id: str, spool_dir: str | Path, retry: Callable[[Callable[[], Any]], Any] | None = None) -> None:
+        self.client, self.experiment_id, self.dir = client, str(experiment_id), Path(spool_dir)
+        self.retry = retry or (lambda fn: fn())
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    # -- one pass over the folder
+
+    def poll(self, final: bool = False) -> int:
+        """Log every complete line not logged yet; return the number of events logged. A file whose
+        ``end`` is logged is removed. ``final``: the jobs are over, so a run without an ``end``
+        line (its job was killed) ends FAILED and its file is removed too."""
+        n = 0
+        for f in sorted(self.dir.glob("*.jsonl")):
+            n += self._poll_file(f, final)
+        return n
+
+    def _poll_file(self, f: Path, final: bool) -> int:
+        state_file = f.with_name(f.name + ".state")
+        state = _read_state(state_file)
+        with open(f, "rb") as fh:
+            fh.seek(int(state["offset"]))
+            data = fh.read()
+        complete = data[: data.rfind(b"\n") + 1]
+        n, ended = 0, False
+        offset = int(state["offset"])
+        for line in complete.splitlines(keepends=True):
+            ev = json.loads(line)
+            state["run_id"] = self._apply(ev, state.get("run_id"))
+            offset += len(line)
+            n += 1
+            ended = ev["event"] == "end"
+            # Progress after every event: a crash between events never logs one twice.
+            _write_state(state_file, {"offset": offset, "run_id": state["run_id"]})
+        if not ended and final:
+            if state.get("run_id"):
+                self.retry(lambda: self.client.set_terminated(state["run_id"], "FAILED", now_ms()))
+            ended = True
+        if ended:
+            f.unlink()
+            state_file.unlink(missing_ok=True)
+        return n
+
+    def _apply(self, ev: Mapping[str, Any], run_id: str | None) -> str | None:
+        from mlflow.entities import Metric, Param
+
+        kind = ev["event"]
+        if kind == "start":
+            run_id = self.retry(lambda: self.client.create_run(self.experiment_id, start_time=int(ev["time"]),
+                                                               tags=ev["tags"])).info.run_id
+            batch = [Param(k, v) for k, v in ev["params"].items()]
+            for i in range(0, len(batch), 90):
+                self.retry(lambda: self.client.log_batch(run_id, params=batch[i: i + 90]))
+            return run_id
+        if run_id is None:
+            raise ValueError(f"spool event {kind!r} before the run's start event")
+        if kind == "metrics":
+            batch = [Metric(k, float(v), int(t), int(s)) for k, v, t, s in ev["rows"]]
+            for i in range(0, len(batch), 900):
+                self.retry(lambda: self.client.log_batch(run_id, metrics=batch[i: i + 900]))
+        elif kind == "artifact":
+            self.retry(lambda: self.client.log_artifact(run_id, ev["path"], ev["artifact_path"]))
+        elif kind == "end":
+            self.retry(lambda: self.client.set_terminated(run_id, ev["status"], int(ev["time"])))
+        else:
+            raise ValueError(f"unknown spool event {kind!r}")
+        return run_id
+
+    # -- the background thread
+
+    def start(self, interval_s: float = 0.5) -> None:
+        """Poll the folder every ``interval_s`` seconds in a daemon thread until :meth:`stop`."""
+        def loop() -> None:
+            while not self._stop.wait(interval_s):
+                try:
+                    self.poll()
+                except BaseException as exc:  # kept for stop(); the final drain retries
+                    self.error = exc
+                    return
+
+        self._thread = threading.Thread(target=loop, name="deepfepe-mlflow-spool", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> int:
+        """Stop the thread, then log everything left (:meth:`poll` with ``final``); the number of
+        events that took. A thread that failed leaves its error in the log, and the drain retries."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        if self.error is not None:
+            print(f"warning: the MLflow spool logger stopped early: {self.error}; logging what is left now")
+        return self.poll(final=True)
+
+
+def claim(spool_dir: str | Path) -> Path:
+    """Create ``spool_dir`` and mark this process as the one that logs it (``owner.json``)."""
+    import socket
+
+    d = Path(spool_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / OWNER_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
+    return d
+
+
+def orphaned(spool_root: str | Path) -> list[Path]:
+    """The folders under ``spool_root`` whose logging process (on this host) is gone: what a
+    pipeline that died left unlogged."""
+    import socket
+
+    out = []
+    root = Path(spool_root)
+    if not root.is_dir():
+        return out
+    for d in sorted(p for p in root.iterdir() if p.is_dir()):
+        try:
+            owner = json.loads((d / OWNER_FILE).read_text())
+        except (OSError, ValueError):
+            owner = {}
+        if owner.get("host") not in (None, socket.gethostname()):
+            continue  # another machine's pipeline: not ours to judge
+        pid = owner.get("pid")
+        if pid is None or not _alive(int(pid)):
+            out.append(d)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
