@@ -105,17 +105,32 @@ class SpoolLogger:
         self.retry = retry or (lambda fn: fn())
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None
+        # Files whose events could not be logged, with the reason: skipped until the final pass,
+        # which tries them once more and leaves them in the folder if they still fail.
+        self.failed: dict[Path, str] = {}
 
     # -- one pass over the folder
 
     def poll(self, final: bool = False) -> int:
         """Log every complete line not logged yet; return the number of events logged. A file whose
         ``end`` is logged is removed. ``final``: the jobs are over, so a run without an ``end``
-        line (its job was killed) ends FAILED and its file is removed too."""
+        line (its job was killed) ends FAILED and its file is removed too.
+
+        A file that cannot be logged (a line that is not a spool event, a store error that
+        outlasts the retries) does not stop the others: it is recorded in :attr:`failed` and
+        kept, with its progress, for a later pipeline or a person to look at."""
         n = 0
         for f in sorted(self.dir.glob("*.jsonl")):
-            n += self._poll_file(f, final)
+            if f in self.failed and not final:
+                continue
+            try:
+                n += self._poll_file(f, final)
+                self.failed.pop(f, None)
+            except Exception as exc:  # noqa: BLE001  one bad file must not lose the others' runs
+                self.failed[f] = f"{type(exc).__name__}: {exc}"
+        if final:
+            for f, why in self.failed.items():
+                print(f"warning: MLflow spool file {f} was not logged ({why}); it is kept")
         return n
 
     def _poll_file(self, f: Path, final: bool) -> int:
@@ -128,7 +143,10 @@ class SpoolLogger:
         n, ended = 0, False
         offset = int(state["offset"])
         for line in complete.splitlines(keepends=True):
-            ev = json.loads(line)
+            try:
+                ev = json.loads(line)
+            except ValueError:
+                raise ValueError(f"line at byte {offset} is not JSON: {line[:80]!r}") from None
             state["run_id"] = self._apply(ev, state.get("run_id"))
             offset += len(line)
             n += 1
@@ -175,23 +193,17 @@ class SpoolLogger:
         """Poll the folder every ``interval_s`` seconds in a daemon thread until :meth:`stop`."""
         def loop() -> None:
             while not self._stop.wait(interval_s):
-                try:
-                    self.poll()
-                except BaseException as exc:  # kept for stop(); the final drain retries
-                    self.error = exc
-                    return
+                self.poll()
 
         self._thread = threading.Thread(target=loop, name="deepfepe-mlflow-spool", daemon=True)
         self._thread.start()
 
     def stop(self) -> int:
         """Stop the thread, then log everything left (:meth:`poll` with ``final``); the number of
-        events that took. A thread that failed leaves its error in the log, and the drain retries."""
+        events that took."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        if self.error is not None:
-            print(f"warning: the MLflow spool logger stopped early: {self.error}; logging what is left now")
         return self.poll(final=True)
 
 

@@ -144,12 +144,21 @@ def test_the_thread_logs_while_jobs_run_and_stop_drains(store, tmp_path):
     assert r.info.status == "FINISHED" and r.data.metrics == {"frames": 3.0}
 
 
-def test_a_spool_event_before_the_start_or_of_unknown_kind_is_an_error(store, tmp_path):
+def test_a_bad_spool_file_is_kept_and_named_and_the_others_still_land(store, tmp_path, capsys):
     client, exp_id = store
     d = mlflow_spool.claim(tmp_path / "spool")
-    (d / "x.jsonl").write_text(json.dumps({"event": "end", "time": 1, "status": "FINISHED"}) + "\n")
-    with pytest.raises(ValueError, match="before the run's start"):
-        SpoolLogger(client, exp_id, d).poll()
+    (d / "a.jsonl").write_text(json.dumps({"event": "end", "time": 1, "status": "FINISHED"}) + "\n")
+    (d / "b.jsonl").write_text("not json\n")
+    w = mlflow_spool.SpoolWriter(d, {"stage": "render"}, {})
+    w.end("FINISHED")
+    logger = SpoolLogger(client, exp_id, d)
+    logger.poll()
+    assert "before the run's start" in logger.failed[d / "a.jsonl"] and "not JSON" in logger.failed[d / "b.jsonl"]
+    assert [r.info.status for r in _runs(client, exp_id)] == ["FINISHED"]
+    logger.poll(final=True)
+    out = capsys.readouterr().out
+    assert f"{d / 'a.jsonl'} was not logged" in out and f"{d / 'b.jsonl'} was not logged" in out
+    assert (d / "a.jsonl").is_file() and (d / "b.jsonl").is_file(), "nothing is deleted that was not logged"
     with pytest.raises(FileNotFoundError, match=SPOOL_ENV):
         mlflow_spool.SpoolWriter(tmp_path / "missing", {}, {})
 

@@ -19,11 +19,20 @@ def test_sources_load_yaml_safely_and_torch_with_weights_only():
     bad = []
     for p in SOURCES:
         text = p.read_text()
-        for m in re.finditer(r"yaml\.(load|unsafe_load|full_load)\(|torch\.load\([^)]*\)|\bpickle\b", text):
+        for m in re.finditer(r"yaml\.(load|unsafe_load|full_load)\([^)]*\)|torch\.load\([^)]*\)|\bpickle\b", text):
             if m.group(0).startswith("torch.load") and "weights_only=True" in m.group(0):
                 continue
+            if m.group(0).startswith("yaml.load(") and "Loader=_SafeLoader)" in m.group(0):
+                continue  # deepfepe.config's libyaml safe loader, checked below
             bad.append(f"{p.relative_to(REPO)}: {m.group(0)}")
     assert bad == []
+    import yaml
+
+    from deepfepe import config
+
+    assert config._SafeLoader in (yaml.SafeLoader, getattr(yaml, "CSafeLoader", None))
+    with pytest.raises(yaml.YAMLError):  # a safe loader constructs no Python object
+        config.safe_load("!!python/object/apply:os.system ['echo hi']")
 
 
 class _Payload:

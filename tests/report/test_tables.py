@@ -213,10 +213,16 @@ def test_pose_table_caption_gives_each_deepf_variant_its_own_step_count(repo):
     n = int(p["pe"]["train"]["iterations"])
     def deepf_steps(p, v):  # what the training stage trains
         return trainer_config(p, v)["iterations"]
-    assert deepf_steps(p, "Si-Df-f") == n and deepf_steps(p, "Si-Df-fp") != n
+    p["variants"]["Si-Df-p"].pop("steps_fraction", None)
+    p["variants"]["Si-Df-fp"]["steps_fraction"] = 0.5
+    assert deepf_steps(p, "Si-Df-f") == n and deepf_steps(p, "Si-Df-fp") == n // 2
     m = {v: {"synth-kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0, n_pairs=100)} for v in ("Si-Ran", "Si-Df-f", "Si-Df-p", "Si-Df-fp")}
     cap = caption(pose_table(p, m, "sift", "synth-kitti", "T.", "tab:x"))
-    assert f"DeepF trained {n} steps (Si-Df-f, Si-Df-p), {deepf_steps(p, 'Si-Df-fp')} steps (Si-Df-fp) of batch" in cap
+    assert f"DeepF trained {n} steps (Si-Df-f, Si-Df-p), {n // 2} steps (Si-Df-fp) of batch" in cap
+    p["variants"]["Si-Df-p"]["steps_fraction"] = 0.5  # two variants share a step count: one group
+    cap = caption(pose_table(p, m, "sift", "synth-kitti", "T.", "tab:x"))
+    assert f"DeepF trained {n} steps (Si-Df-f), {n // 2} steps (Si-Df-p, Si-Df-fp) of batch" in cap
+    p["variants"]["Si-Df-p"].pop("steps_fraction")
     p["variants"]["Si-Df-fp"].pop("steps_fraction")
     cap = caption(pose_table(p, m, "sift", "synth-kitti", "T.", "tab:x"))
     assert f"DeepF (Si-Df-f, Si-Df-p, Si-Df-fp) trained {n} steps of batch" in cap
