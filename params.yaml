@@ -248,6 +248,8 @@ pe:
     # D: weight prediction + weighted 8-point, iterated. The paper's 5 passes cost a DeepF step 30 %
     # more than 4 (7.9 against 10.2 steps/s); the diagnosis of 5-pass networks found pass 5 within
     # 1-3 % of pass 4 (Sp-Df-f 0.247 / 2.99 -> 0.239 / 2.89 deg), so 4 buy about 200 s of the budget.
+    # Networks trained with 4 lose more: over seeds 0-2 Sp-Df-f 3.55 +- 0.32 deg (5: 3.33 +- 0.24)
+    # beats Sp-Ran's 3.64 at seed 0 only (docs/learned-pipeline.md, "Three seeds at 50b754e").
     passes: 4
     residual_clamp: 0.5           # clamp of the epipolar residual fed to passes 2..D
     # The match score (SIFT: 1 - Lowe ratio; SuperPoint: 1 - descriptor distance / 2) as a fifth
