@@ -150,29 +150,39 @@ def flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
-class StageRun:
-    """An open MLflow run of one (stage, variant, domain) job."""
-
-    def __init__(self, client, run_id: str):
-        self.client = client
-        self.run_id = run_id
+class _Run:
+    """What a job's run offers the stage code; subclasses say where (metric, value, time, step) rows go."""
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         """Log scalar metrics (keys may be nested dicts: flattened with dots)."""
         self.log_metric_rows([(metrics, step or 0)])
 
     def log_metric_rows(self, rows: list[tuple[Mapping[str, float], int]]) -> None:
-        """Log many (metrics, step) rows in as few store transactions as possible."""
-        from mlflow.entities import Metric
-
+        """Log many (metrics, step) rows in as few store transactions (or spool lines) as possible."""
         now = int(time.time() * 1000)
-        batch = [Metric(k, v, now, int(step)) for metrics, step in rows for k, v in numeric_items(metrics)]
-        for i in range(0, len(batch), 900):
-            _retry(lambda: self.client.log_batch(self.run_id, metrics=batch[i : i + 900]))
+        self._write_rows([(k, v, now, int(step)) for metrics, step in rows for k, v in numeric_items(metrics)])
 
     def step_logger(self, flush_every: int = 50) -> "StepLogger":
         """A per-step metrics logger that writes every ``flush_every`` steps (one SQLite transaction each)."""
         return StepLogger(self, flush_every)
+
+    def _write_rows(self, rows: list[tuple[str, float, int, int]]) -> None:
+        raise NotImplementedError
+
+
+class StageRun(_Run):
+    """An open MLflow run of one (stage, variant, domain) job."""
+
+    def __init__(self, client, run_id: str):
+        self.client = client
+        self.run_id = run_id
+
+    def _write_rows(self, rows: list[tuple[str, float, int, int]]) -> None:
+        from mlflow.entities import Metric
+
+        batch = [Metric(k, v, t, s) for k, v, t, s in rows]
+        for i in range(0, len(batch), 900):
+            _retry(lambda: self.client.log_batch(self.run_id, metrics=batch[i : i + 900]))
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         _retry(lambda: self.client.log_artifact(self.run_id, str(path), artifact_path))
@@ -181,7 +191,7 @@ class StageRun:
         _retry(lambda: self.client.set_terminated(self.run_id, status))
 
 
-class SpooledRun:
+class SpooledRun(_Run):
     """A run written to the pipeline's spool folder (:mod:`deepfepe.mlflow_spool`), which the
     pipeline's process logs: what :class:`StageRun` offers, less ``client`` and ``run_id`` (the
     jobs that need those log to the store themselves)."""
@@ -191,15 +201,8 @@ class SpooledRun:
 
         self.writer = SpoolWriter(spool_dir, tags, params)
 
-    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
-        self.log_metric_rows([(metrics, step or 0)])
-
-    def log_metric_rows(self, rows: list[tuple[Mapping[str, float], int]]) -> None:
-        now = int(time.time() * 1000)
-        self.writer.metrics([(k, v, now, int(step)) for metrics, step in rows for k, v in numeric_items(metrics)])
-
-    def step_logger(self, flush_every: int = 50) -> "StepLogger":
-        return StepLogger(self, flush_every)
+    def _write_rows(self, rows: list[tuple[str, float, int, int]]) -> None:
+        self.writer.metrics(rows)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         self.writer.artifact(path, artifact_path)
