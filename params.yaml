@@ -245,12 +245,11 @@ pe:
   domain: synth-kitti             # trains on this domain's train split, validates on its val split
   model:
     width: 0.25                   # DeepF width multiplier (1.0 = the reference 64-128-1024-512-256-1)
-    # D: weight prediction + weighted 8-point, iterated. The paper's 5 passes cost a DeepF step 30 %
-    # more than 4 (7.9 against 10.2 steps/s); the diagnosis of 5-pass networks found pass 5 within
-    # 1-3 % of pass 4 (Sp-Df-f 0.247 / 2.99 -> 0.239 / 2.89 deg), so 4 buy about 200 s of the budget.
-    # Networks trained with 4 lose more: over seeds 0-2 Sp-Df-f 3.55 +- 0.32 deg (5: 3.33 +- 0.24)
-    # beats Sp-Ran's 3.64 at seed 0 only (docs/learned-pipeline.md, "Three seeds at 50b754e").
-    passes: 4
+    # D: weight prediction + weighted 8-point, iterated (the paper's 5). 4 passes make a DeepF step
+    # 30 % cheaper (10.2 against 7.9 steps/s), but networks trained with 4 lose more than their
+    # fifth pass adds: over seeds 0-2 Sp-Df-f scored 3.55 +- 0.32 deg in translation with 4 against
+    # 3.33 +- 0.24 with 5, losing to Sp-Ran's 3.64 at seeds 1 and 2 (docs/learned-pipeline.md).
+    passes: 5
     residual_clamp: 0.5           # clamp of the epipolar residual fed to passes 2..D
     # The match score (SIFT: 1 - Lowe ratio; SuperPoint: 1 - descriptor distance / 2) as a fifth
     # input of every pass, as DFE feeds side information; the paper feeds coordinates only.
