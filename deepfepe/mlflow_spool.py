@@ -2,7 +2,7 @@
 
 Importing MLflow and opening its SQLite store costs a job about 2.5 s of CPU, more than many jobs
 compute (an evaluation of a DeepF variant, a VO evaluation, a figure). Under ``snakemake`` the jobs
-that register no model therefore do not talk to MLflow: each appends its run, as JSON lines, to a
+therefore do not talk to MLflow (the summary, which moves model aliases, aside): each appends its run, as JSON lines, to a
 file of the spool folder that Snakemake's process exports in ``DEEPFEPE_MLFLOW_SPOOL``
 (:func:`deepfepe.tracking.start_pipeline_run`). A thread of that process (:class:`SpoolLogger`),
 which has MLflow open already, logs each line as it appears, so the UI shows a job's run while
@@ -13,6 +13,11 @@ File format: one file per run, ``<spool>/<name>.jsonl``, one event per line:
 - ``{"event": "start", "time": ms, "tags": {...}, "params": {...}}`` (first line);
 - ``{"event": "metrics", "rows": [[key, value, ms, step], ...]}``;
 - ``{"event": "artifact", "path": absolute file, "artifact_path": folder or null}``;
+- ``{"event": "register", "name": registered model, "spec": {...}, "params": {...}, "checkpoints":
+  {role: file}, "aliases": [...]}``: the run's model, registered with
+  :func:`deepfepe.registry.log_and_register` from copies of its checkpoints that the job put beside
+  its file (``<name>.<role>.pt``, removed once registered), so what is registered is what the job
+  trained, whatever happens to its outputs afterwards;
 - ``{"event": "end", "time": ms, "status": "FINISHED" | "FAILED"}`` (last line).
 
 Only complete lines are read. The logger keeps its progress in ``<name>.state`` (the bytes read and
@@ -72,9 +77,40 @@ class SpoolWriter:
             raise FileNotFoundError(f"artifact {p}: no such file")
         self.write({"event": "artifact", "path": str(p), "artifact_path": artifact_path})
 
+    def register(self, name: str, spec: Mapping[str, Any], params: Mapping[str, Any], checkpoints: Mapping[str, str | Path],
+                 aliases: list[str]) -> None:
+        """A model version of the run to register (:func:`deepfepe.registry.log_and_register`'s
+        arguments); each checkpoint is copied beside the spool file now."""
+        import shutil
+
+        copies = {}
+        for role, f in checkpoints.items():
+            dst = self.path.with_name(f"{self.path.stem}.{role}.pt")
+            tmp = dst.with_name(dst.name + ".tmp")
+            shutil.copyfile(f, tmp)
+            os.replace(tmp, dst)
+            copies[role] = str(dst)
+        self.write({"event": "register", "name": name, "spec": dict(spec), "params": json.loads(json.dumps(params, default=str)),
+                    "checkpoints": copies, "aliases": list(aliases)})
+
     def end(self, status: str) -> None:
         self.write({"event": "end", "time": now_ms(), "status": status})
         self._f.close()
+
+
+def pending(spool_dir: str | Path, stages: set[str] | frozenset[str]) -> list[Path]:
+    """The spool files of runs of ``stages`` not yet logged to the end (a logged run's file is
+    removed): what a job that reads those runs from the store waits for."""
+    out = []
+    for f in sorted(Path(spool_dir).glob("*.jsonl")):
+        try:
+            with open(f, encoding="utf-8") as fh:
+                first = json.loads(fh.readline() or "{}")
+        except (OSError, ValueError):
+            continue  # removed meanwhile, or its first line not complete yet
+        if first.get("tags", {}).get("stage") in stages:
+            out.append(f)
+    return out
 
 
 def _read_state(path: Path) -> dict[str, Any]:
@@ -98,10 +134,15 @@ class SpoolLogger:
         experiment_id: the experiment the runs go to.
         spool_dir: the folder the jobs write to.
         retry: wraps each store call (``deepfepe.tracking._retry``: SQLite lock retries).
+        register: ``(client, run_id, name, spec, params, checkpoints, aliases) -> version``, what
+            logs a ``register`` event (:func:`deepfepe.registry.log_and_register`); a logger without
+            one fails on such events (and keeps their file).
     """
 
-    def __init__(self, client, experiment_id: str, spool_dir: str | Path, retry: Callable[[Callable[[], Any]], Any] | None = None) -> None:
+    def __init__(self, client, experiment_id: str, spool_dir: str | Path, retry: Callable[[Callable[[], Any]], Any] | None = None,
+                 register: Callable[..., Any] | None = None) -> None:
         self.client, self.experiment_id, self.dir = client, str(experiment_id), Path(spool_dir)
+        self.register = register
         self.retry = retry or (lambda fn: fn())
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -181,6 +222,12 @@ class SpoolLogger:
                 self.retry(lambda: self.client.log_batch(run_id, metrics=batch[i: i + 900]))
         elif kind == "artifact":
             self.retry(lambda: self.client.log_artifact(run_id, ev["path"], ev["artifact_path"]))
+        elif kind == "register":
+            if self.register is None:
+                raise ValueError("a register event, and this logger was given no register function")
+            self.register(self.client, run_id, ev["name"], ev["spec"], ev["params"], ev["checkpoints"], ev["aliases"])
+            for f in ev["checkpoints"].values():
+                Path(f).unlink(missing_ok=True)
         elif kind == "end":
             self.retry(lambda: self.client.set_terminated(run_id, ev["status"], int(ev["time"])))
         else:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import random
 import subprocess
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -207,6 +208,12 @@ class SpooledRun(_Run):
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         self.writer.artifact(path, artifact_path)
 
+    def register_model(self, name: str, spec: Mapping[str, Any], params: Mapping[str, Any],
+                       checkpoints: Mapping[str, str | Path], aliases: list[str]) -> None:
+        """Have the pipeline's process register the run's model (``deepfepe.registry.log_and_register``'s
+        arguments, less the client and run), from copies of ``checkpoints`` made now."""
+        self.writer.register(name, spec, params, checkpoints, aliases)
+
     def end(self, status: str) -> None:
         self.writer.end(status)
 
@@ -249,10 +256,14 @@ def numeric_items(metrics: Mapping[str, Any]) -> list[tuple[str, float]]:
 PIPELINE_RUN_ENV = "DEEPFEPE_PIPELINE_RUN"
 
 
-def start_pipeline_run(params: Mapping[str, Any], argv: Sequence[str]) -> str:
+def start_pipeline_run(params: Mapping[str, Any], argv: Sequence[str], register: Callable[..., Any] | None = None) -> str:
     """Open the parent run of one pipeline invocation (``snakemake <argv>``) and export its id in
     ``DEEPFEPE_PIPELINE_RUN``, so every job run started from this process is nested under it.
-    Also creates the store and the experiment, before any job runs."""
+    Also creates the store and the experiment, before any job runs.
+
+    ``register``: how the spool logger registers the training jobs' models
+    (:func:`deepfepe.registry.log_and_register`, which the workflow passes: a job's own code never
+    depends on the registry through this module)."""
     client = _client()
     exp_id = init_store()
     profile = str(params["profile"])
@@ -264,7 +275,7 @@ def start_pipeline_run(params: Mapping[str, Any], argv: Sequence[str]) -> str:
 
     _retry(lambda: client.log_batch(run_id, params=[Param("snakemake_args", " ".join(argv)[:6000] or "(none)")]))
     os.environ[PIPELINE_RUN_ENV] = run_id
-    _start_spool(client, exp_id, run_id)
+    _start_spool(client, exp_id, run_id, register)
     return run_id
 
 
@@ -277,18 +288,18 @@ def spool_root() -> Path:
     return repo_root() / ".mlflow-spool"
 
 
-def _start_spool(client, exp_id: str, run_id: str) -> None:
+def _start_spool(client, exp_id: str, run_id: str, register: Callable[..., Any] | None) -> None:
     """Log what pipelines that died left in their spool folders, then open this run's folder,
     export it to the jobs (``DEEPFEPE_MLFLOW_SPOOL``) and start logging it."""
     global _SPOOL_LOGGER
     from deepfepe import mlflow_spool
 
     for d in mlflow_spool.orphaned(spool_root()):
-        n = mlflow_spool.SpoolLogger(client, exp_id, d, _retry).poll(final=True)
+        n = mlflow_spool.SpoolLogger(client, exp_id, d, _retry, register).poll(final=True)
         print(f"MLflow: logged {n} event(s) an earlier pipeline left in {d}")
         _remove_spool_dir(d)
     d = mlflow_spool.claim(spool_root() / run_id)
-    _SPOOL_LOGGER = mlflow_spool.SpoolLogger(client, exp_id, d, _retry)
+    _SPOOL_LOGGER = mlflow_spool.SpoolLogger(client, exp_id, d, _retry, register)
     _SPOOL_LOGGER.start()
     os.environ[mlflow_spool.SPOOL_ENV] = str(d)
 
@@ -317,6 +328,32 @@ def stop_spool() -> None:
     _remove_spool_dir(logger.dir)
 
 
+# The stages whose runs register models and whose metric histories the reports read.
+TRAINING_STAGES = frozenset({"magicpoint", "superpoint", "pe_train", "e2e_train"})
+
+
+def wait_for_spool(stages: frozenset[str] = TRAINING_STAGES, timeout_s: float = 300.0) -> bool:
+    """In a pipeline run, wait until the pipeline's process has logged every spooled run of
+    ``stages`` (their registered models and metric histories are then in the store); True when
+    nothing is left, False (with a warning) when some still are after ``timeout_s``. Outside a
+    pipeline run (no spool) there is nothing to wait for."""
+    from deepfepe.mlflow_spool import SPOOL_ENV, pending
+
+    d = os.environ.get(SPOOL_ENV)
+    if not d or not Path(d).is_dir():
+        return True
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = pending(d, stages)
+        if not left:
+            return True
+        if time.monotonic() > deadline:
+            print(f"warning: after {timeout_s:.0f} s the pipeline's MLflow logger still has {len(left)} training run(s) "
+                  f"to log ({', '.join(f.name for f in left)}); reading the store without them", file=sys.stderr)
+            return False
+        time.sleep(0.2)
+
+
 def end_pipeline_run(ok: bool) -> None:
     """Log what the jobs left in the spool, then mark this process's pipeline run FINISHED or
     FAILED (nothing when none was opened)."""
@@ -342,7 +379,8 @@ def stage_run(params: Mapping[str, Any], stage: str, variant: str, domain: str, 
 
     ``spool``: inside a pipeline run (``DEEPFEPE_MLFLOW_SPOOL`` set), write the run to the spool
     for the pipeline's process to log (:mod:`deepfepe.mlflow_spool`; the job then never imports
-    MLflow). Jobs that need the store themselves (model registration) pass False.
+    MLflow), model registrations included. A job that needs the store itself (the summary moves
+    model aliases) passes False.
     """
     from deepfepe.mlflow_spool import SPOOL_ENV
 

@@ -182,8 +182,8 @@ def test_the_pipeline_run_spools_its_jobs_and_logs_what_a_dead_pipeline_left(sto
         with tracking.stage_run(default_params, "evaluate", "Si-Ran", "synth-kitti", {}) as run:
             assert isinstance(run, tracking.SpooledRun)
             run.log_metrics({"x": 1.0})
-        with tracking.stage_run(default_params, "pe_train", "Si-Df-f", "synth-kitti", {}, spool=False) as run:
-            assert isinstance(run, tracking.StageRun), "jobs that register models talk to the store"
+        with tracking.stage_run(default_params, "summary", "all", "all", {}, spool=False) as run:
+            assert isinstance(run, tracking.StageRun), "the summary (it moves model aliases) talks to the store"
     finally:
         tracking.end_pipeline_run(True)
     assert SPOOL_ENV not in os.environ and not os.path.exists(d)
@@ -191,6 +191,47 @@ def test_the_pipeline_run_spools_its_jobs_and_logs_what_a_dead_pipeline_left(sto
     assert runs["render"].info.status == "FINISHED"
     assert runs["evaluate"].data.metrics == {"x": 1.0} and runs["evaluate"].data.tags["mlflow.parentRunId"] == parent
     assert runs["pipeline"].info.status == "FINISHED"
+
+
+def test_a_spooled_registration_registers_what_the_job_trained_as_a_direct_one_does(store, default_params, tmp_path, monkeypatch):
+    from deepfepe.registry import POSE_MODEL, log_and_register, model_files
+
+    client, exp_id = store
+    ckpt = tmp_path / "best.pt"
+    spec = {"kind": "pose", "variant": "Si-Df-f", "profile": "default"}
+    ckpt.write_bytes(b"weights of seed 0")
+    with tracking.stage_run(default_params, "pe_train", "Si-Df-f", "synth-kitti", {}) as run:
+        assert isinstance(run, tracking.StageRun)
+        assert log_and_register(run.client, run.run_id, POSE_MODEL, {**spec, "seed": "0"}, default_params, {"deepf": ckpt},
+                                ["default-Si-Df-f-seed0"]) == "1"
+    d = mlflow_spool.claim(tmp_path / "spool")
+    monkeypatch.setenv(SPOOL_ENV, str(d))
+    assert tracking.wait_for_spool(timeout_s=0.0), "nothing spooled: nothing to wait for"
+    ckpt.write_bytes(b"weights of seed 1")
+    with tracking.stage_run(default_params, "pe_train", "Si-Df-f", "synth-kitti", {}, extra_tags={"seed": "1"}) as run:
+        assert isinstance(run, tracking.SpooledRun)
+        assert run.register_model(POSE_MODEL, {**spec, "seed": "1"}, default_params, {"deepf": ckpt}, ["default-Si-Df-f-seed1"]) is None
+    ckpt.write_bytes(b"overwritten after the job")  # what is registered is what the job had
+    with tracking.stage_run(default_params, "evaluate", "Si-Df-f", "synth-kitti", {}) as other:
+        other.log_metrics({"x": 1.0})
+    spooled = mlflow_spool.pending(d, tracking.TRAINING_STAGES)
+    assert len(spooled) == 1 and len(mlflow_spool.pending(d, frozenset({"evaluate"}))) == 1
+    assert len(list(d.glob("*.deepf.pt"))) == 1
+    assert not tracking.wait_for_spool(timeout_s=0.0), "a training run is still to be logged"
+    without = SpoolLogger(client, exp_id, d, tracking._retry)
+    without.poll()
+    assert spooled[0] in without.failed, "a logger given no register function keeps the file"
+    SpoolLogger(client, exp_id, d, tracking._retry, log_and_register).poll()
+    assert mlflow_spool.pending(d, tracking.TRAINING_STAGES) == [] and tracking.wait_for_spool(timeout_s=0.0)
+    assert list(d.glob("*.pt")) == [], "the checkpoint copies go once registered"
+    direct_spec, direct_params, direct_files = model_files(f"models:/{POSE_MODEL}@default-Si-Df-f-seed0")
+    s_spec, s_params, s_files = model_files(f"models:/{POSE_MODEL}@default-Si-Df-f-seed1")
+    assert direct_files["deepf"].read_bytes() == b"weights of seed 0"
+    assert s_files["deepf"].read_bytes() == b"weights of seed 1"
+    assert s_spec == {**spec, "seed": "1"} and s_params == direct_params
+    mv = client.get_model_version_by_alias(POSE_MODEL, "default-Si-Df-f-seed1")
+    runs = {r.info.run_id: r for r in _runs(client, exp_id)}
+    assert str(mv.version) == "2" and runs[mv.run_id].data.tags["seed"] == "1" and runs[mv.run_id].info.status == "FINISHED"
 
 
 def test_a_spooling_job_never_imports_mlflow(tmp_path):

@@ -29,7 +29,7 @@ def load_params(args: argparse.Namespace) -> dict[str, Any]:
 def stage_run(p: dict[str, Any], stage: str, tag_variant: str, tag_domain: str, spool: bool = True, **wildcards: str) -> Iterator[Any]:
     """The MLflow run of this job, with the stage's parameters (deepfepe.stages); the job's
     wildcards beyond variant and domain (sequence, split, features) become tags too. ``spool``:
-    see :func:`deepfepe.tracking.stage_run` (False for the jobs that register models).
+    see :func:`deepfepe.tracking.stage_run` (False for the summary, which moves model aliases).
 
     When the block succeeds, the parameters the job read are checked against those it declares
     (:func:`check_declared_reads`)."""

@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> None:
         if wrong:
             raise UserError(f"--val-cache {args.val_cache} is not pe.domain's ({dom}) val-split SuperPoint cache of the "
                             f"current fe.extract settings: {wrong}")
-    with stage_run(p, "e2e_train", args.variant, dom, spool=False, variant=args.variant, seed=str(args.seed)) as tracked:
+    with stage_run(p, "e2e_train", args.variant, dom, variant=args.variant, seed=str(args.seed)) as tracked:
         try:
             train, val = read_image_pairs(p, dom, "train"), read_image_pairs(p, dom, "val")
         except ValueError as exc:

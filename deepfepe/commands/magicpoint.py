@@ -22,7 +22,7 @@ def run(args: argparse.Namespace) -> None:
     from deepfepe.train.fe_stages import run_magicpoint
 
     p = load_params(args)
-    with stage_run(p, "magicpoint", "magicpoint", "shapes", spool=False) as tracked:
+    with stage_run(p, "magicpoint", "magicpoint", "shapes") as tracked:
         log = tracked.step_logger()  # per-step metrics in batches: one SQLite transaction per 50 steps, not per step
         summary = run_magicpoint(p, args.train, args.val, args.out_dir, log, progress=not args.quiet)
         log.flush()

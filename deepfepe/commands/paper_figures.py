@@ -24,8 +24,11 @@ def run(args: argparse.Namespace) -> None:
     from deepfepe.report.paper_figures import (TRAINING_CURVES, comparison_figure, training_curves_figure,
                                                vo_trajectories_figure, write_training_curve_tables)
 
+    from deepfepe.tracking import wait_for_spool
+
     p = load_params(args)
     with stage_run(p, "paper_figures", "all", p["report"]["source_domain"]) as tracked:
+        wait_for_spool()  # the training curves come from the training runs' metric histories in the store
         picks = comparison_figure(p, args.comparison)
         vo_trajectories_figure(p, args.vo)
         drawn = training_curves_figure(p, args.curves)

@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> None:
     for f in [args.train, args.val] + ([args.init] if args.init else []):
         if not Path(f).is_file():
             raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
-    with stage_run(p, "pe_train", args.variant, p["pe"]["domain"], spool=False, variant=args.variant, seed=str(args.seed)) as tracked:
+    with stage_run(p, "pe_train", args.variant, p["pe"]["domain"], variant=args.variant, seed=str(args.seed)) as tracked:
         train, val = read_pairs(args.train), read_pairs(args.val)
         log = tracked.step_logger()
         summary = train_deepf(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.init, args.out_dir, log,

@@ -36,6 +36,10 @@ def alias_best_model(tracked, p: dict[str, Any]) -> str | None:
         return None
     from mlflow.exceptions import MlflowException
 
+    from deepfepe.tracking import wait_for_spool
+
+    wait_for_spool()  # in a pipeline run, the training runs' models are registered by the pipeline's process
+
     try:
         version = set_best(tracked.client, str(p["profile"]), v, seed)
     except MlflowException as exc:  # a store whose training runs predate the registry

@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> None:
     from deepfepe.train.fe_stages import run_superpoint
 
     p = load_params(args)
-    with stage_run(p, "superpoint", "superpoint", p["fe"]["adaptation"]["domain"], spool=False) as tracked:
+    with stage_run(p, "superpoint", "superpoint", p["fe"]["adaptation"]["domain"]) as tracked:
         log = tracked.step_logger()
         summary = run_superpoint(p, args.train, args.val, args.init, args.out_dir, log, progress=not args.quiet)
         log.flush()

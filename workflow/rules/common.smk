@@ -175,7 +175,9 @@ def start_pipeline_run():
     """Before the first job: the MLflow run of this invocation, which the jobs' runs nest under
     (not when DVC starts Snakemake once per stage: each of those is one job, not a pipeline run)."""
     if not os.environ.get("DEEPFEPE_FROM_DVC"):
-        tracking.start_pipeline_run(config, sys.argv[1:])
+        from deepfepe.registry import log_and_register  # the spool logger registers the training jobs' models
+
+        tracking.start_pipeline_run(config, sys.argv[1:], register=log_and_register)
 
 
 def end_pipeline_run(ok):
