@@ -1023,6 +1023,7 @@ stages:
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
     - deepfepe/train/end_to_end.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/end_to_end.smk
     params:
     - e2e
@@ -1109,6 +1110,7 @@ stages:
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
     - deepfepe/train/end_to_end.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/end_to_end.smk
     params:
     - e2e
@@ -1195,6 +1197,7 @@ stages:
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
     - deepfepe/train/end_to_end.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/end_to_end.smk
     params:
     - e2e
@@ -2967,6 +2970,7 @@ stages:
     - deepfepe/train/__init__.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -3020,6 +3024,7 @@ stages:
     - deepfepe/train/__init__.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -3072,6 +3077,7 @@ stages:
     - deepfepe/train/__init__.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -3124,6 +3130,7 @@ stages:
     - deepfepe/train/__init__.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -3177,6 +3184,7 @@ stages:
     - deepfepe/train/__init__.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/pose.smk
     params:
     - pe
@@ -3229,6 +3237,7 @@ stages:
     - deepfepe/train/__init__.py
     - deepfepe/train/checkpoint.py
     - deepfepe/train/deepf.py
+    - deepfepe/train/motion_augment.py
     - workflow/rules/pose.smk
     params:
     - pe

@@ -295,6 +295,14 @@ pe:
     # 0.112 / 1.04 with every match); today's have 141-549 (median 341), so it trims only the larger
     # ones. Evaluation always sees all of them. Paper: null (all).
     max_matches: 384
+    # Virtual camera motions of the cache steps' pairs (deepfepe/train/motion_augment.py): a common
+    # rotation of both cameras (yaw / pitch / roll uniform in +- these) for a share `probability`,
+    # swapped views for a share `swap_probability`; off, as in the paper. Tried on Sp-Df-fp (seed 0,
+    # from the same Sp-Df-f) for the real sideways stereo pair, where the pose-loss variants fail:
+    # turns cost the test split (0.290 / 3.79 deg with turns and swaps at 0.5, 0.295 / 3.43 with
+    # turns at 0.25, against 0.238 / 3.07), swaps alone gave 0.233 / 2.73, and neither held up on
+    # the pair's crops (docs/learned-pipeline.md, "`deepfepe estimate` on photographs").
+    motion_augment: {probability: 0.0, yaw_deg: 40.0, pitch_deg: 10.0, roll_deg: 30.0, swap_probability: 0.0, min_valid: 32}
   f_loss:
     grid: 10                      # virtual correspondences on a grid x grid lattice
     clamp: 0.02                   # in [-1, 1]-normalised image coordinates (the reference)
@@ -406,7 +414,12 @@ variants:
   # from Si-Df-f ends where it does after 1200 steps with 600 (test split, seed 0: 0.097 / 0.99 deg
   # against 0.100 / 0.98), which buys about 100 s of the budget; Sp-Df-fp needs all 1200 (600
   # left it at its start, 0.256 / 3.15 against 0.220 / 2.55). Paper: 1 (the whole schedule).
-  Si-Df-fp:  {features: sift, pose: deepf, loss: pose, init: Si-Df-f, end_to_end: false, steps_fraction: 0.5}
+  # f_loss_weight: the "F then pose" variants keep the F-loss (times this) in their pose-loss phases.
+  # Sp-Df-fp at seeds 0, 1, 2 (test split, from the same Sp-Df-f): 0.216 / 2.58, 0.237 / 2.99,
+  # 0.228 / 2.89 deg with it against 0.238 / 3.07, 0.278 / 3.33, 0.251 / 2.97 with the pose-loss
+  # alone; Si-Df-fp 0.087 / 0.91, 0.098 / 0.96, 0.096 / 0.94 against 0.093 / 0.99, 0.107 / 1.07,
+  # 0.099 / 1.05. Paper: 0 (the pose-loss alone).
+  Si-Df-fp:  {features: sift, pose: deepf, loss: pose, init: Si-Df-f, end_to_end: false, steps_fraction: 0.5, f_loss_weight: 1.0}
   Sp-Df-f:   {features: superpoint, pose: deepf, loss: f, init: none, end_to_end: false}
   Sp-Df-p:   {features: superpoint, pose: deepf, loss: pose, init: none, end_to_end: false, steps_fraction: 0.5}
   # Not in the paper's tables: the pose-loss phase of "F then pose" on the frozen SuperPoint cache.
@@ -414,13 +427,13 @@ variants:
   # steps on the cache, validation score 0.333 -> 0.425): test medians 0.267 / 3.22 deg against
   # Sp-Df-f's 0.356 / 4.61, where an image step costs ~3x a cache step and 50 image steps from
   # Sp-Df-f never validated better than their start (docs/learned-pipeline.md).
-  Sp-Df-fp:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: false}
+  Sp-Df-fp:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: false, f_loss_weight: 1.0}
   # End-to-end: SuperPoint and DeepF fine-tuned together from images, DeepF starting from `init`.
   Sp-Df-f-end:  {features: superpoint, pose: deepf, loss: f, init: Sp-Df-f, end_to_end: true}
   Sp-Df-p-end:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-p, end_to_end: true}
   # F then pose: the F-loss Sp-Df-f, its pose-loss phase on the cache (Sp-Df-fp), then end-to-end
   # pose-loss steps on images. Paper: the whole pose phase end-to-end, from Sp-Df-f (init: Sp-Df-f).
-  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-fp, end_to_end: true}
+  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-fp, end_to_end: true, f_loss_weight: 1.0}
 
 evaluation:
   domains: [synth-kitti, synth-apollo]

@@ -166,6 +166,8 @@ def _check_semantics(p: Mapping[str, Any]) -> list[str]:
             problems.append(f"variants.{name}.init: names variant {v['init']!r}, which is not defined")
         if v["pose"] in ("ransac", "magsac") and (v["loss"] != "none" or v["end_to_end"] or v["init"] != "none"):
             problems.append(f"variants.{name}: a {v['pose']} variant trains nothing: loss and init must be 'none' and end_to_end false")
+        if float(v.get("f_loss_weight", 0.0)) > 0 and v["loss"] != "pose":
+            problems.append(f"variants.{name}.f_loss_weight: adds the F-loss to a pose-loss; variant {name} trains with loss {v['loss']!r}")
         if v["pose"] == "deepf":
             if v["loss"] == "none":
                 problems.append(f"variants.{name}.loss: a deepf variant is trained: loss must be 'f' or 'pose'")

@@ -146,6 +146,11 @@ $defs:
         type: number
         exclusiveMinimum: 0
         maximum: 10
+      f_loss_weight:
+        description: a pose-loss variant adds this times the F-loss (pe.f_loss) to its pose-loss, in every phase it trains (absent = 0, the pose-loss alone)
+        type: number
+        minimum: 0
+        maximum: 100
   prob: {type: number, minimum: 0, maximum: 1}
   range_any:
     type: array
@@ -379,7 +384,7 @@ properties:
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start, publish, max_matches]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start, publish, max_matches, motion_augment]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
@@ -395,6 +400,18 @@ properties:
             description: each training pair keeps a random this many of its valid matches per step (null = all of them)
             type: [integer, "null"]
             minimum: 8
+          motion_augment:
+            description: virtual camera motions of the training pairs (deepfepe.train.motion_augment); probability and swap_probability 0 = off (the paper)
+            type: object
+            additionalProperties: false
+            required: [probability, yaw_deg, pitch_deg, roll_deg, swap_probability, min_valid]
+            properties:
+              probability: {type: number, minimum: 0, maximum: 1, description: share of the training pairs turned by a common virtual camera rotation}
+              yaw_deg: {type: number, minimum: 0, maximum: 90, description: the rotation's yaw is uniform in +- this}
+              pitch_deg: {type: number, minimum: 0, maximum: 90}
+              roll_deg: {type: number, minimum: 0, maximum: 180}
+              swap_probability: {type: number, minimum: 0, maximum: 1, description: share of the training pairs whose two views are swapped}
+              min_valid: {type: integer, minimum: 8, description: a pair left with fewer valid matches inside both images keeps its own motion}
       inlier_loss:
         description: binary cross-entropy of every pass's logits against true inliers, added to the variant's loss (0 = the paper)
         type: object

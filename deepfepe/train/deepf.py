@@ -22,6 +22,7 @@ from deepfepe.geometry import GeometryError
 from deepfepe.pose.deepf import DeepF, length_chunks, make_model, trimmed_length
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.pose.losses import clamp_schedule, f_loss, inlier_labels, inlier_loss, make_virtual_correspondences, pose_loss
+from deepfepe.train.motion_augment import augment_motion, motion_augment_on
 from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, learning_rate, validate_start, start_or_resume, step_generators, summary
 from deepfepe.checkpoint_files import device, save_checkpoint
 from deepfepe.geometry import pose_errors
@@ -98,13 +99,17 @@ def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8) -> P
 
 def batch_loss(model: DeepF, b: Mapping[str, torch.Tensor], cfg: Mapping[str, Any], step: int) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one batch: the F-loss on virtual correspondences or the pose-loss, by ``cfg['loss']``,
-    plus ``inlier_loss.weight`` times the inlier loss (:func:`deepfepe.pose.losses.inlier_loss`)."""
+    plus ``inlier_loss.weight`` times the inlier loss (:func:`deepfepe.pose.losses.inlier_loss`); a
+    pose-loss with ``cfg['f_loss_weight']`` w > 0 adds w times the F-loss."""
     out = model(b["pts1"], b["pts2"], b["valid"], b["image_size"], score=b["score"])
     F = out["F"]  # (B, D, 3, 3)
-    if cfg["loss"] == "f":
+    def f_part() -> torch.Tensor:
         fl = cfg["f_loss"]
         v1, v2, vv = make_virtual_correspondences(b["K1"], b["K2"], b["R"], b["t"], b["image_size"], fl)
-        loss = f_loss(F, v1, v2, vv, b["image_size"], clamp=float(fl["clamp"]), coords=str(fl["coords"]))
+        return f_loss(F, v1, v2, vv, b["image_size"], clamp=float(fl["clamp"]), coords=str(fl["coords"]))
+
+    if cfg["loss"] == "f":
+        loss = f_part()
         parts = {"f_loss": float(loss.detach())}
     else:
         pl = cfg["pose_loss"]
@@ -112,6 +117,11 @@ def batch_loss(model: DeepF, b: Mapping[str, torch.Tensor], cfg: Mapping[str, An
         loss, stats = pose_loss(F, b["K1"], b["K2"], b["R"], b["t"], c_r=c_r, c_t=c_t, lambda_rt=float(pl["lambda_rt"]),
                                 rule=str(pl["selection"]), pts1=b["pts1"], pts2=b["pts2"], valid=b["valid"])
         parts = {"pose_loss": float(loss.detach()), "c_r": c_r, "c_t": c_t, **{k: float(v) for k, v in stats.items()}}
+        fw = float(cfg.get("f_loss_weight", 0.0))
+        if fw > 0:
+            fpart = f_part()
+            loss = loss + fw * fpart
+            parts["f_loss"] = float(fpart.detach())
     il = cfg["inlier_loss"]
     if float(il["weight"]) > 0:
         labels = inlier_labels(b["pts1"], b["pts2"], b["valid"], b["K1"], b["K2"], b["R"], b["t"], float(il["threshold_px"]))
@@ -189,10 +199,16 @@ def train_deepf(cfg: Mapping[str, Any], train: PairSet, val: PairSet, ev: Mappin
     model, opt, state = start_or_resume(lambda: make_model(cfg).to(dev), cfg, out_dir / "last.pt", h, init)
     m = cfg.get("max_matches")
 
+    aug = cfg.get("motion_augment")
+    augmenting = motion_augment_on(aug)
+
     def step_loss(idx: np.ndarray, step: int) -> tuple[torch.Tensor, dict[str, float]]:
-        # Its own stream (seed, step, 1): the pair draw of training_loop stays as it was.
+        # Own streams (seed, step, 1) and (seed, step, 2): the pair draw of training_loop stays as it was.
         rng = np.random.default_rng([int(cfg["seed"]), step, 1]) if m else None
-        return batch_loss(model, train.take(idx, dev, int(m) if m else None, rng), cfg, step)
+        b = train.take(idx, dev, int(m) if m else None, rng)
+        if augmenting:
+            b = augment_motion(b, aug, np.random.default_rng([int(cfg["seed"]), step, 2]))
+        return batch_loss(model, b, cfg, step)
 
     return training_loop(model, opt, state, cfg, len(train), step_loss,
                          lambda: validate(model, val, cfg, ev, dev), out_dir, h, f"deepf ({cfg['loss']}-loss)", log, progress)
@@ -257,7 +273,17 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
     the schedules stretch with it)."""
     pe = params["pe"]
     v = params["variants"][variant]
-    return {**pe["train"], "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),
-            "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"]}
+    train = dict(pe["train"])
+    if not motion_augment_on(train.get("motion_augment")):  # off: hashes as before, so checkpoints still resume
+        train.pop("motion_augment", None)
+    return {**train, "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),
+            "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"],
+            **variant_f_loss_weight(v)}
+
+
+def variant_f_loss_weight(v: Mapping[str, Any]) -> dict[str, float]:
+    """``{"f_loss_weight": w}`` for a variant that sets it (a pose-loss variant keeping the F-loss),
+    else ``{}``: configurations without it hash as before, so their checkpoints still resume."""
+    return {"f_loss_weight": float(v["f_loss_weight"])} if float(v.get("f_loss_weight", 0.0)) > 0 else {}
 
 

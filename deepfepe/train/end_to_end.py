@@ -40,7 +40,7 @@ from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.pose.losses import keypoint_epipolar_loss
 from deepfepe.train.checkpoint import config_hash, start_or_resume
 from deepfepe.checkpoint_files import device, load_checkpoint, save_checkpoint
-from deepfepe.train.deepf import PairSet, batch_loss, pose_scores, training_loop, validate
+from deepfepe.train.deepf import PairSet, batch_loss, pose_scores, training_loop, validate, variant_f_loss_weight
 from deepfepe.pose.deepf import make_model
 from deepfepe.progress import progress_iter
 
@@ -291,7 +291,7 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
             # With the adaptation on, the start may compete after it (deepfepe.train.adaptation.choose_publication).
             "publish": "last" if int(e2e["adapt"]["iterations"]) > 0 else "best",
             "extract": params["fe"]["extract"], "width": params["fe"]["width"],
-            "loss": params["variants"][variant]["loss"]}
+            "loss": params["variants"][variant]["loss"], **variant_f_loss_weight(params["variants"][variant])}
 
 
 def optimiser_groups(model: EndToEnd, cfg: Mapping[str, Any]) -> list[dict[str, Any]]:

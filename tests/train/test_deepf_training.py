@@ -366,3 +366,65 @@ def test_steps_fraction_scales_a_variants_training_steps(ci_params):
     assert trainer_config(p, "Si-Df-f")["iterations"] == 30
     p["variants"]["Si-Df-fp"]["steps_fraction"] = 0.01
     assert trainer_config(p, "Si-Df-fp")["iterations"] == 1
+
+
+def test_f_loss_weight_adds_the_f_loss_to_a_pose_loss_variant(caches, ci_params):
+    """variants.<v>.f_loss_weight w: the batch loss is the pose-loss plus w times the F-loss, each
+    computed here on its own; absent, the configuration is the one it always was."""
+    from deepfepe.config import ConfigError, validate as validate_params
+    from deepfepe.pose.losses import f_loss, make_virtual_correspondences, pose_loss
+    from deepfepe.train.deepf import batch_loss
+
+    p = _params(ci_params)
+    plain = trainer_config(p, "Si-Df-fp")
+    assert "f_loss_weight" not in plain
+    p["variants"]["Si-Df-fp"]["f_loss_weight"] = 2.5
+    cfg = trainer_config(p, "Si-Df-fp")
+    assert cfg["f_loss_weight"] == 2.5
+    torch.manual_seed(0)
+    model = make_model(cfg)
+    b = read_pairs(caches[0]).take(np.arange(4), torch.device("cpu"))
+    total, parts = batch_loss(model, b, cfg, 0)
+    only_pose, _ = batch_loss(model, b, plain, 0)
+    F = model(b["pts1"], b["pts2"], b["valid"], b["image_size"], score=b["score"])["F"]
+    fl, pl = cfg["f_loss"], cfg["pose_loss"]
+    v1, v2, vv = make_virtual_correspondences(b["K1"], b["K2"], b["R"], b["t"], b["image_size"], fl)
+    f_ref = f_loss(F, v1, v2, vv, b["image_size"], clamp=float(fl["clamp"]), coords=str(fl["coords"]))
+    p_ref, _ = pose_loss(F, b["K1"], b["K2"], b["R"], b["t"], c_r=pl["c_r"], c_t=pl["c_t"], lambda_rt=float(pl["lambda_rt"]),
+                         rule=str(pl["selection"]), pts1=b["pts1"], pts2=b["pts2"], valid=b["valid"])
+    assert float(f_ref.detach()) > 0
+    assert float(only_pose.detach()) == pytest.approx(float(p_ref.detach()), rel=1e-6)
+    assert float(total.detach()) == pytest.approx(float(p_ref.detach()) + 2.5 * float(f_ref.detach()), rel=1e-6)
+    assert parts["f_loss"] == pytest.approx(float(f_ref.detach()), rel=1e-6)
+    # On an F-loss variant the weight means nothing: refused by name.
+    p["variants"]["Si-Df-f"]["f_loss_weight"] = 1.0
+    with pytest.raises(ConfigError, match=r"variants\.Si-Df-f\.f_loss_weight"):
+        validate_params(p)
+
+
+def test_motion_augment_reaches_the_training_steps_and_is_reproducible(caches, ci_params, tmp_path):
+    """pe.train.motion_augment on: the steps see turned / swapped pairs (other poses than the
+    cache's), a seed trains the same weights twice; off, trainer_config is what it always was."""
+    import deepfepe.train.deepf as D
+
+    off = trainer_config(_params(ci_params), "Si-Df-f")
+    assert "motion_augment" not in off
+    aug = {"probability": 1.0, "yaw_deg": 30.0, "pitch_deg": 5.0, "roll_deg": 20.0, "swap_probability": 0.5, "min_valid": 16}
+    p = _params(ci_params, iterations=3, val_every=3, motion_augment=aug)
+    cfg = trainer_config(p, "Si-Df-f")
+    assert cfg["motion_augment"] == aug
+    train = read_pairs(caches[0])
+    seen = []
+    orig = D.batch_loss
+    D.batch_loss = lambda model, b, cfg, step: (seen.append(b["R"].clone()), orig(model, b, cfg, step))[1]
+    try:
+        train_deepf(cfg, train, read_pairs(caches[1]), p["evaluation"], None, tmp_path / "a", progress=False)
+        train_deepf(cfg, train, read_pairs(caches[1]), p["evaluation"], None, tmp_path / "b", progress=False)
+    finally:
+        D.batch_loss = orig
+    cache_R = train.R
+    for R in seen[:3]:
+        # No batch rotation is one of the cache's own: every pair was turned.
+        assert all(min(float((r - c).abs().max()) for c in cache_R) > 1e-6 for r in R)
+    for x, y in zip(_weights(tmp_path / "a" / "last.pt", cfg), _weights(tmp_path / "b" / "last.pt", cfg)):
+        assert torch.equal(x, y)

@@ -87,9 +87,11 @@ e2e:
     validate_start: false               # the paper keeps the fine-tuned model
 # The paper's end-to-end "F then pose" starts its pose phase from Sp-Df-f (params.yaml runs most of
 # that phase on the frozen cache first, as Sp-Df-fp).
+# Its pose phases train with the pose-loss alone (f_loss_weight 0).
 variants:
-  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true}
-  Si-Df-fp: {steps_fraction: 1.0}        # the whole pose-loss schedule
+  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: true, f_loss_weight: 0.0}
+  Si-Df-fp: {steps_fraction: 1.0, f_loss_weight: 0.0}        # the whole pose-loss schedule
+  Sp-Df-fp: {f_loss_weight: 0.0}
   Si-Df-p: {steps_fraction: 1.0}
   Sp-Df-p: {steps_fraction: 1.0}
 # The reference's RANSAC: 0.1 px for SuperPoint as for SIFT.
