@@ -433,7 +433,11 @@ variants:
   Sp-Df-p-end:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-p, end_to_end: true}
   # F then pose: the F-loss Sp-Df-f, its pose-loss phase on the cache (Sp-Df-fp), then end-to-end
   # pose-loss steps on images. Paper: the whole pose phase end-to-end, from Sp-Df-f (init: Sp-Df-f).
-  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-fp, end_to_end: true, f_loss_weight: 1.0}
+  # The end-to-end phases keep the pose-loss alone: with the F-loss in them too (seed 0), the F-loss
+  # gradient that reaches the keypoints through the Softargmax left the fine-tuned SuperPoint 255
+  # matches per pair instead of 306, the oracle ceiling at 0.117 / 1.09 deg instead of 0.100 /
+  # 0.92, and Sp-Df-fp-end at 0.194 / 2.28 instead of 0.172 / 1.98 (both from the same Sp-Df-fp).
+  Sp-Df-fp-end: {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-fp, end_to_end: true, f_loss_weight: 0.0}
 
 evaluation:
   domains: [synth-kitti, synth-apollo]

@@ -26,15 +26,18 @@ def test_sift_magsac_recovers_the_documented_sideways_pose(default_params):
 
 def test_the_crops_keep_the_pose_with_their_moved_principal_points(default_params):
     """Each crop of --crops is the same sideways pose: SIFT + MAGSAC finds it on every crop (within
-    1 deg / 10 deg); with the full image's principal points instead, the corner crop's pose is
-    degrees further off."""
+    1 deg / 10 deg), and a crop's intrinsics project a point where the full image's do, less the
+    crop's offset. (A wrong principal point would not show in the pose: on a pure sideways motion
+    the epipolar lines stay the image rows whatever the shift.)"""
     b = load_benchmark("bench_real_pair")
     left, right, _ = skimage.data.stereo_motorcycle()
     wins = b.crop_windows(*left.shape[:2])
     assert len(wins) == 10 and wins[0] == (0, 0, 741, 500) and wins[-1] == (741 - 555, 500 - 375, 555, 375)
     e = b.crop_errors(default_params, "Si-MAGSAC", left, right)
     assert e.shape == (10, 2) and (e[:, 0] < 1.0).all() and (e[:, 1] < 10.0).all(), e
-    x0, y0, cw, ch = wins[-1]
-    r = estimate_pair(default_params, "Si-MAGSAC", left[y0:y0 + ch, x0:x0 + cw], right[y0:y0 + ch, x0:x0 + cw],
-                      b.intrinsics(), K2=b.intrinsics(b.RIGHT_DX_PX))
-    assert sum(b.errors(r)) > sum(e[-1]) + 5.0, (b.errors(r), e[-1])
+    X = np.array([0.7, -0.3, 4.0])
+    for dx in (0.0, b.RIGHT_DX_PX):
+        full = b.intrinsics(dx) @ X
+        for x0, y0, _, _ in wins:
+            crop = b.intrinsics(dx, x0, y0) @ X
+            np.testing.assert_allclose(crop[:2] / crop[2], full[:2] / full[2] - [x0, y0], atol=1e-9)
