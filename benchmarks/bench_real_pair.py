@@ -58,10 +58,12 @@ def errors(r: dict) -> tuple[float, float]:
     return float(rot[0]), float(tr[0])
 
 
-def crop_errors(p: dict, variant: str, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """(10, 2) rotation / translation errors (deg) of ``variant`` on the full pair and its 9 crops."""
+def crop_errors(p: dict, variant: str, left: np.ndarray, right: np.ndarray,
+                windows: list[tuple[int, int, int, int]] | None = None) -> np.ndarray:
+    """(K, 2) rotation / translation errors (deg) of ``variant`` on ``windows`` (x0, y0, width,
+    height; default :func:`crop_windows`: the full pair and its 9 crops, K = 10)."""
     out = []
-    for x0, y0, cw, ch in crop_windows(*left.shape[:2]):
+    for x0, y0, cw, ch in crop_windows(*left.shape[:2]) if windows is None else windows:
         r = estimate_pair(p, variant, left[y0:y0 + ch, x0:x0 + cw], right[y0:y0 + ch, x0:x0 + cw], intrinsics(0.0, x0, y0),
                           K2=intrinsics(RIGHT_DX_PX, x0, y0))
         out.append(errors(r))
@@ -88,16 +90,18 @@ def main() -> None:
           f"seed {p['seeds'][0]}")
     print("| variant | rotation error (deg) | translation error (deg) | resolution used | correspondences | DeepF effective points |")
     print("|---|---|---|---|---|---|")
+    full: dict[str, tuple[float, float]] = {}  # the full pair's errors, reused by --crops
     for v in variants:
         try:
             r = estimate_pair(p, v, left, right, intrinsics(), K2=intrinsics(RIGHT_DX_PX))
         except EstimateError as e:
             print(f"| {v} | not run: {e} | | | | |")
             continue
+        full[v] = errors(r)
         if not r["ok"]:
             print(f"| {v} | failed | failed | | {r['correspondences']} | |")
             continue
-        rot, tr = errors(r)
+        rot, tr = full[v]
         h, w = r["resolution"]["used"]
         eff = r["deepf_weights"]["effective_points"] if r["deepf_weights"] else None
         print(f"| {v} | {rot:.2f} | {tr:.1f} | {w}x{h} | {r['correspondences']} | {'' if eff is None else f'{eff:.0f}'} |")
@@ -106,12 +110,11 @@ def main() -> None:
               "are within 10 deg in translation")
         print("| variant | rotation median | translation median | translation < 10 deg |")
         print("|---|---|---|---|")
+        crops = crop_windows(*left.shape[:2])[1:]
         for v in variants:
-            try:
-                e = crop_errors(p, v, left, right)
-            except EstimateError as exc:
-                print(f"| {v} | not run: {exc} | | |")
+            if v not in full:  # not run above: its error is printed there
                 continue
+            e = np.vstack([full[v], crop_errors(p, v, left, right, crops)])
             print(f"| {v} | {np.median(e[:, 0]):.2f} | {np.median(e[:, 1]):.1f} | {int((e[:, 1] < 10).sum())} / {len(e)} |")
 
 
