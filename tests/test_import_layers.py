@@ -17,7 +17,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("geometry", "scenes", "sequences", "fe_data"),
     ("features", "pose"),
     ("train", "evaluate", "report"),
-    ("estimate", "trajectory", "registry", "mlflow_model", "dvc_yaml", "dvc_commit", "code_deps", "schedule", "commands", "cli"),
+    ("estimate", "trajectory", "registry", "mlflow_model", "dvc_yaml", "dvc_commit", "code_deps", "schedule", "scheduler_timer", "commands", "cli"),
 )
 # The stage packages neither import each other: what they share lives below them.
 INDEPENDENT = ("train", "evaluate", "report")

@@ -6,10 +6,14 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
-from deepfepe import code_deps, paths, schedule, tracking
+from deepfepe import code_deps, paths, schedule, scheduler_timer, tracking
 from deepfepe.config import ConfigError, load_params, validate
 from deepfepe.dvc_yaml import record_in_dvc as _record_in_dvc
 from deepfepe.stages import stage_values
+
+# Snakemake's scheduler starts one more re-evaluation timer per finished job while jobs wait for a
+# core; keep one pending instead (deepfepe/scheduler_timer.py: same schedule, ~110 s less CPU).
+scheduler_timer.patch_snakemake()
 
 # Telemetry off: machines may be offline and runs must not phone home.
 os.environ.setdefault("DVC_NO_ANALYTICS", "1")
