@@ -3,8 +3,8 @@
 # Each stage writes to a temporary name and renames at the end, so what a run finds finished is.
 rerun-incomplete: true
 # Snakemake's default rate limit (100/1s) re-runs its job selection every second while jobs wait
-# for a core, stat-ing every input of every waiting job (each lists its code files): about 7 % of
-# a core during a default run. 100 jobs per 5 s never binds on a workstation and wakes it every
-# 5 s; a finished job still wakes it at once (40 two-second jobs on 2 cores: 6.8 s of Snakemake
-# CPU with 100/1s, 5.1 s with this).
+# for a core, stat-ing every input of every waiting job (each lists its code files). 100 jobs per
+# 5 s never binds on a workstation; a finished job still wakes the scheduler at once. Each such pass
+# also starts one more timer, so without deepfepe/scheduler_timer.py (which the Snakefile applies:
+# one pending timer) the passes pile up, one chain of them per finished job.
 max-jobs-per-timespan: 100/5s
