@@ -6,9 +6,10 @@ pass that leaves ready jobs waiting for a core with ``_schedule_reevalutation(ti
 (``max-jobs-per-timespan``). Every finished job wakes it too, and that pass starts one more timer.
 So the timers pile up, one chain per finished job while ready jobs wait: on the default profile
 (2 cores, more ready jobs than cores for most of the run) the scheduler ran ever more passes, each
-stat-ing every input of every ready job, and the Snakemake process used about 6 % of a core,
-about 110 s of CPU in a 31-minute run on 2 cores (``strace -c`` on its main thread 15 minutes
-in: 2500 ``stat`` calls and 25 new threads a second).
+stat-ing every input of every ready job. Measured on the Snakemake process of a run from clean
+(``top -H``, ``strace -c`` on its main thread): 6 % of a core 5 minutes in (2500 ``stat`` calls and
+25 new threads a second), 23.5 % at 20 minutes, and 300 s of CPU by the 68th of 84 jobs; with this
+patch, 76 s for the whole run.
 
 :func:`single_timer` replaces the method on the class: a timer is started only when none is
 pending, so the scheduler still wakes within ``timespan`` of a pass that left jobs waiting (what
