@@ -41,6 +41,7 @@ stages:
     - features.sift
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
+    - domains.synth-apollo.stereo
     outs:
     - data/default/cache/sift/synth-apollo/test.h5
   cache_sift_synth-kitti_test:
@@ -84,6 +85,7 @@ stages:
     - features.sift
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
+    - domains.synth-kitti.stereo
     outs:
     - data/default/cache/sift/synth-kitti/test.h5
   cache_sift_synth-kitti_train:
@@ -131,6 +133,7 @@ stages:
     - features.sift
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
+    - domains.synth-kitti.stereo
     outs:
     - data/default/cache/sift/synth-kitti/train.h5
   cache_sift_synth-kitti_val:
@@ -172,6 +175,7 @@ stages:
     - features.sift
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.val
+    - domains.synth-kitti.stereo
     outs:
     - data/default/cache/sift/synth-kitti/val.h5
   cache_superpoint_synth-apollo_test:
@@ -217,6 +221,7 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
+    - domains.synth-apollo.stereo
     outs:
     - data/default/cache/superpoint/synth-apollo/test.h5
   cache_superpoint_synth-kitti_test:
@@ -262,6 +267,7 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
+    - domains.synth-kitti.stereo
     outs:
     - data/default/cache/superpoint/synth-kitti/test.h5
   cache_superpoint_synth-kitti_train:
@@ -311,6 +317,7 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
+    - domains.synth-kitti.stereo
     outs:
     - data/default/cache/superpoint/synth-kitti/train.h5
   cache_superpoint_synth-kitti_val:
@@ -354,6 +361,7 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.val
+    - domains.synth-kitti.stereo
     outs:
     - data/default/cache/superpoint/synth-kitti/val.h5
   correspondences_sift_synth-kitti:
@@ -620,6 +628,7 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
+    - domains.synth-apollo.stereo
     outs:
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
   e2e_cache_Sp-Df-f-end_0_synth-kitti_test:
@@ -667,6 +676,7 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
+    - domains.synth-kitti.stereo
     outs:
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
   e2e_cache_Sp-Df-fp-end_0_synth-apollo_test:
@@ -714,6 +724,7 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
+    - domains.synth-apollo.stereo
     outs:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
   e2e_cache_Sp-Df-fp-end_0_synth-kitti_test:
@@ -761,6 +772,7 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
+    - domains.synth-kitti.stereo
     outs:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
   e2e_cache_Sp-Df-p-end_0_synth-apollo_test:
@@ -808,6 +820,7 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
+    - domains.synth-apollo.stereo
     outs:
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
   e2e_cache_Sp-Df-p-end_0_synth-kitti_test:
@@ -855,6 +868,7 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
+    - domains.synth-kitti.stereo
     outs:
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
   e2e_correspondences_Sp-Df-f-end_0_synth-kitti:
@@ -1039,6 +1053,7 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.splits.val
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -1126,6 +1141,7 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.splits.val
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -1213,6 +1229,7 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.splits.val
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -3291,6 +3308,7 @@ stages:
     - domains.synth-apollo.render.frames.test
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.trajectory_files
+    - domains.synth-apollo.stereo
     outs:
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/poses/00.txt
@@ -3337,6 +3355,7 @@ stages:
     - domains.synth-apollo.render.frames.test
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.trajectory_files
+    - domains.synth-apollo.stereo
     outs:
     - data/default/scenes/synth-apollo/sequences/01
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -3375,6 +3394,7 @@ stages:
     - domains.synth-kitti.render.image_size
     - domains.synth-kitti.render.intrinsics
     - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.stereo_baseline_m
     - domains.synth-kitti.render.camera_height
     - domains.synth-kitti.render.max_depth
     - domains.synth-kitti.render.motion
@@ -3383,6 +3403,7 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
+    - domains.synth-kitti.stereo
     outs:
     - data/default/scenes/synth-kitti/sequences/00
     - data/default/scenes/synth-kitti/poses/00.txt
@@ -3421,6 +3442,7 @@ stages:
     - domains.synth-kitti.render.image_size
     - domains.synth-kitti.render.intrinsics
     - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.stereo_baseline_m
     - domains.synth-kitti.render.camera_height
     - domains.synth-kitti.render.max_depth
     - domains.synth-kitti.render.motion
@@ -3429,6 +3451,7 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
+    - domains.synth-kitti.stereo
     outs:
     - data/default/scenes/synth-kitti/sequences/01
     - data/default/scenes/synth-kitti/poses/01.txt
@@ -3467,6 +3490,7 @@ stages:
     - domains.synth-kitti.render.image_size
     - domains.synth-kitti.render.intrinsics
     - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.stereo_baseline_m
     - domains.synth-kitti.render.camera_height
     - domains.synth-kitti.render.max_depth
     - domains.synth-kitti.render.motion
@@ -3475,6 +3499,7 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
+    - domains.synth-kitti.stereo
     outs:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/poses/02.txt
@@ -3513,6 +3538,7 @@ stages:
     - domains.synth-kitti.render.image_size
     - domains.synth-kitti.render.intrinsics
     - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.stereo_baseline_m
     - domains.synth-kitti.render.camera_height
     - domains.synth-kitti.render.max_depth
     - domains.synth-kitti.render.motion
@@ -3521,6 +3547,7 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
+    - domains.synth-kitti.stereo
     outs:
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/poses/03.txt
@@ -3559,6 +3586,7 @@ stages:
     - domains.synth-kitti.render.image_size
     - domains.synth-kitti.render.intrinsics
     - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.stereo_baseline_m
     - domains.synth-kitti.render.camera_height
     - domains.synth-kitti.render.max_depth
     - domains.synth-kitti.render.motion
@@ -3567,6 +3595,7 @@ stages:
     - domains.synth-kitti.render.frames.val
     - domains.synth-kitti.splits.val
     - domains.synth-kitti.trajectory_files
+    - domains.synth-kitti.stereo
     outs:
     - data/default/scenes/synth-kitti/sequences/04
     - data/default/scenes/synth-kitti/poses/04.txt
@@ -3605,6 +3634,7 @@ stages:
     - domains.synth-kitti.render.image_size
     - domains.synth-kitti.render.intrinsics
     - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.stereo_baseline_m
     - domains.synth-kitti.render.camera_height
     - domains.synth-kitti.render.max_depth
     - domains.synth-kitti.render.motion
@@ -3613,6 +3643,7 @@ stages:
     - domains.synth-kitti.render.frames.test
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.trajectory_files
+    - domains.synth-kitti.stereo
     outs:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/poses/09.txt
@@ -3651,6 +3682,7 @@ stages:
     - domains.synth-kitti.render.image_size
     - domains.synth-kitti.render.intrinsics
     - domains.synth-kitti.render.supersample
+    - domains.synth-kitti.render.stereo_baseline_m
     - domains.synth-kitti.render.camera_height
     - domains.synth-kitti.render.max_depth
     - domains.synth-kitti.render.motion
@@ -3659,6 +3691,7 @@ stages:
     - domains.synth-kitti.render.frames.test
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.trajectory_files
+    - domains.synth-kitti.stereo
     outs:
     - data/default/scenes/synth-kitti/sequences/10
     - data/default/scenes/synth-kitti/poses/10.txt

@@ -18,6 +18,13 @@ domains:
       train: ["00", "01", "02", "03"]
       val: ["04"]
       test: ["09", "10"]
+    # Stereo pairs: the left and right camera of one frame (KITTI's image_2 and image_3, 0.54 m
+    # apart, no rotation) join the caches of these splits, every frame_step-th frame; which DeepF
+    # phases train on them is pe.train.stereo_pairs. The training motion is otherwise forward
+    # driving only, and the pose-loss variants learn it: on a real sideways stereo pair
+    # (benchmarks/bench_real_pair.py --crops, seed 0) Sp-Df-fp trained without them was 1.58 / 18.7
+    # deg off (2 of 10 crops within 10 deg), with them 0.32 / 2.9 (10 of 10). Paper: none.
+    stereo: {splits: [train], frame_step: 4}
     render:
       seed: 11
       # val 80 had no turn and no slow driving (test: 20 % turns). A shorter test path is another scene
@@ -28,6 +35,7 @@ domains:
       image_size: [128, 416]           # height, width (both divisible by 8)
       intrinsics: [241.0, 241.0, 207.5, 63.5]   # fx, fy, cx, cy in pixels (KITTI 1241x376 scaled)
       supersample: 2                    # anti-aliasing: rays per pixel along each axis
+      stereo_baseline_m: 0.54           # the right camera of the stereo frames (KITTI's baseline)
       camera_height: 1.65               # metres above the road
       max_depth: 90.0                   # metres; farther geometry is culled (sky beyond)
       motion:
@@ -66,6 +74,7 @@ domains:
       train: []
       val: []
       test: ["00", "01"]
+    stereo: {splits: [], frame_step: 4}   # a test-only domain: no stereo pairs
     render:
       seed: 23
       frames: {train: 0, val: 0, test: 128}   # 2 x 127 pairs; 160 cost about 60 s more of the budget
@@ -295,6 +304,12 @@ pe:
     # 0.112 / 1.04 with every match); today's have 141-549 (median 341), so it trims only the larger
     # ones. Evaluation always sees all of them. Paper: null (all).
     max_matches: 384
+    # The stereo pairs of the train cache (domains.<d>.stereo) train the phases with the pose-loss
+    # (Si-Df-fp, Sp-Df-fp, Si-Df-p, Sp-Df-p and the end-to-end ones' adaptation). The pose-loss is
+    # scored on the final pose alone, and on forward driving alone it taught DeepF that motion. The
+    # F-loss variants hold up off it without them and lose on the test split with them (seed 0,
+    # Sp-Df-f with a 1 in 9 share: 0.331 / 4.49 deg against 0.255 / 3.09). Paper: none.
+    stereo_pairs: pose_loss
     # Virtual camera motions of the cache steps' pairs (deepfepe/train/motion_augment.py): a common
     # rotation of both cameras (yaw / pitch / roll uniform in +- these) for a share `probability`,
     # swapped views for a share `swap_probability`; off, as in the paper. Tried on Sp-Df-fp (seed 0,

@@ -20,13 +20,13 @@ def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     if split is None or "render" not in dom:
         return [f"{d}.source", f"{d}.splits", f"{d}.trajectory_files"] + ([f"{d}.render"] if "render" in dom else [])
     settings = [f"{d}.render.{k}" for k in dom["render"] if k != "frames"]
-    return [f"{d}.source", *settings, f"{d}.render.frames.{split}", f"{d}.splits.{split}", f"{d}.trajectory_files"]
+    return [f"{d}.source", *settings, f"{d}.render.frames.{split}", f"{d}.splits.{split}", f"{d}.trajectory_files", f"{d}.stereo"]
 
 
 def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
     feat = [f"features.{w['features']}"] if w["features"] == "sift" else ["fe.extract", "fe.width"]
-    keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}"]
+    keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}", f"{d}.stereo"]
     if p["domains"][w["domain"]]["source"] == "disk":
         keys.append(f"{d}.root")
     return keys
@@ -108,7 +108,7 @@ def _e2e_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{p['pe']['domain']}"
     keys = ["e2e", "fe.extract", "fe.width", "pe.domain", "pe.model", "pe.train", "pe.f_loss", "pe.pose_loss", "pe.inlier_loss",
             f"variants.{w['variant']}",
-            f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", "evaluation.rotation_threshold_deg",
+            f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", f"{d}.stereo", "evaluation.rotation_threshold_deg",
             "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
     if p["domains"][p["pe"]["domain"]]["source"] == "disk":
         keys.append(f"{d}.root")

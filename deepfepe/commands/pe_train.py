@@ -24,7 +24,7 @@ def add_arguments(sp: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from deepfepe.train.deepf import read_pairs, train_deepf, trainer_config
+    from deepfepe.train.deepf import read_pairs, train_deepf, trainer_config, uses_stereo_pairs
 
     p = load_params(args)
     check_choice(args.variant, list(unrecorded(p)["variants"]), "variant")
@@ -39,9 +39,10 @@ def run(args: argparse.Namespace) -> None:
         if not Path(f).is_file():
             raise UserError(f"missing input {f}; run the pipeline stage that writes it first")
     with stage_run(p, "pe_train", args.variant, p["pe"]["domain"], variant=args.variant, seed=str(args.seed)) as tracked:
-        train, val = read_pairs(args.train), read_pairs(args.val)
+        cfg = trainer_config(p, args.variant, args.seed)
+        train, val = read_pairs(args.train, stereo=uses_stereo_pairs(cfg)), read_pairs(args.val)
         log = tracked.step_logger()
-        summary = train_deepf(trainer_config(p, args.variant, args.seed), train, val, p["evaluation"], args.init, args.out_dir, log,
+        summary = train_deepf(cfg, train, val, p["evaluation"], args.init, args.out_dir, log,
                               progress=not args.quiet)
         log.flush()
         record_training(tracked, Path(args.out_dir), summary, len(train), len(val), ("best.pt", "last.pt"))

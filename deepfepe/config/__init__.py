@@ -122,6 +122,9 @@ def _check_semantics(p: Mapping[str, Any]) -> list[str]:
             for split, seqs in dom["splits"].items():
                 if seqs and r["frames"][split] < 2:
                     problems.append(f"domains.{name}.render.frames.{split}: needs at least 2 frames for pairs")
+            if dom.get("stereo", {}).get("splits") and "stereo_baseline_m" not in r:
+                problems.append(f"domains.{name}.render.stereo_baseline_m: required when domains.{name}.stereo.splits is not "
+                                "empty (the rendered right camera's distance from the left one, in metres)")
             for group in ("motion", "scene", "appearance"):
                 for key, val in r[group].items():
                     if isinstance(val, list) and len(val) == 2 and all(isinstance(v, (int, float)) for v in val) and val[0] > val[1]:

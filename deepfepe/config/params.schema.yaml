@@ -56,6 +56,7 @@ $defs:
         minItems: 4
         maxItems: 4
       supersample: {type: integer, minimum: 1, maximum: 4}
+      stereo_baseline_m: {type: number, exclusiveMinimum: 0, maximum: 5, description: "metres from the left camera to the right one (KITTI: 0.54), for the stereo frames of domains.<d>.stereo (required when it has splits)"}
       camera_height: {type: number, exclusiveMinimum: 0.2, maximum: 10}
       max_depth: {type: number, minimum: 10, maximum: 1000}
       motion:
@@ -104,6 +105,17 @@ $defs:
     required: [source, splits]
     properties:
       source: {type: string, enum: [render, disk]}
+      stereo:
+        description: "stereo pairs (the left and right camera of one frame, KITTI's image_2 and image_3) that join the correspondence caches of these splits, every frame_step-th frame; splits [] or no stereo key = none (the paper)"
+        type: object
+        additionalProperties: false
+        required: [splits, frame_step]
+        properties:
+          splits:
+            type: array
+            uniqueItems: true
+            items: {type: string, enum: [train, val, test]}
+          frame_step: {type: integer, minimum: 1}
       root: {type: string, minLength: 1}
       splits:
         type: object
@@ -384,7 +396,7 @@ properties:
       train:
         type: object
         additionalProperties: false
-        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start, publish, max_matches, motion_augment]
+        required: [iterations, batch_size, lr, lr_schedule, seed, val_every, checkpoint_every, max_grad_norm, validate_start, publish, max_matches, stereo_pairs, motion_augment]
         properties:
           iterations: {type: integer, minimum: 1}
           batch_size: {type: integer, minimum: 1}
@@ -400,6 +412,10 @@ properties:
             description: each training pair keeps a random this many of its valid matches per step (null = all of them)
             type: [integer, "null"]
             minimum: 8
+          stereo_pairs:
+            description: "which training phases draw the cache's stereo pairs (domains.<d>.stereo): none, pose_loss (the phases trained with the pose-loss), or all; the others train on the consecutive-frame pairs alone"
+            type: string
+            enum: [none, pose_loss, all]
           motion_augment:
             description: virtual camera motions of the training pairs (deepfepe.train.motion_augment); probability and swap_probability 0 = off (the paper)
             type: object

@@ -14,6 +14,9 @@ Schema (format version 1), P = number of consecutive-frame pairs, N = fixed matc
     frame1, frame2 (P,)    int32    frame indices
     image_size   (P, 2)    int32    (height, width)
 
+A stereo pair (the left and right camera of one frame, ``domains.<d>.stereo``) has ``frame1 ==
+frame2``; a consecutive-frame pair has ``frame2 = frame1 + 1``.
+
 Per-pair arrays are chunked by 64 pairs and gzip-compressed. The file is written under a
 temporary name and renamed into place when complete, so a partial file never looks finished.
 """

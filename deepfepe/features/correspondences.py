@@ -1,13 +1,15 @@
-"""The `cache` stage: match consecutive frames of a split and store them in the HDF5 cache."""
+"""The `cache` stage: match consecutive frames (and stereo pairs) of a split and store them in the HDF5 cache."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
 
+from deepfepe.errors import KittiLayoutError
 from deepfepe.features.cache import CacheWriter, PairRecord
-from deepfepe.sequences.kitti import load_sequence
+from deepfepe.sequences.kitti import load_sequence, stereo_frames
 from deepfepe.sequences.kitti_poses import relative_poses
 from deepfepe.features.sift import Sift, fixed_size
 from deepfepe.paths import domain_root
@@ -41,16 +43,27 @@ def make_extractor(params: Mapping[str, Any], features: str, model: str | Path |
 
 def build_cache(params: Mapping[str, Any], features: str, domain: str, split: str, out: str | Path, progress: bool = True,
                 model: str | Path | None = None) -> Path:
-    """Extract and match features on every consecutive frame pair of a split.
+    """Extract and match features on every consecutive frame pair of a split, and on its stereo
+    pairs (``domains.<domain>.stereo``: the left and right camera of one frame).
 
-    Each frame is described once and reused for the pair before and after it.
+    Each left frame is described once and reused for the pair before and after it and for its
+    stereo pair. A sequence's stereo pairs follow its consecutive pairs; they have ``frame1 ==
+    frame2``, ``R = I`` and ``t`` the offset of the right camera (:attr:`KittiSequence.stereo_t`).
 
     Returns:
         The written cache file ``out``.
+    Raises:
+        KittiLayoutError: a stereo frame without its right image (the message names the file).
     """
     dom = params["domains"][domain]
     seqs = [load_sequence(domain_root(params, domain), s) for s in dom["splits"][split]]
-    n_pairs = sum(max(0, len(s) - 1) for s in seqs)
+    stereo = {s.seq: stereo_frames(dom.get("stereo"), split, len(s)) for s in seqs}
+    for s in seqs:
+        missing = [s.right_image_path(i) for i in stereo[s.seq] if not s.right_image_path(i).is_file()]
+        if missing:
+            raise KittiLayoutError(f"domains.{domain}.stereo asks for the stereo pairs of split {split}: {len(missing)} right "
+                                   f"image(s) of sequence {s.seq} missing, the first {missing[0]}")
+    n_pairs = sum(max(0, len(s) - 1) + len(stereo[s.seq]) for s in seqs)
     fparams = feature_params(params, features)
     n_max = int(fparams["max_matches"])
     extractor = make_extractor(params, features, model)
@@ -61,12 +74,21 @@ def build_cache(params: Mapping[str, Any], features: str, domain: str, split: st
             R, t = relative_poses(s.poses)
             prev = extractor.detect(s.image(0)) if len(s) else None
             h, wd = s.image_size
+            wanted = set(stereo[s.seq])
+            left = {0: prev} if 0 in wanted else {}
             for i in range(len(s) - 1):
                 cur = extractor.detect(s.image(i + 1))
                 m = extractor.match(prev, cur)
                 p1, p2, score, valid = fixed_size(m, n_max)
                 w.add(PairRecord(p1, p2, score, valid, len(m.ratio), s.K, s.K, R[i], t[i], s.seq, i, i + 1, (h, wd)))
                 prev = cur
+                if i + 1 in wanted:
+                    left[i + 1] = cur
+                bar.update(1)
+            for i in stereo[s.seq]:
+                m = extractor.match(left[i], extractor.detect(s.right_image(i)))
+                p1, p2, score, valid = fixed_size(m, n_max)
+                w.add(PairRecord(p1, p2, score, valid, len(m.ratio), s.K, s.K_right, np.eye(3), s.stereo_t, s.seq, i, i, (h, wd)))
                 bar.update(1)
         bar.close()
     return Path(out)

@@ -7,7 +7,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from deepfepe.sequences.kitti import write_sequence
+from deepfepe.sequences.kitti import stereo_frames, write_sequence
 from deepfepe.sequences.kitti_poses import read_kitti_poses
 from deepfepe.scenes.render import Appearance, Camera, Renderer
 from deepfepe.scenes.scene import build_scene
@@ -81,6 +81,19 @@ def render_sequence(params: Mapping[str, Any], domain: str, seq: str, progress: 
             img, _ = renderer.render(pose, np.random.default_rng(fs))
             yield img
 
+    # The right camera (KITTI's camera 3) of the stereo frames: the same scene seen from
+    # `stereo_baseline_m` to the right, its noise from a child of the frame's own stream.
+    stereo = stereo_frames(dom.get("stereo"), split_of(dom, seq), len(poses))
+    baseline = float(dom["render"]["stereo_baseline_m"]) if stereo else 0.0
+    right_of = np.eye(4)
+    right_of[0, 3] = baseline
+
+    def right_frames():
+        for i in progress_iter(stereo, f"render {domain}/{seq} right camera", enabled=progress and bool(stereo)):
+            fs = frame_seeds[i]
+            img, _ = renderer.render(poses[i] @ right_of, np.random.default_rng(np.random.SeedSequence(fs.entropy, spawn_key=(*fs.spawn_key, 0))))
+            yield i, img
+
     root = domain_root(params, domain)
-    write_sequence(root, seq, frames(), renderer.camera.K, poses)
+    write_sequence(root, seq, frames(), renderer.camera.K, poses, right_images=right_frames(), right_baseline=baseline)
     return root / "poses" / f"{seq}.txt"

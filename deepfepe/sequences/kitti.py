@@ -3,6 +3,8 @@
 Layout under a dataset root::
 
     sequences/XX/image_2/000000.png ...   colour images of the left camera
+    sequences/XX/image_3/000000.png ...   colour images of the right camera (optional; any subset
+                                          of the frames: the stereo pairs of the cache)
     sequences/XX/calib.txt                rows 'P0: ...' .. 'P3: ...' (3x4 projections, 12 numbers)
     sequences/XX/times.txt                one timestamp (seconds) per image
     poses/XX.txt                          camera-0 camera-to-world 3x4 poses, one row per image
@@ -11,6 +13,11 @@ KITTI's poses are those of camera 0; camera 2 sits at ``P2 = K [I | t]``. The lo
 camera-2 poses ``T_w_c2 = T_w_c0 [I | -t]`` so relative poses match the images. The renderer
 writes ``P0 = P2 = K [I | 0]``, for which both coincide. ApolloScape converted to this layout
 is read the same way.
+
+A stereo pair is camera 2 and camera 3 at one frame: rectified (same ``K``, no rotation), so
+``X3 = X2 + (t3 - t2)`` for ``P_i = K [I | t_i]`` (KITTI: about 0.54 m sideways,
+:attr:`KittiSequence.stereo_t`). The renderer writes ``P3 = K [I | (-b, 0, 0)]``: camera 3 sits
+``b`` metres to the right of camera 2.
 """
 from __future__ import annotations
 
@@ -18,7 +25,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -29,11 +36,14 @@ from deepfepe.errors import KittiLayoutError  # noqa: F401  (raised here; define
 
 
 
-def calib_lines(K: np.ndarray) -> str:
-    """calib.txt text for a single pinhole camera at the origin (P0..P3 = K [I | 0])."""
-    P = np.hstack([K, np.zeros((3, 1))])
-    row = " ".join(f"{v:.12e}" for v in P.ravel())
-    return "".join(f"P{i}: {row}\n" for i in range(4))
+def calib_lines(K: np.ndarray, right_baseline: float = 0.0) -> str:
+    """calib.txt text for a pinhole camera at the origin (P0 = P1 = P2 = K [I | 0]) and a right
+    camera ``right_baseline`` metres to its right (P3 = K [I | (-b, 0, 0)]; b = 0 puts it at the
+    origin too)."""
+    def row(t: np.ndarray) -> str:  # P = K [I | t] = [K | K t]
+        return " ".join(f"{v:.12e}" for v in np.hstack([K, K @ np.asarray(t, float).reshape(3, 1)]).ravel())
+    origin, right = row(np.zeros(3)), row(np.array([-float(right_baseline), 0.0, 0.0]))
+    return "".join(f"P{i}: {origin if i < 3 else right}\n" for i in range(4))
 
 
 def read_calib(path: Path, camera: int = 2) -> tuple[np.ndarray, np.ndarray]:
@@ -69,6 +79,9 @@ class KittiSequence:
         root: dataset root; seq: sequence id ('09').
         K: (3, 3) intrinsics of camera 2; poses: (N, 4, 4) camera-2 camera-to-world poses.
         image_paths: N image files; image_size: (height, width), the same for every image.
+        stereo_t: (3,) ``t3 - t2``: a point in camera 2 is at ``X + stereo_t`` in camera 3 (the
+            right camera of the same frame; no rotation between the two).
+        K_right: (3, 3) intrinsics of camera 3.
     """
 
     root: Path
@@ -77,6 +90,8 @@ class KittiSequence:
     poses: np.ndarray
     image_paths: list[Path]
     image_size: tuple[int, int]
+    stereo_t: np.ndarray
+    K_right: np.ndarray
 
     def __len__(self) -> int:
         return len(self.image_paths)
@@ -84,6 +99,27 @@ class KittiSequence:
     def image(self, i: int) -> np.ndarray:
         """Image i as (H, W, 3) uint8 RGB."""
         return read_image(self.image_paths[i])
+
+    def right_image_path(self, i: int) -> Path:
+        """Where the right camera's (camera 3's) image of frame i is (it may not exist)."""
+        return self.root / "sequences" / self.seq / "image_3" / self.image_paths[i].name
+
+    def right_image(self, i: int) -> np.ndarray:
+        """The right camera's image of frame i as (H, W, 3) uint8 RGB (a clear error if missing)."""
+        img = read_image(self.right_image_path(i))
+        if img.shape[:2] != self.image_size:
+            raise KittiLayoutError(f"{self.right_image_path(i)} is {img.shape[1]}x{img.shape[0]}, the left images "
+                                   f"{self.image_size[1]}x{self.image_size[0]}")
+        return img
+
+
+def stereo_frames(stereo: Mapping[str, Any] | None, split: str, n_frames: int) -> list[int]:
+    """The frames of a sequence of ``split`` whose stereo pair (cameras 2 and 3) joins the split's
+    correspondence cache: every ``frame_step``-th from 0 where ``split`` is one of ``splits`` of
+    the domain's ``stereo`` settings (``domains.<d>.stereo``), none otherwise or without them."""
+    if stereo is None or split not in list(stereo["splits"]):
+        return []
+    return list(range(0, int(n_frames), int(stereo["frame_step"])))
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -112,6 +148,7 @@ def load_sequence(root: str | Path, seq: str, check_images: bool = True) -> Kitt
     if not sdir.is_dir():
         raise KittiLayoutError(f"missing sequence folder {sdir}")
     K, t2 = read_calib(sdir / "calib.txt", camera=2)
+    K_right, t3 = read_calib(sdir / "calib.txt", camera=3)
     pose_file = root / "poses" / f"{seq}.txt"
     if not pose_file.is_file():
         raise KittiLayoutError(f"missing ground-truth poses {pose_file}")
@@ -146,11 +183,12 @@ def load_sequence(root: str | Path, seq: str, check_images: bool = True) -> Kitt
         size = read_image(paths[0]).shape[:2]
     T_c0_c2 = np.eye(4)
     T_c0_c2[:3, 3] = -t2
-    return KittiSequence(root, seq, K, poses0 @ T_c0_c2, paths, (int(size[0]), int(size[1])))
+    return KittiSequence(root, seq, K, poses0 @ T_c0_c2, paths, (int(size[0]), int(size[1])), t3 - t2, K_right)
 
 
 def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: np.ndarray, poses: np.ndarray, fps: float = 10.0,
-                   times: Sequence[float] | None = None) -> None:
+                   times: Sequence[float] | None = None, right_images: Iterable[tuple[int, np.ndarray]] = (),
+                   right_baseline: float = 0.0) -> None:
     """Write one sequence in KITTI layout, atomically.
 
     Images go to a temporary folder beside the target that is renamed into place only after
@@ -161,6 +199,8 @@ def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: 
         images: iterable of (H, W, 3) uint8 RGB, one per pose.
         K: (3, 3) intrinsics; poses: (N, 4, 4) camera-to-world.
         times: (N,) timestamps in seconds for times.txt; default ``i / fps``.
+        right_images: (frame index, (H, W, 3) uint8 RGB) of the right camera, for any frames.
+        right_baseline: metres from the left camera to the right one (calib.txt's P3).
     """
     root = Path(root)
     sdir = root / "sequences" / seq
@@ -176,7 +216,13 @@ def write_sequence(root: str | Path, seq: str, images: Iterable[np.ndarray], K: 
             n += 1
         if n != len(poses):
             raise ValueError(f"sequence {seq}: {n} images for {len(poses)} poses")
-        (tmp / "calib.txt").write_text(calib_lines(K))
+        for i, img in right_images:
+            if not 0 <= int(i) < n:
+                raise ValueError(f"sequence {seq}: right image of frame {i}, which is not one of its {n} frames")
+            (tmp / "image_3").mkdir(exist_ok=True)
+            if not cv2.imwrite(str(tmp / "image_3" / f"{int(i):06d}.png"), np.ascontiguousarray(img[..., ::-1])):
+                raise OSError(f"could not write right image {i} of sequence {seq} under {tmp}")
+        (tmp / "calib.txt").write_text(calib_lines(K, right_baseline))
         stamps = [i / fps for i in range(n)] if times is None else list(times)
         if len(stamps) != n:
             raise ValueError(f"sequence {seq}: {len(stamps)} timestamps for {n} images")

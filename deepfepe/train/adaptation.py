@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 from deepfepe.features.correspondences import build_cache, same_superpoint
 from deepfepe.io import copy_file, file_digest
-from deepfepe.train.deepf import MetricsLogger, read_pairs, train_deepf
+from deepfepe.train.deepf import MetricsLogger, read_pairs, train_deepf, uses_stereo_pairs
 from deepfepe.train.deepf import trainer_config as deepf_trainer_config
 
 
@@ -71,7 +71,7 @@ def adapt_deepf(params: Mapping[str, Any], variant: str, run_seed: int, e2e_dir:
     # The image steps' DeepF: deepf.pt is replaced below, and a rerun exports it again before coming here.
     copy_file(e2e_dir / "deepf.pt", out / "init.pt")
     cfg = adaptation_config(params, variant, run_seed, file_digest(sp))
-    summary = train_deepf(cfg, read_pairs(caches["train"]), read_pairs(caches["val"]), params["evaluation"], out / "init.pt", out,
+    summary = train_deepf(cfg, read_pairs(caches["train"], stereo=uses_stereo_pairs(cfg)), read_pairs(caches["val"]), params["evaluation"], out / "init.pt", out,
                           _prefixed(log, "adapt_"), progress=progress)
     copy_file(out / "best.pt", e2e_dir / "deepf.pt")
     return summary

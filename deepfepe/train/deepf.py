@@ -80,12 +80,16 @@ class PairSet:
         return {k: v.to(dev) for k, v in b.items()}
 
 
-def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8) -> PairSet:
-    """Read every pair of a cache with at least ``min_valid`` valid matches (the 8-point needs 8)."""
+def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8, stereo: bool = True) -> PairSet:
+    """Read every pair of a cache with at least ``min_valid`` valid matches (the 8-point needs 8);
+    with ``stereo`` False, its consecutive-frame pairs only (a stereo pair has ``frame1 == frame2``,
+    :mod:`deepfepe.features.cache`)."""
     parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
     with CorrespondenceCache(path) as cache:
-        for b in cache.batches(batch_size, FIELDS):
+        for b in cache.batches(batch_size, (*FIELDS, "frame1", "frame2")):
             keep = b["valid"].sum(1) >= min_valid
+            if not stereo:
+                keep &= b["frame1"] != b["frame2"]
             for k in FIELDS:
                 parts[k].append(b[k][keep])
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
@@ -264,6 +268,18 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     published = state.step if publish == "last" else state.best_step
     scored = {e["step"]: e for e in state.history}
     return {**summary(state), "published_step": published, "start": scored.get(0.0), "published": scored.get(float(published))}
+
+
+STEREO_PAIRS = ("none", "pose_loss", "all")
+
+
+def uses_stereo_pairs(cfg: Mapping[str, Any]) -> bool:
+    """Whether a training phase (:func:`trainer_config`) draws the cache's stereo pairs:
+    ``stereo_pairs`` is ``all``, or ``pose_loss`` and the phase trains with the pose-loss."""
+    choice = str(cfg["stereo_pairs"])
+    if choice not in STEREO_PAIRS:
+        raise ValueError(f"pe.train.stereo_pairs must be one of {STEREO_PAIRS}, got {choice!r}")
+    return choice == "all" or (choice == "pose_loss" and cfg["loss"] == "pose")
 
 
 def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:

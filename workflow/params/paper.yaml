@@ -8,6 +8,7 @@ domains:
       train: ["00", "01", "02", "03", "04", "05", "06", "07"]
       val: ["08"]
       test: ["09", "10"]
+    stereo: {splits: [], frame_step: 4}   # the paper trains on consecutive frames only
     render:
       frames: {train: 1000, val: 400, test: 1400}
       image_size: [376, 1240]
@@ -75,6 +76,7 @@ pe:
     validate_start: false               # the paper keeps the last step
     publish: last
     max_matches: null                   # every match in every step
+    stereo_pairs: none                  # no stereo pairs (and domains.synth-kitti.stereo renders none)
     checkpoint_every: 200
   f_loss:
     points: lattice                     # the reference's snapped lattice of virtual matches

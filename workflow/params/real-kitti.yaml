@@ -13,6 +13,9 @@ domains:
       train: ["00", "01", "02", "03", "04", "05", "06", "07"]
       val: ["08"]
       test: ["09", "10"]
+    # KITTI's right colour camera (image_3, calib.txt's P3) gives the stereo pairs of the train
+    # split, as the rendered domain's does; `splits: []` trains on consecutive frames only.
+    stereo: {splits: [train], frame_step: 4}
   apollo:
     source: disk
     root: /data/apolloscape/kitti-layout
@@ -20,6 +23,7 @@ domains:
       train: []
       val: []
       test: ["00"]
+    stereo: {splits: [], frame_step: 4}
 report:
   source_domain: kitti
   target_domain: apollo
