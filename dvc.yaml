@@ -2992,6 +2992,7 @@ stages:
     params:
     - pe
     - variants.Si-Df-f
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -3046,6 +3047,7 @@ stages:
     params:
     - pe
     - variants.Si-Df-fp
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -3099,6 +3101,7 @@ stages:
     params:
     - pe
     - variants.Si-Df-p
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -3152,6 +3155,7 @@ stages:
     params:
     - pe
     - variants.Sp-Df-f
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -3206,6 +3210,7 @@ stages:
     params:
     - pe
     - variants.Sp-Df-fp
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg
@@ -3259,6 +3264,7 @@ stages:
     params:
     - pe
     - variants.Sp-Df-p
+    - domains.synth-kitti.stereo
     - evaluation.rotation_threshold_deg
     - evaluation.translation_threshold_deg
     - evaluation.failure_error_deg

@@ -19,12 +19,15 @@ domains:
       val: ["04"]
       test: ["09", "10"]
     # Stereo pairs: the left and right camera of one frame (KITTI's image_2 and image_3, 0.54 m
-    # apart, no rotation) join the caches of these splits, every frame_step-th frame; which DeepF
-    # phases train on them is pe.train.stereo_pairs. The training motion is otherwise forward
-    # driving only, and the pose-loss variants learn it: on a real sideways stereo pair
-    # (benchmarks/bench_real_pair.py --crops, seed 0) Sp-Df-fp trained without them was 1.58 / 18.7
-    # deg off (2 of 10 crops within 10 deg), with them 0.32 / 2.9 (10 of 10). Paper: none.
-    stereo: {splits: [train], frame_step: 4}
+    # apart, no rotation), every frame_step-th frame, join the caches of these splits; which DeepF
+    # phases train on them is pe.train.stereo_pairs. Off: the training motion is then forward
+    # driving alone, and the pose-loss variants learn that motion. With [train] (run from clean at
+    # 0ae1663, seed 0) they hold up on a real sideways stereo pair (benchmarks/bench_real_pair.py
+    # --crops: Sp-Df-fp 0.33 / 3.1 deg, 10 of 10 crops within 10 deg, against 1.58 / 18.7 and 2;
+    # Sp-Df-fp-end 0.25 / 5.2 and 9 against 2.35 / 38.6 and 3), but the forward test split loses
+    # what the default claims rest on: Sp-Df-fp-end 0.259 / 3.73 against 0.172 / 1.98, behind
+    # Sp-Df-f's 0.255 / 3.09 (docs/learned-pipeline.md, "Stereo pairs"). Paper: none.
+    stereo: {splits: [], frame_step: 4}
     render:
       seed: 11
       # val 80 had no turn and no slow driving (test: 20 % turns). A shorter test path is another scene
@@ -304,11 +307,10 @@ pe:
     # 0.112 / 1.04 with every match); today's have 141-549 (median 341), so it trims only the larger
     # ones. Evaluation always sees all of them. Paper: null (all).
     max_matches: 384
-    # The stereo pairs of the train cache (domains.<d>.stereo) train the phases with the pose-loss
-    # (Si-Df-fp, Sp-Df-fp, Si-Df-p, Sp-Df-p and the end-to-end ones' adaptation). The pose-loss is
-    # scored on the final pose alone, and on forward driving alone it taught DeepF that motion. The
-    # F-loss variants hold up off it without them and lose on the test split with them (seed 0,
-    # Sp-Df-f with a 1 in 9 share: 0.331 / 4.49 deg against 0.255 / 3.09). Paper: none.
+    # Where the train cache has stereo pairs (domains.<d>.stereo), the phases with the pose-loss
+    # train on them (Si-Df-fp, Sp-Df-fp, Si-Df-p, Sp-Df-p and the end-to-end ones' adaptation). The
+    # F-loss variants hold up off forward driving without them and lose on the test split with
+    # them (seed 0, Sp-Df-f with a 1 in 9 share: 0.331 / 4.49 deg against 0.255 / 3.09).
     stereo_pairs: pose_loss
     # Virtual camera motions of the cache steps' pairs (deepfepe/train/motion_augment.py): a common
     # rotation of both cameras (yaw / pitch / roll uniform in +- these) for a share `probability`,

@@ -11,6 +11,11 @@ from typing import Any, Callable, Mapping
 Wildcards = Mapping[str, str]
 
 
+def _stereo(p: Mapping[str, Any], domain: str) -> list[str]:
+    """A domain's stereo settings, where it has them (absent: no stereo pairs)."""
+    return [f"domains.{domain}.stereo"] if "stereo" in p["domains"][domain] else []
+
+
 def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     # One sequence reads the render settings but only its own split's frame count and list, so
     # resizing the val split does not re-render the train and test sequences.
@@ -20,13 +25,14 @@ def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     if split is None or "render" not in dom:
         return [f"{d}.source", f"{d}.splits", f"{d}.trajectory_files"] + ([f"{d}.render"] if "render" in dom else [])
     settings = [f"{d}.render.{k}" for k in dom["render"] if k != "frames"]
-    return [f"{d}.source", *settings, f"{d}.render.frames.{split}", f"{d}.splits.{split}", f"{d}.trajectory_files", f"{d}.stereo"]
+    return [f"{d}.source", *settings, f"{d}.render.frames.{split}", f"{d}.splits.{split}", f"{d}.trajectory_files",
+            *_stereo(p, w["domain"])]
 
 
 def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
     feat = [f"features.{w['features']}"] if w["features"] == "sift" else ["fe.extract", "fe.width"]
-    keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}", f"{d}.stereo"]
+    keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}", *_stereo(p, w["domain"])]
     if p["domains"][w["domain"]]["source"] == "disk":
         keys.append(f"{d}.root")
     return keys
@@ -100,15 +106,16 @@ def _superpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 
 def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
-    return ["pe", f"variants.{w['variant']}", "evaluation.rotation_threshold_deg", "evaluation.translation_threshold_deg",
-            "evaluation.failure_error_deg"]
+    # The domain's stereo settings say whether its train cache has stereo pairs to draw.
+    return ["pe", f"variants.{w['variant']}", *_stereo(p, p["pe"]["domain"]), "evaluation.rotation_threshold_deg",
+            "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
 
 
 def _e2e_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{p['pe']['domain']}"
     keys = ["e2e", "fe.extract", "fe.width", "pe.domain", "pe.model", "pe.train", "pe.f_loss", "pe.pose_loss", "pe.inlier_loss",
             f"variants.{w['variant']}",
-            f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", f"{d}.stereo", "evaluation.rotation_threshold_deg",
+            f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", *_stereo(p, p["pe"]["domain"]), "evaluation.rotation_threshold_deg",
             "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
     if p["domains"][p["pe"]["domain"]]["source"] == "disk":
         keys.append(f"{d}.root")

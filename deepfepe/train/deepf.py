@@ -275,8 +275,9 @@ STEREO_PAIRS = ("none", "pose_loss", "all")
 
 def uses_stereo_pairs(cfg: Mapping[str, Any]) -> bool:
     """Whether a training phase (:func:`trainer_config`) draws the cache's stereo pairs:
-    ``stereo_pairs`` is ``all``, or ``pose_loss`` and the phase trains with the pose-loss."""
-    choice = str(cfg["stereo_pairs"])
+    ``stereo_pairs`` is ``all``, or ``pose_loss`` and the phase trains with the pose-loss (a
+    configuration without the key, whose train split has no stereo pairs, draws none)."""
+    choice = str(cfg.get("stereo_pairs", "none"))
     if choice not in STEREO_PAIRS:
         raise ValueError(f"pe.train.stereo_pairs must be one of {STEREO_PAIRS}, got {choice!r}")
     return choice == "all" or (choice == "pose_loss" and cfg["loss"] == "pose")
@@ -292,6 +293,9 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
     train = dict(pe["train"])
     if not motion_augment_on(train.get("motion_augment")):  # off: hashes as before, so checkpoints still resume
         train.pop("motion_augment", None)
+    stereo = params["domains"][pe["domain"]].get("stereo")
+    if stereo is None or "train" not in list(stereo["splits"]):  # no stereo pairs to draw: hashes as before
+        train.pop("stereo_pairs", None)
     return {**train, "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),
             "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"],
             **variant_f_loss_weight(v)}

@@ -13,9 +13,10 @@ domains:
       train: ["00", "01", "02", "03", "04", "05", "06", "07"]
       val: ["08"]
       test: ["09", "10"]
-    # KITTI's right colour camera (image_3, calib.txt's P3) gives the stereo pairs of the train
-    # split, as the rendered domain's does; `splits: []` trains on consecutive frames only.
-    stereo: {splits: [train], frame_step: 4}
+    # None, as in the paper. `splits: [train]` adds KITTI's stereo pairs (the right colour camera,
+    # image_3, at calib.txt's P3) to the train cache, as params.yaml does for the rendered domain;
+    # pe.train.stereo_pairs decides which phases train on them.
+    stereo: {splits: [], frame_step: 4}
   apollo:
     source: disk
     root: /data/apolloscape/kitti-layout
