@@ -7,8 +7,9 @@ from pathlib import Path
 from deepfepe.commands.common import check_choice, load_params, seed_tag, stage_run, tag_variant, unrecorded
 from deepfepe.errors import UserError
 
-SUMMARY = "match consecutive frames of a split into the HDF5 correspondence cache"
-DESCRIPTION = ("Reads: the KITTI-layout sequences of <domain>/<split> and params features.<features>.\n"
+SUMMARY = "match consecutive frames (and stereo pairs) of a split into the HDF5 correspondence cache"
+DESCRIPTION = ("Reads: the KITTI-layout sequences of <domain>/<split> (and their right camera's frames where\n"
+               "domains.<domain>.stereo lists the split) and params features.<features>.\n"
                "Writes: --out, one HDF5 file (schema in deepfepe/features/cache.py and the README).")
 
 
