@@ -26,7 +26,10 @@ domains:
     # --crops: Sp-Df-fp 0.33 / 3.1 deg, 10 of 10 crops within 10 deg, against 1.58 / 18.7 and 2;
     # Sp-Df-fp-end 0.25 / 5.2 and 9 against 2.35 / 38.6 and 3), but the forward test split loses
     # what the default claims rest on: Sp-Df-fp-end 0.259 / 3.73 against 0.172 / 1.98, behind
-    # Sp-Df-f's 0.255 / 3.09 (docs/learned-pipeline.md, "Stereo pairs"). Paper: none.
+    # Sp-Df-f's 0.255 / 3.09 (docs/learned-pipeline.md, "Stereo pairs"). With 4x the pose-loss
+    # phase as well (variants.Sp-Df-fp.steps_fraction: 4.0; seed 0, not a run from clean) both
+    # held, Sp-Df-fp-end 0.166 / 1.73 and 0.27 / 6.2, 8 of 10, for about 475 s more job time than
+    # the budget has. Paper: none.
     stereo: {splits: [], frame_step: 4}
     render:
       seed: 11
