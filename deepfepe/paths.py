@@ -189,3 +189,9 @@ def domain_root(params: Mapping[str, Any], domain: str) -> Path:
     if dom["source"] == "render":
         return Path(data_dir(params)) / "scenes" / domain
     return Path(dom["root"])
+
+
+def has_stereo_pairs(stereo: Mapping[str, Any] | None, split: str) -> bool:
+    """Whether a domain's ``stereo`` settings (``domains.<d>.stereo``, None where absent) give
+    ``split``'s correspondence cache stereo pairs."""
+    return stereo is not None and split in list(stereo["splits"])

@@ -30,6 +30,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import cv2
 import numpy as np
 
+from deepfepe.paths import has_stereo_pairs
 from deepfepe.sequences.kitti_poses import KittiFormatError, read_kitti_poses, write_kitti_poses
 from deepfepe.errors import KittiLayoutError  # noqa: F401  (raised here; defined apart for the CLI)
 
@@ -115,9 +116,9 @@ class KittiSequence:
 
 def stereo_frames(stereo: Mapping[str, Any] | None, split: str, n_frames: int) -> list[int]:
     """The frames of a sequence of ``split`` whose stereo pair (cameras 2 and 3) joins the split's
-    correspondence cache: every ``frame_step``-th from 0 where ``split`` is one of ``splits`` of
-    the domain's ``stereo`` settings (``domains.<d>.stereo``), none otherwise or without them."""
-    if stereo is None or split not in list(stereo["splits"]):
+    correspondence cache: every ``frame_step``-th from 0 where
+    :func:`deepfepe.paths.has_stereo_pairs`, none otherwise."""
+    if not has_stereo_pairs(stereo, split):
         return []
     return list(range(0, int(n_frames), int(stereo["frame_step"])))
 

@@ -26,7 +26,7 @@ from deepfepe.train.motion_augment import augment_motion, motion_augment_on
 from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, learning_rate, validate_start, start_or_resume, step_generators, summary
 from deepfepe.checkpoint_files import device, save_checkpoint
 from deepfepe.geometry import pose_errors
-from deepfepe.paths import variant_iterations
+from deepfepe.paths import has_stereo_pairs, variant_iterations
 from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
@@ -86,7 +86,8 @@ def read_pairs(path: str | Path, batch_size: int = 512, min_valid: int = 8, ster
     :mod:`deepfepe.features.cache`)."""
     parts: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
     with CorrespondenceCache(path) as cache:
-        for b in cache.batches(batch_size, (*FIELDS, "frame1", "frame2")):
+        # The frame indices are read only to drop the stereo pairs.
+        for b in cache.batches(batch_size, FIELDS if stereo else (*FIELDS, "frame1", "frame2")):
             keep = b["valid"].sum(1) >= min_valid
             if not stereo:
                 keep &= b["frame1"] != b["frame2"]
@@ -293,8 +294,7 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
     train = dict(pe["train"])
     if not motion_augment_on(train.get("motion_augment")):  # off: hashes as before, so checkpoints still resume
         train.pop("motion_augment", None)
-    stereo = params["domains"][pe["domain"]].get("stereo")
-    if stereo is None or "train" not in list(stereo["splits"]):  # no stereo pairs to draw: hashes as before
+    if not has_stereo_pairs(params["domains"][pe["domain"]].get("stereo"), "train"):  # none to draw: hashes as before
         train.pop("stereo_pairs", None)
     return {**train, "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),
             "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"],
