@@ -134,6 +134,7 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.stereo
+    - pe.train.stereo_pairs
     outs:
     - data/default/cache/sift/synth-kitti/train.h5
   cache_sift_synth-kitti_val:
@@ -318,6 +319,7 @@ stages:
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.stereo
+    - pe.train.stereo_pairs
     outs:
     - data/default/cache/superpoint/synth-kitti/train.h5
   cache_superpoint_synth-kitti_val:

@@ -19,18 +19,16 @@ domains:
       val: ["04"]
       test: ["09", "10"]
     # Stereo pairs: the left and right camera of one frame (KITTI's image_2 and image_3, 0.54 m
-    # apart, no rotation), every frame_step-th frame, join the caches of these splits; which DeepF
-    # phases train on them is pe.train.stereo_pairs. Off: the training motion is then forward
-    # driving alone, and the pose-loss variants learn that motion. With [train] (run from clean at
-    # 0ae1663, seed 0) they hold up on a real sideways stereo pair (benchmarks/bench_real_pair.py
-    # --crops: Sp-Df-fp 0.33 / 3.1 deg, 10 of 10 crops within 10 deg, against 1.58 / 18.7 and 2;
-    # Sp-Df-fp-end 0.25 / 5.2 and 9 against 2.35 / 38.6 and 3), but the forward test split loses
-    # what the default claims rest on: Sp-Df-fp-end 0.259 / 3.73 against 0.172 / 1.98, behind
-    # Sp-Df-f's 0.255 / 3.09 (docs/learned-pipeline.md, "Stereo pairs"). With 4x the pose-loss
-    # phase as well (variants.Sp-Df-fp.steps_fraction: 4.0; seed 0, not a run from clean) both
-    # held, Sp-Df-fp-end 0.166 / 1.73 and 0.27 / 6.2, 8 of 10, for about 475 s more job time than
-    # the budget has. Paper: none.
-    stereo: {splits: [], frame_step: 4}
+    # apart, no rotation), every frame_step-th frame of these splits; which DeepF phases train on
+    # them is pe.train.stereo_pairs (the default: the end-to-end adaptations with the pose-loss).
+    # Without them the training motion is forward driving alone, and the pose-loss variants learn
+    # that motion: on a real sideways stereo pair (benchmarks/bench_real_pair.py --crops, the pair
+    # and 9 crops: median rotation / translation errors, crops within 10 deg in translation)
+    # Sp-Df-fp-end scored 2.35 / 38.6 deg, 3 of 10, and Sp-Df-p-end 2.37 / 32.5, 1 of 10. With
+    # them in the adaptations (seed 0, from the default run's Sp-Df-fp and Sp-Df-p): 0.29 / 5.1,
+    # 8 of 10, and 0.33 / 2.2, 10 of 10; every 8th frame instead: 0.34 / 10.6, 4 of 10
+    # (docs/learned-pipeline.md, "Stereo pairs"). Paper: none (splits: []).
+    stereo: {splits: [train], frame_step: 4}
     render:
       seed: 11
       # val 80 had no turn and no slow driving (test: 20 % turns). A shorter test path is another scene
@@ -310,11 +308,17 @@ pe:
     # 0.112 / 1.04 with every match); today's have 141-549 (median 341), so it trims only the larger
     # ones. Evaluation always sees all of them. Paper: null (all).
     max_matches: 384
-    # Where the train cache has stereo pairs (domains.<d>.stereo), the phases with the pose-loss
-    # train on them (Si-Df-fp, Sp-Df-fp, Si-Df-p, Sp-Df-p and the end-to-end ones' adaptation). The
-    # F-loss variants hold up off forward driving without them and lose on the test split with
-    # them (seed 0, Sp-Df-f with a 1 in 9 share: 0.331 / 4.49 deg against 0.255 / 3.09).
-    stereo_pairs: pose_loss
+    # Which phases train on the stereo pairs of the train split (domains.<d>.stereo): none,
+    # adaptation (the end-to-end adaptations with the pose-loss: Sp-Df-p-end, Sp-Df-fp-end),
+    # pose_loss (every pose-loss phase: Si-Df-fp, Sp-Df-fp, Si-Df-p, Sp-Df-p as well) or all. The
+    # cache stage writes a train cache's stereo pairs only for pose_loss and all. pose_loss (run from
+    # clean at 0ae1663, seed 0) held up on the real stereo pair for every pose-loss variant but cost
+    # the forward test split: Sp-Df-fp 0.253 / 2.92 deg against 0.216 / 2.58, and Sp-Df-fp-end,
+    # starting from it, 0.259 / 3.73 against 0.172 / 1.98, behind Sp-Df-f's 0.255 / 3.09. The F-loss
+    # phases lose with them too (Sp-Df-f, 1 in 9: 0.331 / 4.49 against 0.255 / 3.09). adaptation
+    # (seed 0, from the same Sp-Df-fp and Sp-Df-p): Sp-Df-fp-end 0.199 / 2.18, Sp-Df-p-end
+    # 0.256 / 3.33 against 0.314 / 2.98. Paper: none.
+    stereo_pairs: adaptation
     # Virtual camera motions of the cache steps' pairs (deepfepe/train/motion_augment.py): a common
     # rotation of both cameras (yaw / pitch / roll uniform in +- these) for a share `probability`,
     # swapped views for a share `swap_probability`; off, as in the paper. Tried on Sp-Df-fp (seed 0,

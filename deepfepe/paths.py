@@ -195,3 +195,14 @@ def has_stereo_pairs(stereo: Mapping[str, Any] | None, split: str) -> bool:
     """Whether a domain's ``stereo`` settings (``domains.<d>.stereo``, None where absent) give
     ``split``'s correspondence cache stereo pairs."""
     return stereo is not None and split in list(stereo["splits"])
+
+
+def cache_stage_stereo(params: Mapping[str, Any], split: str) -> bool:
+    """Whether the cache stage writes the stereo pairs that ``domains.<d>.stereo`` gives ``split``.
+
+    A train split's cache feeds the ``pe_train`` phases alone, so its stereo pairs are written only
+    where one of them can draw them (``pe.train.stereo_pairs`` ``pose_loss`` or ``all``; with
+    ``adaptation`` only the end-to-end adaptations draw them, from caches of their own). The val
+    and test caches keep them: validation and evaluation score every pair of their cache.
+    """
+    return split != "train" or str(params["pe"]["train"]["stereo_pairs"]) in ("pose_loss", "all")

@@ -33,6 +33,8 @@ def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
     feat = [f"features.{w['features']}"] if w["features"] == "sift" else ["fe.extract", "fe.width"]
     keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}", *_stereo(p, w["domain"])]
+    if w["split"] == "train" and "stereo" in p["domains"][w["domain"]]:
+        keys.append("pe.train.stereo_pairs")  # whether a train cache holds its stereo pairs (deepfepe.paths.cache_stage_stereo)
     if p["domains"][w["domain"]]["source"] == "disk":
         keys.append(f"{d}.root")
     return keys

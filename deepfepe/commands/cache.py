@@ -9,7 +9,8 @@ from deepfepe.errors import UserError
 
 SUMMARY = "match consecutive frames (and stereo pairs) of a split into the HDF5 correspondence cache"
 DESCRIPTION = ("Reads: the KITTI-layout sequences of <domain>/<split> (and their right camera's frames where\n"
-               "domains.<domain>.stereo lists the split) and params features.<features>.\n"
+               "domains.<domain>.stereo lists the split; for a train split only where pe.train.stereo_pairs is pose_loss\n"
+               "or all) and params features.<features>.\n"
                "Writes: --out, one HDF5 file (schema in deepfepe/features/cache.py and the README).")
 
 
@@ -44,7 +45,10 @@ def run(args: argparse.Namespace) -> None:
             print(f"{args.model} has the weights of {args.reuse_model}: copied {args.reuse_cache}")
             out = Path(args.out)
         else:
-            out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet, model=args.model)
+            from deepfepe.paths import cache_stage_stereo
+
+            out = build_cache(p, args.features, args.domain, args.split, args.out, progress=not args.quiet, model=args.model,
+                              with_stereo=cache_stage_stereo(p, args.split))
         tracked.log_metrics({"reused_base_cache": float(reused)})
         from deepfepe.features.cache import CorrespondenceCache
 

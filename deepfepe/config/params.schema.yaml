@@ -413,9 +413,9 @@ properties:
             type: [integer, "null"]
             minimum: 8
           stereo_pairs:
-            description: "which training phases draw the cache's stereo pairs (domains.<d>.stereo): none, pose_loss (the phases trained with the pose-loss), or all; the others train on the consecutive-frame pairs alone"
+            description: "which training phases draw the cache's stereo pairs (domains.<d>.stereo): none, adaptation (the end-to-end adaptations trained with the pose-loss, e2e.adapt), pose_loss (every phase trained with the pose-loss), or all; the others train on the consecutive-frame pairs alone. A train-split cache of the cache stage holds its stereo pairs only for pose_loss and all"
             type: string
-            enum: [none, pose_loss, all]
+            enum: [none, adaptation, pose_loss, all]
           motion_augment:
             description: virtual camera motions of the training pairs (deepfepe.train.motion_augment); probability and swap_probability 0 = off (the paper)
             type: object

@@ -30,7 +30,7 @@ def adaptation_config(params: Mapping[str, Any], variant: str, run_seed: int, fe
     """``pe.train`` for the variant's loss with ``e2e.adapt.iterations`` steps; ``features_sha`` (the
     fine-tuned SuperPoint's file digest) joins the configuration, so a checkpoint of an adaptation
     to other features is never resumed."""
-    return {**deepf_trainer_config(params, variant, run_seed), "iterations": int(params["e2e"]["adapt"]["iterations"]),
+    return {**deepf_trainer_config(params, variant, run_seed, adaptation=True), "iterations": int(params["e2e"]["adapt"]["iterations"]),
             "features_sha256": features_sha}
 
 
@@ -67,11 +67,15 @@ def adapt_deepf(params: Mapping[str, Any], variant: str, run_seed: int, e2e_dir:
     out = e2e_dir / "adapt"
     out.mkdir(parents=True, exist_ok=True)
     dom = params["pe"]["domain"]
-    caches = {s: build_cache(params, "superpoint", dom, s, out / f"{s}.h5", progress=progress, model=sp) for s in ("train", "val")}
+    cfg = adaptation_config(params, variant, run_seed, file_digest(sp))
+    stereo = uses_stereo_pairs(cfg, adaptation=True)
+    # The train split's stereo pairs are extracted only where this phase draws them.
+    caches = {s: build_cache(params, "superpoint", dom, s, out / f"{s}.h5", progress=progress, model=sp,
+                              with_stereo=stereo or s != "train")
+              for s in ("train", "val")}
     # The image steps' DeepF: deepf.pt is replaced below, and a rerun exports it again before coming here.
     copy_file(e2e_dir / "deepf.pt", out / "init.pt")
-    cfg = adaptation_config(params, variant, run_seed, file_digest(sp))
-    summary = train_deepf(cfg, read_pairs(caches["train"], stereo=uses_stereo_pairs(cfg)), read_pairs(caches["val"]), params["evaluation"], out / "init.pt", out,
+    summary = train_deepf(cfg, read_pairs(caches["train"], stereo=stereo), read_pairs(caches["val"]), params["evaluation"], out / "init.pt", out,
                           _prefixed(log, "adapt_"), progress=progress)
     copy_file(out / "best.pt", e2e_dir / "deepf.pt")
     return summary

@@ -271,30 +271,43 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     return {**summary(state), "published_step": published, "start": scored.get(0.0), "published": scored.get(float(published))}
 
 
-STEREO_PAIRS = ("none", "pose_loss", "all")
+STEREO_PAIRS = ("none", "adaptation", "pose_loss", "all")
 
 
-def uses_stereo_pairs(cfg: Mapping[str, Any]) -> bool:
-    """Whether a training phase (:func:`trainer_config`) draws the cache's stereo pairs:
-    ``stereo_pairs`` is ``all``, or ``pose_loss`` and the phase trains with the pose-loss (a
-    configuration without the key, whose train split has no stereo pairs, draws none)."""
-    choice = str(cfg.get("stereo_pairs", "none"))
+def draws_stereo_pairs(choice: str, loss: str, adaptation: bool = False) -> bool:
+    """Whether a training phase draws the cache's stereo pairs under ``pe.train.stereo_pairs``
+    (``choice``): ``all`` every phase; ``pose_loss`` the phases trained with the pose-loss;
+    ``adaptation`` only the end-to-end adaptations (:mod:`deepfepe.train.adaptation`) trained with
+    the pose-loss; ``none`` no phase. ``loss`` is the phase's ('f' or 'pose')."""
     if choice not in STEREO_PAIRS:
         raise ValueError(f"pe.train.stereo_pairs must be one of {STEREO_PAIRS}, got {choice!r}")
-    return choice == "all" or (choice == "pose_loss" and cfg["loss"] == "pose")
+    if choice == "all":
+        return True
+    return loss == "pose" and (choice == "pose_loss" or (choice == "adaptation" and adaptation))
 
 
-def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -> dict[str, Any]:
+def uses_stereo_pairs(cfg: Mapping[str, Any], adaptation: bool = False) -> bool:
+    """Whether a training phase (:func:`trainer_config`; ``adaptation``: an end-to-end adaptation)
+    draws the cache's stereo pairs (a configuration without ``stereo_pairs``, whose train split has
+    none or which draws none, draws none)."""
+    return draws_stereo_pairs(str(cfg.get("stereo_pairs", "none")), str(cfg["loss"]), adaptation)
+
+
+def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0, adaptation: bool = False) -> dict[str, Any]:
     """``pe.train`` plus the model and loss settings, and the variant's loss ('f' or 'pose'); run
     ``run_seed`` (one of ``seeds``) trains with seed ``pe.train.seed + run_seed``. A variant's
     ``steps_fraction`` scales ``pe.train.iterations`` (:func:`deepfepe.paths.variant_iterations`;
-    the schedules stretch with it)."""
+    the schedules stretch with it). ``adaptation``: the configuration of the variant's end-to-end
+    adaptation (it decides whether ``pe.train.stereo_pairs: adaptation`` draws stereo pairs)."""
     pe = params["pe"]
     v = params["variants"][variant]
     train = dict(pe["train"])
     if not motion_augment_on(train.get("motion_augment")):  # off: hashes as before, so checkpoints still resume
         train.pop("motion_augment", None)
-    if not has_stereo_pairs(params["domains"][pe["domain"]].get("stereo"), "train"):  # none to draw: hashes as before
+    # A phase that draws no stereo pairs trains on the consecutive pairs alone, the same pairs in the
+    # same order as from a cache without them: it hashes as a run without stereo pairs.
+    if not (has_stereo_pairs(params["domains"][pe["domain"]].get("stereo"), "train")
+            and draws_stereo_pairs(str(train.get("stereo_pairs", "none")), str(v["loss"]), adaptation)):
         train.pop("stereo_pairs", None)
     return {**train, "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),
             "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"], "loss": v["loss"],

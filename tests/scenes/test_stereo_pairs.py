@@ -166,6 +166,51 @@ def test_training_reads_the_stereo_pairs_only_where_asked(stereo_root, tmp_path)
     assert not uses_stereo_pairs({"stereo_pairs": "none", "loss": "pose"})
     with pytest.raises(ValueError, match="stereo_pairs"):
         uses_stereo_pairs({"stereo_pairs": "some", "loss": "pose"})
+    # `adaptation`: only the end-to-end adaptations with the pose-loss draw them.
+    assert not uses_stereo_pairs({"stereo_pairs": "adaptation", "loss": "pose"})
+    assert uses_stereo_pairs({"stereo_pairs": "adaptation", "loss": "pose"}, adaptation=True)
+    assert not uses_stereo_pairs({"stereo_pairs": "adaptation", "loss": "f"}, adaptation=True)
+    assert uses_stereo_pairs({"stereo_pairs": "pose_loss", "loss": "pose"}, adaptation=True)
+
+
+@pytest.mark.parametrize("choice, variant, adaptation, draws", [
+    ("adaptation", "Sp-Df-fp", False, False), ("adaptation", "Sp-Df-fp-end", True, True),
+    ("adaptation", "Sp-Df-f-end", True, False), ("pose_loss", "Sp-Df-fp", False, True),
+    ("pose_loss", "Sp-Df-f", False, False), ("all", "Sp-Df-f", False, True), ("none", "Sp-Df-fp-end", True, False)])
+def test_a_phase_without_stereo_pairs_hashes_as_without_them(ci_params, choice, variant, adaptation, draws):
+    """trainer_config keeps stereo_pairs (and so the checkpoint hash changes) only for a phase that draws them."""
+    from deepfepe.train.deepf import trainer_config
+
+    p = _params(ci_params, ["train"])
+    p["pe"]["train"]["stereo_pairs"] = choice
+    cfg = trainer_config(p, variant, 0, adaptation=adaptation)
+    assert ("stereo_pairs" in cfg) == draws
+    assert uses_stereo_pairs(cfg, adaptation=adaptation) == draws
+    off = _params(ci_params, [])
+    off["pe"]["train"]["stereo_pairs"] = choice
+    assert (cfg == trainer_config(off, variant, 0, adaptation=adaptation)) == (not draws)
+
+
+def test_the_cache_stage_leaves_out_train_stereo_pairs_no_phase_draws(stereo_root, tmp_path):
+    """With stereo_pairs none or adaptation no pe_train phase draws the train cache's stereo pairs:
+    the cache stage leaves them out (the same file as a domain without them) but keeps a val
+    split's; with pose_loss it writes them."""
+    from deepfepe.paths import cache_stage_stereo
+
+    p, _ = stereo_root
+    for choice, want in (("adaptation", False), ("none", False), ("pose_loss", True), ("all", True)):
+        p["pe"]["train"]["stereo_pairs"] = choice
+        assert cache_stage_stereo(p, "train") == want
+        assert cache_stage_stereo(p, "val")
+    p["pe"]["train"]["stereo_pairs"] = "adaptation"
+    out = build_cache(p, "sift", "synth-kitti", "train", tmp_path / "a.h5", progress=False,
+                      with_stereo=cache_stage_stereo(p, "train"))
+    plain = build_cache(p, "sift", "synth-kitti", "train", tmp_path / "b.h5", progress=False, with_stereo=False)
+    with CorrespondenceCache(out) as a, CorrespondenceCache(plain) as b:
+        da, db = a.read(), b.read()
+    assert len(da["frame1"]) == N_FRAMES - 1
+    for k in da:
+        np.testing.assert_array_equal(da[k], db[k])
 
 
 def test_missing_right_image_is_named(stereo_root, tmp_path):

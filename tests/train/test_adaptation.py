@@ -92,6 +92,35 @@ def test_adapted_deepf_trains_on_the_fine_tuned_features_and_replaces_deepf(run_
     assert log and all(all(k.startswith("adapt_") for k in m) for m, _ in log)
 
 
+@pytest.mark.parametrize("variant, choice, stereo", [("Sp-Df-fp-end", "adaptation", True), ("Sp-Df-f-end", "adaptation", False),
+                                                     ("Sp-Df-fp-end", "none", False), ("Sp-Df-fp-end", "pose_loss", True)])
+def test_the_adaptation_draws_stereo_pairs_only_where_asked(run_dir, default_params, tmp_path, variant, choice, stereo):
+    """stereo_pairs `adaptation` gives a pose-loss adaptation its train split's stereo pairs (its
+    cache holds them, frame1 == frame2, the right camera's offset) and an F-loss one none."""
+    out, base = run_dir
+    root = tmp_path / "stereo"
+    big = skimage.data.astronaut()
+    frames = [np.ascontiguousarray(big[150:278, 20 + 5 * i: 436 + 5 * i]) for i in range(5)]
+    right = [(i, np.ascontiguousarray(big[150:278, 35 + 5 * i: 451 + 5 * i])) for i in (0, 4)]
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    poses[:, 2, 3] = 0.9 * np.arange(5)
+    write_sequence(root, "07", frames, K, poses, right_images=right, right_baseline=0.54)
+    write_sequence(root, "03", frames[:3], K, poses[:3])
+    p = _params(default_params, root, 2)
+    p["domains"]["tiny"]["stereo"] = {"splits": ["train"], "frame_step": 4}
+    p["pe"]["train"]["stereo_pairs"] = choice
+    p = validate(p)
+    assert adapt_deepf(p, variant, 0, out, base, progress=False) is not None
+    with CorrespondenceCache(out / "adapt" / "train.h5") as c:
+        d = c.read()
+    if stereo:
+        np.testing.assert_array_equal(d["frame1"], [0, 1, 2, 3, 0, 4])
+        np.testing.assert_array_equal(d["frame2"], [1, 2, 3, 4, 0, 4])
+        np.testing.assert_allclose(d["t"][4:], [[-0.54, 0.0, 0.0]] * 2, atol=1e-9)
+    else:
+        np.testing.assert_array_equal(d["frame1"], [0, 1, 2, 3])
+
+
 def test_a_run_that_published_its_start_is_not_adapted(run_dir, default_params, root):
     out, base = run_dir
     p = _params(default_params, root, 4)

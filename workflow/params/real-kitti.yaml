@@ -14,8 +14,9 @@ domains:
       val: ["08"]
       test: ["09", "10"]
     # None, as in the paper. `splits: [train]` adds KITTI's stereo pairs (the right colour camera,
-    # image_3, at calib.txt's P3) to the train cache, as params.yaml does for the rendered domain;
-    # pe.train.stereo_pairs decides which phases train on them.
+    # image_3, at calib.txt's P3) to the train split, as params.yaml does for the rendered domain;
+    # pe.train.stereo_pairs decides which phases train on them (params.yaml: the end-to-end
+    # adaptations with the pose-loss).
     stereo: {splits: [], frame_step: 4}
   apollo:
     source: disk
