@@ -386,7 +386,8 @@ e2e:
     # e2e.adapt.publish decides whether the start competes with the adapted networks.
     validate_start: true
   # After the image steps, DeepF continues for `iterations` steps on pe.domain's train / val splits
-  # extracted with the fine-tuned SuperPoint (pe.train's other settings), and the adapted networks
+  # extracted with the fine-tuned SuperPoint (pe.train's other settings; the pose-loss adaptations
+  # with the train split's stereo pairs, pe.train.stereo_pairs: adaptation), and the adapted networks
   # are published unless the start validates at least as well. The image steps barely move DeepF:
   # the fine-tuned SuperPoint's matches under the image steps' own DeepF scored 0.218 / 2.40 deg
   # (Sp-Df-fp-end, 100 steps) and 0.179 / 2.00 after 300 adapted steps; 300 more steps on the
