@@ -197,12 +197,27 @@ def has_stereo_pairs(stereo: Mapping[str, Any] | None, split: str) -> bool:
     return stereo is not None and split in list(stereo["splits"])
 
 
+STEREO_PAIRS = ("none", "adaptation", "pose_loss", "all")
+
+
+def draws_stereo_pairs(choice: str, loss: str, adaptation: bool = False) -> bool:
+    """Whether a training phase draws the cache's stereo pairs under ``pe.train.stereo_pairs``
+    (``choice``): ``all`` every phase; ``pose_loss`` the phases trained with the pose-loss;
+    ``adaptation`` only the end-to-end adaptations (:mod:`deepfepe.train.adaptation`) trained with
+    the pose-loss; ``none`` no phase. ``loss`` is the phase's ('f' or 'pose')."""
+    if choice not in STEREO_PAIRS:
+        raise ValueError(f"pe.train.stereo_pairs must be one of {STEREO_PAIRS}, got {choice!r}")
+    if choice == "all":
+        return True
+    return loss == "pose" and (choice == "pose_loss" or (choice == "adaptation" and adaptation))
+
+
 def cache_stage_stereo(params: Mapping[str, Any], split: str) -> bool:
     """Whether the cache stage writes the stereo pairs that ``domains.<d>.stereo`` gives ``split``.
 
     A train split's cache feeds the ``pe_train`` phases alone, so its stereo pairs are written only
-    where one of them can draw them (``pe.train.stereo_pairs`` ``pose_loss`` or ``all``; with
-    ``adaptation`` only the end-to-end adaptations draw them, from caches of their own). The val
-    and test caches keep them: validation and evaluation score every pair of their cache.
+    where one of them can draw them (:func:`draws_stereo_pairs` for a pose-loss phase that is not
+    an adaptation; the adaptations extract caches of their own). The val and test caches keep
+    them: validation and evaluation score every pair of their cache.
     """
-    return split != "train" or str(params["pe"]["train"]["stereo_pairs"]) in ("pose_loss", "all")
+    return split != "train" or draws_stereo_pairs(str(params["pe"]["train"]["stereo_pairs"]), "pose")

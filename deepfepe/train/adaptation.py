@@ -5,10 +5,11 @@ epipolar lines), but a hundred steps of two image pairs barely move DeepF, which
 matches as it learned to on the pre-trained SuperPoint's cache. This phase extracts ``pe.domain``'s
 train and val splits with the fine-tuned SuperPoint, with the cache stage's extractor, and continues
 DeepF on them with the variant's loss for ``e2e.adapt.iterations`` steps (``pe.train``'s other
-settings, its publish rule included). Where the phase draws stereo pairs (``pe.train.stereo_pairs``
-``adaptation`` or ``pose_loss`` with the pose-loss, or ``all``) its train cache holds the train
-split's stereo pairs (``domains.<d>.stereo``), which the cache stage's train caches then may not. A run that published its start holds the pre-trained
-SuperPoint, whose matches DeepF was trained on: there is nothing to adapt to, and it is skipped.
+settings, its publish rule included). Where the phase draws stereo pairs
+(:func:`deepfepe.paths.draws_stereo_pairs`), its train cache holds the train split's stereo pairs
+(``domains.<d>.stereo``), which the cache stage's train caches may leave out. A run that published
+its start holds the pre-trained SuperPoint, whose matches DeepF was trained on: there is nothing
+to adapt to, and it is skipped.
 
 With the adaptation on, the image steps publish their last step (:func:`deepfepe.train.end_to_end.trainer_config`):
 they alone leave DeepF weighing matches it was not trained on, so their validation score says

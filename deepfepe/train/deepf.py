@@ -26,7 +26,7 @@ from deepfepe.train.motion_augment import augment_motion, motion_augment_on
 from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, learning_rate, validate_start, start_or_resume, step_generators, summary
 from deepfepe.checkpoint_files import device, save_checkpoint
 from deepfepe.geometry import pose_errors
-from deepfepe.paths import has_stereo_pairs, variant_iterations
+from deepfepe.paths import draws_stereo_pairs, has_stereo_pairs, variant_iterations
 from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
@@ -269,21 +269,6 @@ def training_loop(model: torch.nn.Module, opt: torch.optim.Optimizer, state: Any
     published = state.step if publish == "last" else state.best_step
     scored = {e["step"]: e for e in state.history}
     return {**summary(state), "published_step": published, "start": scored.get(0.0), "published": scored.get(float(published))}
-
-
-STEREO_PAIRS = ("none", "adaptation", "pose_loss", "all")
-
-
-def draws_stereo_pairs(choice: str, loss: str, adaptation: bool = False) -> bool:
-    """Whether a training phase draws the cache's stereo pairs under ``pe.train.stereo_pairs``
-    (``choice``): ``all`` every phase; ``pose_loss`` the phases trained with the pose-loss;
-    ``adaptation`` only the end-to-end adaptations (:mod:`deepfepe.train.adaptation`) trained with
-    the pose-loss; ``none`` no phase. ``loss`` is the phase's ('f' or 'pose')."""
-    if choice not in STEREO_PAIRS:
-        raise ValueError(f"pe.train.stereo_pairs must be one of {STEREO_PAIRS}, got {choice!r}")
-    if choice == "all":
-        return True
-    return loss == "pose" and (choice == "pose_loss" or (choice == "adaptation" and adaptation))
 
 
 def uses_stereo_pairs(cfg: Mapping[str, Any], adaptation: bool = False) -> bool:
