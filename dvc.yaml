@@ -41,7 +41,8 @@ stages:
     - features.sift
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
-    - domains.synth-apollo.stereo
+    - domains.synth-apollo.stereo.splits
+    - domains.synth-apollo.stereo.cache_frame_step.sift
     outs:
     - data/default/cache/sift/synth-apollo/test.h5
   cache_sift_synth-kitti_test:
@@ -85,7 +86,8 @@ stages:
     - features.sift
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.sift
     outs:
     - data/default/cache/sift/synth-kitti/test.h5
   cache_sift_synth-kitti_train:
@@ -133,7 +135,8 @@ stages:
     - features.sift
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.sift
     - pe.train.stereo_pairs
     outs:
     - data/default/cache/sift/synth-kitti/train.h5
@@ -176,7 +179,8 @@ stages:
     - features.sift
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.val
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.sift
     outs:
     - data/default/cache/sift/synth-kitti/val.h5
   cache_superpoint_synth-apollo_test:
@@ -222,7 +226,8 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
-    - domains.synth-apollo.stereo
+    - domains.synth-apollo.stereo.splits
+    - domains.synth-apollo.stereo.cache_frame_step.superpoint
     outs:
     - data/default/cache/superpoint/synth-apollo/test.h5
   cache_superpoint_synth-kitti_test:
@@ -268,7 +273,8 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.superpoint
     outs:
     - data/default/cache/superpoint/synth-kitti/test.h5
   cache_superpoint_synth-kitti_train:
@@ -318,7 +324,8 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.superpoint
     - pe.train.stereo_pairs
     outs:
     - data/default/cache/superpoint/synth-kitti/train.h5
@@ -363,7 +370,8 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.val
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.superpoint
     outs:
     - data/default/cache/superpoint/synth-kitti/val.h5
   correspondences_sift_synth-kitti:
@@ -630,7 +638,8 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
-    - domains.synth-apollo.stereo
+    - domains.synth-apollo.stereo.splits
+    - domains.synth-apollo.stereo.cache_frame_step.superpoint
     outs:
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-apollo/test.h5
   e2e_cache_Sp-Df-f-end_0_synth-kitti_test:
@@ -678,7 +687,8 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.superpoint
     outs:
     - data/default/e2e/Sp-Df-f-end/seed0/cache/synth-kitti/test.h5
   e2e_cache_Sp-Df-fp-end_0_synth-apollo_test:
@@ -726,7 +736,8 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
-    - domains.synth-apollo.stereo
+    - domains.synth-apollo.stereo.splits
+    - domains.synth-apollo.stereo.cache_frame_step.superpoint
     outs:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-apollo/test.h5
   e2e_cache_Sp-Df-fp-end_0_synth-kitti_test:
@@ -774,7 +785,8 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.superpoint
     outs:
     - data/default/e2e/Sp-Df-fp-end/seed0/cache/synth-kitti/test.h5
   e2e_cache_Sp-Df-p-end_0_synth-apollo_test:
@@ -822,7 +834,8 @@ stages:
     - fe.width
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
-    - domains.synth-apollo.stereo
+    - domains.synth-apollo.stereo.splits
+    - domains.synth-apollo.stereo.cache_frame_step.superpoint
     outs:
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-apollo/test.h5
   e2e_cache_Sp-Df-p-end_0_synth-kitti_test:
@@ -870,7 +883,8 @@ stages:
     - fe.width
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.cache_frame_step.superpoint
     outs:
     - data/default/e2e/Sp-Df-p-end/seed0/cache/synth-kitti/test.h5
   e2e_correspondences_Sp-Df-f-end_0_synth-kitti:
@@ -3316,7 +3330,8 @@ stages:
     - domains.synth-apollo.render.frames.test
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.trajectory_files
-    - domains.synth-apollo.stereo
+    - domains.synth-apollo.stereo.splits
+    - domains.synth-apollo.stereo.frame_step
     outs:
     - data/default/scenes/synth-apollo/sequences/00
     - data/default/scenes/synth-apollo/poses/00.txt
@@ -3363,7 +3378,8 @@ stages:
     - domains.synth-apollo.render.frames.test
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.trajectory_files
-    - domains.synth-apollo.stereo
+    - domains.synth-apollo.stereo.splits
+    - domains.synth-apollo.stereo.frame_step
     outs:
     - data/default/scenes/synth-apollo/sequences/01
     - data/default/scenes/synth-apollo/poses/01.txt
@@ -3411,7 +3427,8 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.frame_step
     outs:
     - data/default/scenes/synth-kitti/sequences/00
     - data/default/scenes/synth-kitti/poses/00.txt
@@ -3459,7 +3476,8 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.frame_step
     outs:
     - data/default/scenes/synth-kitti/sequences/01
     - data/default/scenes/synth-kitti/poses/01.txt
@@ -3507,7 +3525,8 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.frame_step
     outs:
     - data/default/scenes/synth-kitti/sequences/02
     - data/default/scenes/synth-kitti/poses/02.txt
@@ -3555,7 +3574,8 @@ stages:
     - domains.synth-kitti.render.frames.train
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.trajectory_files
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.frame_step
     outs:
     - data/default/scenes/synth-kitti/sequences/03
     - data/default/scenes/synth-kitti/poses/03.txt
@@ -3603,7 +3623,8 @@ stages:
     - domains.synth-kitti.render.frames.val
     - domains.synth-kitti.splits.val
     - domains.synth-kitti.trajectory_files
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.frame_step
     outs:
     - data/default/scenes/synth-kitti/sequences/04
     - data/default/scenes/synth-kitti/poses/04.txt
@@ -3651,7 +3672,8 @@ stages:
     - domains.synth-kitti.render.frames.test
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.trajectory_files
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.frame_step
     outs:
     - data/default/scenes/synth-kitti/sequences/09
     - data/default/scenes/synth-kitti/poses/09.txt
@@ -3699,7 +3721,8 @@ stages:
     - domains.synth-kitti.render.frames.test
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.trajectory_files
-    - domains.synth-kitti.stereo
+    - domains.synth-kitti.stereo.splits
+    - domains.synth-kitti.stereo.frame_step
     outs:
     - data/default/scenes/synth-kitti/sequences/10
     - data/default/scenes/synth-kitti/poses/10.txt

@@ -19,16 +19,22 @@ domains:
       val: ["04"]
       test: ["09", "10"]
     # Stereo pairs: the left and right camera of one frame (KITTI's image_2 and image_3, 0.54 m
-    # apart, no rotation), every frame_step-th frame of these splits; which DeepF phases train on
-    # them is pe.train.stereo_pairs (the default: the end-to-end adaptations with the pose-loss).
+    # apart, no rotation) of these splits. Every frame_step-th frame has one (the renderer draws
+    # its right camera), and the end-to-end adaptations train on all of them; the cache stage's
+    # caches keep every cache_frame_step-th per feature type (0: none), for the pose-loss phases on
+    # them. Which phases draw them is pe.train.stereo_pairs (the default: every pose-loss phase).
     # Without them the training motion is forward driving alone, and the pose-loss variants learn
     # that motion: on a real sideways stereo pair (benchmarks/bench_real_pair.py --crops, the pair
     # and 9 crops: median rotation / translation errors, crops within 10 deg in translation)
-    # Sp-Df-fp-end scored 2.35 / 38.6 deg, 3 of 10, and Sp-Df-p-end 2.37 / 32.5, 1 of 10. With
-    # them in the adaptations (seed 0, from the default run's Sp-Df-fp and Sp-Df-p): 0.29 / 5.1,
-    # 8 of 10, and 0.33 / 2.2, 10 of 10; every 8th frame instead: 0.34 / 10.6, 4 of 10
-    # (docs/learned-pipeline.md, "Stereo pairs"). Paper: none (splits: []).
-    stereo: {splits: [train], frame_step: 4}
+    # Sp-Df-fp scored 1.58 / 18.7 deg, 2 of 10, Sp-Df-p 1.96 / 24.9, 2, Sp-Df-fp-end 2.35 / 38.6, 3.
+    # In the adaptations every 4th frame's pair gave Sp-Df-fp-end 0.29 / 5.1, 8; every 8th 0.34 /
+    # 10.6, 4. In Sp-Df-fp's pose-loss phase (seed 0, test split medians) every 4th frame's cost the
+    # forward test split (0.253 / 2.92 against 0.216 / 2.58; Sp-Df-fp-end after it 0.259 / 3.73),
+    # every 8th too (0.244 / 2.97); every 16th (52 pairs beside 796) kept it, 0.218 / 2.72, with
+    # 0.38 / 1.5, 9 of 10, on the real pair, and Sp-Df-p 0.304 / 3.86 with 0.37 / 4.1, 8. SIFT: the
+    # pose-loss variants hold up on the pair without them, and every 16th cost Si-Df-fp 0.101 /
+    # 1.00 against 0.087 / 0.91 (docs/learned-pipeline.md, "Stereo pairs"). Paper: none (splits: []).
+    stereo: {splits: [train], frame_step: 4, cache_frame_step: {sift: 0, superpoint: 16}}
     render:
       seed: 11
       # val 80 had no turn and no slow driving (test: 20 % turns). A shorter test path is another scene
@@ -78,7 +84,7 @@ domains:
       train: []
       val: []
       test: ["00", "01"]
-    stereo: {splits: [], frame_step: 4}   # a test-only domain: no stereo pairs
+    stereo: {splits: [], frame_step: 4, cache_frame_step: {sift: 0, superpoint: 0}}   # a test-only domain: no stereo pairs
     render:
       seed: 23
       frames: {train: 0, val: 0, test: 128}   # 2 x 127 pairs; 160 cost about 60 s more of the budget
@@ -310,15 +316,15 @@ pe:
     max_matches: 384
     # Which phases train on the stereo pairs of the train split (domains.<d>.stereo): none,
     # adaptation (the end-to-end adaptations with the pose-loss: Sp-Df-p-end, Sp-Df-fp-end),
-    # pose_loss (every pose-loss phase: Si-Df-fp, Sp-Df-fp, Si-Df-p, Sp-Df-p as well) or all. The
-    # cache stage writes a train cache's stereo pairs only for pose_loss and all. pose_loss (run from
-    # clean at 0ae1663, seed 0) held up on the real stereo pair for every pose-loss variant but cost
-    # the forward test split: Sp-Df-fp 0.253 / 2.92 deg against 0.216 / 2.58, and Sp-Df-fp-end,
-    # starting from it, 0.259 / 3.73 against 0.172 / 1.98, behind Sp-Df-f's 0.255 / 3.09. The F-loss
-    # phases lose with them too (Sp-Df-f, 1 in 9: 0.331 / 4.49 against 0.255 / 3.09). adaptation
-    # (seed 0, from the same Sp-Df-fp and Sp-Df-p): Sp-Df-fp-end 0.199 / 2.18, Sp-Df-p-end
-    # 0.256 / 3.33 against 0.314 / 2.98. Paper: none.
-    stereo_pairs: adaptation
+    # pose_loss (every pose-loss phase: Sp-Df-fp, Sp-Df-p, and Si-Df-fp, Si-Df-p where the SIFT
+    # caches keep any, as well) or all. The cache stage writes a train cache's stereo pairs only for
+    # pose_loss and all. The end-to-end variants start from the pose-loss phases: with every 16th
+    # frame's pair in Sp-Df-fp and Sp-Df-p (seed 0, from the same Sp-Df-f), Sp-Df-fp-end scored
+    # 0.205 / 2.17 deg (test split) and 0.26 / 3.2, 7 of 10, on the real pair, against 0.199 / 2.18
+    # and 0.29 / 5.1, 8, with them in the adaptations alone, and Sp-Df-p-end 0.260 / 2.62 and
+    # 0.19 / 3.6, 8, against 0.256 / 3.33 and 0.33 / 2.2, 10. The F-loss phases lose with them
+    # (Sp-Df-f with every 4th frame's: 0.331 / 4.49 against 0.255 / 3.09). Paper: none.
+    stereo_pairs: pose_loss
     # Virtual camera motions of the cache steps' pairs (deepfepe/train/motion_augment.py): a common
     # rotation of both cameras (yaw / pitch / roll uniform in +- these) for a share `probability`,
     # swapped views for a share `swap_probability`; off, as in the paper. Tried on Sp-Df-fp (seed 0,
@@ -387,7 +393,7 @@ e2e:
     validate_start: true
   # After the image steps, DeepF continues for `iterations` steps on pe.domain's train / val splits
   # extracted with the fine-tuned SuperPoint (pe.train's other settings; the pose-loss adaptations
-  # with the train split's stereo pairs, pe.train.stereo_pairs: adaptation), and the adapted networks
+  # with the train split's stereo pairs, pe.train.stereo_pairs: pose_loss), and the adapted networks
   # are published unless the start validates at least as well. The image steps barely move DeepF:
   # the fine-tuned SuperPoint's matches under the image steps' own DeepF scored 0.218 / 2.40 deg
   # (Sp-Df-fp-end, 100 steps) and 0.179 / 2.00 after 300 adapted steps; 300 more steps on the

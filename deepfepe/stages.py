@@ -11,9 +11,12 @@ from typing import Any, Callable, Mapping
 Wildcards = Mapping[str, str]
 
 
-def _stereo(p: Mapping[str, Any], domain: str) -> list[str]:
-    """A domain's stereo settings, where it has them (absent: no stereo pairs)."""
-    return [f"domains.{domain}.stereo"] if "stereo" in p["domains"][domain] else []
+def _stereo(p: Mapping[str, Any], domain: str, keys: tuple[str, ...] = ()) -> list[str]:
+    """A domain's stereo settings (only ``keys`` of them where given), where it has them (absent:
+    no stereo pairs)."""
+    if "stereo" not in p["domains"][domain]:
+        return []
+    return [f"domains.{domain}.stereo.{k}" for k in keys] if keys else [f"domains.{domain}.stereo"]
 
 
 def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
@@ -25,14 +28,15 @@ def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     if split is None or "render" not in dom:
         return [f"{d}.source", f"{d}.splits", f"{d}.trajectory_files"] + ([f"{d}.render"] if "render" in dom else [])
     settings = [f"{d}.render.{k}" for k in dom["render"] if k != "frames"]
+    # The right camera is rendered for every frame_step-th frame; cache_frame_step is the caches'.
     return [f"{d}.source", *settings, f"{d}.render.frames.{split}", f"{d}.splits.{split}", f"{d}.trajectory_files",
-            *_stereo(p, w["domain"])]
+            *_stereo(p, w["domain"], ("splits", "frame_step"))]
 
 
 def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
     feat = [f"features.{w['features']}"] if w["features"] == "sift" else ["fe.extract", "fe.width"]
-    keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}", *_stereo(p, w["domain"])]
+    keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}", *_stereo(p, w["domain"], ("splits", f"cache_frame_step.{w['features']}"))]
     if w["split"] == "train" and "stereo" in p["domains"][w["domain"]]:
         keys.append("pe.train.stereo_pairs")  # whether a train cache holds its stereo pairs (deepfepe.paths.cache_stage_stereo)
     if p["domains"][w["domain"]]["source"] == "disk":

@@ -106,16 +106,24 @@ $defs:
     properties:
       source: {type: string, enum: [render, disk]}
       stereo:
-        description: "stereo pairs (the left and right camera of one frame, KITTI's image_2 and image_3) that join the correspondence caches of these splits, every frame_step-th frame; splits [] or no stereo key = none (the paper)"
+        description: "stereo pairs (the left and right camera of one frame, KITTI's image_2 and image_3) of these splits: every frame_step-th frame has one (rendered with the right camera; the end-to-end adaptations' train caches take them all), and the cache stage's correspondence caches of each feature type take every cache_frame_step-th (a multiple of frame_step, 0: none); splits [] or no stereo key = none (the paper)"
         type: object
         additionalProperties: false
-        required: [splits, frame_step]
+        required: [splits, frame_step, cache_frame_step]
         properties:
           splits:
             type: array
             uniqueItems: true
             items: {type: string, enum: [train, val, test]}
           frame_step: {type: integer, minimum: 1}
+          cache_frame_step:
+            description: "per feature type, every n-th frame's stereo pair in the cache stage's caches (a multiple of frame_step); 0 keeps none"
+            type: object
+            additionalProperties: false
+            required: [sift, superpoint]
+            properties:
+              sift: {type: integer, minimum: 0}
+              superpoint: {type: integer, minimum: 0}
       root: {type: string, minLength: 1}
       splits:
         type: object

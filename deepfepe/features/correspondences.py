@@ -42,10 +42,12 @@ def make_extractor(params: Mapping[str, Any], features: str, model: str | Path |
 
 
 def build_cache(params: Mapping[str, Any], features: str, domain: str, split: str, out: str | Path, progress: bool = True,
-                model: str | Path | None = None, with_stereo: bool = True) -> Path:
+                model: str | Path | None = None, with_stereo: bool = True, all_stereo: bool = False) -> Path:
     """Extract and match features on every consecutive frame pair of a split, and on its stereo
     pairs (``domains.<domain>.stereo``: the left and right camera of one frame; ``with_stereo=False``
-    leaves them out, for a cache no phase draws them from).
+    leaves them out, for a cache no phase draws them from). The stereo pairs are every
+    ``cache_frame_step.<features>``-th frame's (0: none), or with ``all_stereo`` every
+    ``frame_step``-th frame's (all that have one: the end-to-end adaptations' train caches).
 
     Each left frame is described once and reused for the pair before and after it and for its
     stereo pair. A sequence's stereo pairs follow its consecutive pairs; they have ``frame1 ==
@@ -59,7 +61,8 @@ def build_cache(params: Mapping[str, Any], features: str, domain: str, split: st
     dom = params["domains"][domain]
     seqs = [load_sequence(domain_root(params, domain), s) for s in dom["splits"][split]]
     stereo_settings = dom.get("stereo") if with_stereo else None
-    stereo = {s.seq: stereo_frames(stereo_settings, split, len(s)) for s in seqs}
+    step = None if all_stereo or stereo_settings is None else int(stereo_settings["cache_frame_step"][features])
+    stereo = {s.seq: stereo_frames(stereo_settings, split, len(s), step) for s in seqs}
     for s in seqs:
         missing = [s.right_image_path(i) for i in stereo[s.seq] if not s.right_image_path(i).is_file()]
         if missing:

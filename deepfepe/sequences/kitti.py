@@ -114,13 +114,17 @@ class KittiSequence:
         return img
 
 
-def stereo_frames(stereo: Mapping[str, Any] | None, split: str, n_frames: int) -> list[int]:
-    """The frames of a sequence of ``split`` whose stereo pair (cameras 2 and 3) joins the split's
-    correspondence cache: every ``frame_step``-th from 0 where
-    :func:`deepfepe.paths.has_stereo_pairs`, none otherwise."""
-    if not has_stereo_pairs(stereo, split):
+def stereo_frames(stereo: Mapping[str, Any] | None, split: str, n_frames: int, step: int | None = None) -> list[int]:
+    """The frames of a sequence of ``split`` with a stereo pair (cameras 2 and 3): every
+    ``step``-th from 0 where :func:`deepfepe.paths.has_stereo_pairs`, none otherwise.
+
+    ``step``: None for ``frame_step``, every frame that has one (the renderer's right camera, the
+    end-to-end adaptations' train caches); a cache stage's ``cache_frame_step`` (a multiple of
+    ``frame_step``, so a subset) for the sparser share its caches keep, 0 for none."""
+    step = int(stereo["frame_step"]) if stereo is not None and step is None else step
+    if not has_stereo_pairs(stereo, split) or not step:
         return []
-    return list(range(0, int(n_frames), int(stereo["frame_step"])))
+    return list(range(0, int(n_frames), int(step)))
 
 
 def read_image(path: Path) -> np.ndarray:

@@ -6,8 +6,9 @@ matches as it learned to on the pre-trained SuperPoint's cache. This phase extra
 train and val splits with the fine-tuned SuperPoint, with the cache stage's extractor, and continues
 DeepF on them with the variant's loss for ``e2e.adapt.iterations`` steps (``pe.train``'s other
 settings, its publish rule included). Where the phase draws stereo pairs
-(:func:`deepfepe.paths.draws_stereo_pairs`), its train cache holds the train split's stereo pairs
-(``domains.<d>.stereo``), which the cache stage's train caches may leave out. A run that published
+(:func:`deepfepe.paths.draws_stereo_pairs`), its train cache holds every one of the train split's
+stereo pairs (``domains.<d>.stereo.frame_step``), of which the cache stage's train caches keep a
+sparser share (``cache_frame_step``) or none. A run that published
 its start holds the pre-trained SuperPoint, whose matches DeepF was trained on: there is nothing
 to adapt to, and it is skipped.
 
@@ -72,9 +73,10 @@ def adapt_deepf(params: Mapping[str, Any], variant: str, run_seed: int, e2e_dir:
     dom = params["pe"]["domain"]
     cfg = adaptation_config(params, variant, run_seed, file_digest(sp))
     stereo = uses_stereo_pairs(cfg, adaptation=True)
-    # The train split's stereo pairs are extracted only where this phase draws them.
+    # The train split's stereo pairs are extracted only where this phase draws them, and then all
+    # of them (every frame_step-th frame's); the val cache holds the pairs of the cache stage's.
     caches = {s: build_cache(params, "superpoint", dom, s, out / f"{s}.h5", progress=progress, model=sp,
-                              with_stereo=stereo or s != "train")
+                              with_stereo=stereo or s != "train", all_stereo=s == "train")
               for s in ("train", "val")}
     # The image steps' DeepF: deepf.pt is replaced below, and a rerun exports it again before coming here.
     copy_file(e2e_dir / "deepf.pt", out / "init.pt")

@@ -290,8 +290,11 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0, a
     if not motion_augment_on(train.get("motion_augment")):  # off: hashes as before, so checkpoints still resume
         train.pop("motion_augment", None)
     # A phase that draws no stereo pairs trains on the consecutive pairs alone, the same pairs in the
-    # same order as from a cache without them: it hashes as a run without stereo pairs.
-    if not (has_stereo_pairs(params["domains"][pe["domain"]].get("stereo"), "train")
+    # same order as from a cache without them: it hashes as a run without stereo pairs. So does a
+    # phase on a cache stage's train cache that keeps none of its features' (cache_frame_step 0).
+    stereo = params["domains"][pe["domain"]].get("stereo")
+    if not (has_stereo_pairs(stereo, "train")
+            and (adaptation or int(stereo["cache_frame_step"][v["features"]]) > 0)
             and draws_stereo_pairs(str(train.get("stereo_pairs", "none")), str(v["loss"]), adaptation)):
         train.pop("stereo_pairs", None)
     return {**train, "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),

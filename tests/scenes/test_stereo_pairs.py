@@ -28,12 +28,12 @@ N_FRAMES = 9
 STEP = 4  # stereo frames 0, 4, 8
 
 
-def _params(ci_params: dict, stereo_splits: list[str]) -> dict:
+def _params(ci_params: dict, stereo_splits: list[str], cache_step: int = STEP) -> dict:
     p = ci_params
     p["profile"] = "t"
     d = p["domains"]["synth-kitti"]
     d["splits"]["train"] = ["00"]
-    d["stereo"] = {"splits": stereo_splits, "frame_step": STEP}
+    d["stereo"] = {"splits": stereo_splits, "frame_step": STEP, "cache_frame_step": {"sift": cache_step, "superpoint": cache_step}}
     r = d["render"]
     r["frames"]["train"] = N_FRAMES
     r["supersample"] = 1
@@ -59,6 +59,9 @@ def test_stereo_frames_follow_the_settings():
     assert stereo_frames({"splits": ["train"], "frame_step": 4}, "val", 9) == []
     assert stereo_frames(None, "train", 9) == []
     assert stereo_frames({"splits": ["train"], "frame_step": 1}, "train", 3) == [0, 1, 2]
+    assert stereo_frames({"splits": ["train"], "frame_step": 4}, "train", 17, 8) == [0, 8, 16]
+    assert stereo_frames({"splits": ["train"], "frame_step": 4}, "train", 17, 0) == []
+    assert stereo_frames({"splits": [], "frame_step": 4}, "train", 17, 8) == []
 
 
 def test_calibration_puts_the_right_camera_to_the_right(tmp_path):
@@ -211,6 +214,54 @@ def test_the_cache_stage_leaves_out_train_stereo_pairs_no_phase_draws(stereo_roo
     assert len(da["frame1"]) == N_FRAMES - 1
     for k in da:
         np.testing.assert_array_equal(da[k], db[k])
+
+
+def test_the_cache_stage_keeps_every_cache_frame_step_th_stereo_pair(ci_params, stereo_root, tmp_path):
+    """cache_frame_step 8 over right views rendered every 4th frame: the cache stage's cache holds
+    frames 0 and 8's stereo pairs, an adaptation's (all_stereo) all three, and the pairs they share
+    are the same matches; cache_frame_step 0 for the cache's features keeps none."""
+    _, root = stereo_root
+    p = _params(ci_params, ["train"], cache_step=8)
+    sparse = build_cache(p, "sift", "synth-kitti", "train", tmp_path / "sparse.h5", progress=False)
+    every = build_cache(p, "sift", "synth-kitti", "train", tmp_path / "every.h5", progress=False, all_stereo=True)
+    p["domains"]["synth-kitti"]["stereo"]["cache_frame_step"]["sift"] = 0
+    none = build_cache(p, "sift", "synth-kitti", "train", tmp_path / "none.h5", progress=False)
+    with CorrespondenceCache(sparse) as a, CorrespondenceCache(every) as b, CorrespondenceCache(none) as c:
+        da, db, dc = a.read(), b.read(), c.read()
+    np.testing.assert_array_equal(da["frame1"], [*range(N_FRAMES - 1), 0, 8])
+    np.testing.assert_array_equal(db["frame1"], [*range(N_FRAMES - 1), 0, 4, 8])
+    np.testing.assert_array_equal(dc["frame1"], list(range(N_FRAMES - 1)))
+    keep = np.r_[np.arange(N_FRAMES - 1), N_FRAMES - 1, N_FRAMES + 1]  # every's rows of frames 0 and 8
+    for k in ("pts1", "pts2", "valid", "R", "t", "frame2"):
+        np.testing.assert_array_equal(da[k], db[k][keep])
+        np.testing.assert_array_equal(dc[k], db[k][: N_FRAMES - 1])
+
+
+def test_a_phase_on_a_cache_without_its_features_stereo_pairs_hashes_as_without_them(ci_params):
+    """pose_loss with cache_frame_step 0 for SIFT: Si-Df-fp's train cache keeps no stereo pairs, so
+    its configuration hashes as without them; Sp-Df-fp's (16) and an adaptation's keep stereo_pairs."""
+    from deepfepe.train.deepf import trainer_config
+
+    p = _params(ci_params, ["train"])
+    p["pe"]["train"]["stereo_pairs"] = "pose_loss"
+    p["domains"]["synth-kitti"]["stereo"]["cache_frame_step"] = {"sift": 0, "superpoint": 16}
+    assert "stereo_pairs" not in trainer_config(p, "Si-Df-fp", 0)
+    assert "stereo_pairs" in trainer_config(p, "Sp-Df-fp", 0)
+    assert "stereo_pairs" in trainer_config(p, "Sp-Df-fp-end", 0, adaptation=True)
+    p["domains"]["synth-kitti"]["stereo"]["cache_frame_step"]["superpoint"] = 0
+    assert "stereo_pairs" not in trainer_config(p, "Sp-Df-fp", 0)
+    assert "stereo_pairs" in trainer_config(p, "Sp-Df-fp-end", 0, adaptation=True)
+
+
+def test_cache_frame_step_must_be_a_multiple_of_frame_step(ci_params):
+    from deepfepe.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"domains.synth-kitti.stereo.cache_frame_step.sift: 6 must be 0 or a multiple of frame_step 4"):
+        _params(ci_params, ["train"], cache_step=6)
+    p = _params(ci_params, ["train"])
+    del p["domains"]["synth-kitti"]["stereo"]["cache_frame_step"]
+    with pytest.raises(ConfigError, match="cache_frame_step"):
+        validate(p)
 
 
 def test_missing_right_image_is_named(stereo_root, tmp_path):

@@ -96,7 +96,8 @@ def test_adapted_deepf_trains_on_the_fine_tuned_features_and_replaces_deepf(run_
                                                      ("Sp-Df-fp-end", "none", False), ("Sp-Df-fp-end", "pose_loss", True)])
 def test_the_adaptation_draws_stereo_pairs_only_where_asked(run_dir, default_params, tmp_path, variant, choice, stereo):
     """stereo_pairs `adaptation` gives a pose-loss adaptation its train split's stereo pairs (its
-    cache holds them, frame1 == frame2, the right camera's offset) and an F-loss one none."""
+    cache holds every frame_step-th frame's, not the cache stage's sparser cache_frame_step: frame1 ==
+    frame2, the right camera's offset) and an F-loss one none."""
     out, base = run_dir
     root = tmp_path / "stereo"
     big = skimage.data.astronaut()
@@ -107,7 +108,7 @@ def test_the_adaptation_draws_stereo_pairs_only_where_asked(run_dir, default_par
     write_sequence(root, "07", frames, K, poses, right_images=right, right_baseline=0.54)
     write_sequence(root, "03", frames[:3], K, poses[:3])
     p = _params(default_params, root, 2)
-    p["domains"]["tiny"]["stereo"] = {"splits": ["train"], "frame_step": 4}
+    p["domains"]["tiny"]["stereo"] = {"splits": ["train"], "frame_step": 4, "cache_frame_step": {"sift": 8, "superpoint": 8}}
     p["pe"]["train"]["stereo_pairs"] = choice
     p = validate(p)
     assert adapt_deepf(p, variant, 0, out, base, progress=False) is not None

@@ -8,7 +8,7 @@ domains:
       train: ["00", "01", "02", "03", "04", "05", "06", "07"]
       val: ["08"]
       test: ["09", "10"]
-    stereo: {splits: [], frame_step: 4}   # the paper trains on consecutive frames only
+    stereo: {splits: [], frame_step: 4, cache_frame_step: {sift: 0, superpoint: 0}}   # the paper trains on consecutive frames only
     render:
       frames: {train: 1000, val: 400, test: 1400}
       image_size: [376, 1240]

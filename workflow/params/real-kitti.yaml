@@ -15,9 +15,9 @@ domains:
       test: ["09", "10"]
     # None, as in the paper. `splits: [train]` adds KITTI's stereo pairs (the right colour camera,
     # image_3, at calib.txt's P3) to the train split, as params.yaml does for the rendered domain;
-    # pe.train.stereo_pairs decides which phases train on them (params.yaml: the end-to-end
-    # adaptations with the pose-loss).
-    stereo: {splits: [], frame_step: 4}
+    # pe.train.stereo_pairs decides which phases train on them (params.yaml: the pose-loss phases,
+    # the SuperPoint ones on every 16th frame's and the end-to-end adaptations on every 4th).
+    stereo: {splits: [], frame_step: 4, cache_frame_step: {sift: 0, superpoint: 16}}
   apollo:
     source: disk
     root: /data/apolloscape/kitti-layout
@@ -25,7 +25,7 @@ domains:
       train: []
       val: []
       test: ["00"]
-    stereo: {splits: [], frame_step: 4}
+    stereo: {splits: [], frame_step: 4, cache_frame_step: {sift: 0, superpoint: 0}}
 report:
   source_domain: kitti
   target_domain: apollo
