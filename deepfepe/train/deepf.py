@@ -283,7 +283,8 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0, a
     ``run_seed`` (one of ``seeds``) trains with seed ``pe.train.seed + run_seed``. A variant's
     ``steps_fraction`` scales ``pe.train.iterations`` (:func:`deepfepe.paths.variant_iterations`;
     the schedules stretch with it). ``adaptation``: the configuration of the variant's end-to-end
-    adaptation (it decides whether ``pe.train.stereo_pairs: adaptation`` draws stereo pairs)."""
+    adaptation (it decides whether ``pe.train.stereo_pairs: adaptation`` draws stereo pairs, and an
+    adaptation extracts its own, so it does not depend on the cache stage's ``cache_frame_step``)."""
     pe = params["pe"]
     v = params["variants"][variant]
     train = dict(pe["train"])
