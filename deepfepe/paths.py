@@ -197,6 +197,13 @@ def has_stereo_pairs(stereo: Mapping[str, Any] | None, split: str) -> bool:
     return stereo is not None and split in list(stereo["splits"])
 
 
+def cache_frame_step(stereo: Mapping[str, Any], features: str) -> int:
+    """Every how many frames the cache stage's caches of ``features`` keep a stereo pair
+    (``domains.<d>.stereo.cache_frame_step``; 0: none). The end-to-end adaptations' own train
+    caches keep every ``frame_step``-th instead."""
+    return int(stereo["cache_frame_step"][features])
+
+
 STEREO_PAIRS = ("none", "adaptation", "pose_loss", "all")
 
 

@@ -130,7 +130,7 @@ def _check_semantics(p: Mapping[str, Any]) -> list[str]:
                     if isinstance(val, list) and len(val) == 2 and all(isinstance(v, (int, float)) for v in val) and val[0] > val[1]:
                         problems.append(f"domains.{name}.render.{group}.{key}: range {val} must be [low, high] with low <= high")
         st = dom.get("stereo")
-        for feat, step in (st or {}).get("cache_frame_step", {}).items():
+        for feat, step in (st["cache_frame_step"].items() if st is not None else ()):
             if step % st["frame_step"]:
                 problems.append(f"domains.{name}.stereo.cache_frame_step.{feat}: {step} must be 0 or a multiple of "
                                 f"frame_step {st['frame_step']} (only every frame_step-th frame has a right image)")

@@ -12,7 +12,7 @@ from deepfepe.features.cache import CacheWriter, PairRecord
 from deepfepe.sequences.kitti import load_sequence, stereo_frames
 from deepfepe.sequences.kitti_poses import relative_poses
 from deepfepe.features.sift import Sift, fixed_size
-from deepfepe.paths import domain_root
+from deepfepe.paths import cache_frame_step, domain_root
 from deepfepe.progress import progress_bar
 
 FEATURES = ("sift", "superpoint")
@@ -61,7 +61,7 @@ def build_cache(params: Mapping[str, Any], features: str, domain: str, split: st
     dom = params["domains"][domain]
     seqs = [load_sequence(domain_root(params, domain), s) for s in dom["splits"][split]]
     stereo_settings = dom.get("stereo") if with_stereo else None
-    step = None if all_stereo or stereo_settings is None else int(stereo_settings["cache_frame_step"][features])
+    step = None if all_stereo or stereo_settings is None else cache_frame_step(stereo_settings, features)
     stereo = {s.seq: stereo_frames(stereo_settings, split, len(s), step) for s in seqs}
     for s in seqs:
         missing = [s.right_image_path(i) for i in stereo[s.seq] if not s.right_image_path(i).is_file()]

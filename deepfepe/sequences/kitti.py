@@ -121,10 +121,10 @@ def stereo_frames(stereo: Mapping[str, Any] | None, split: str, n_frames: int, s
     ``step``: None for ``frame_step``, every frame that has one (the renderer's right camera, the
     end-to-end adaptations' train caches); a cache stage's ``cache_frame_step`` (a multiple of
     ``frame_step``, so a subset) for the sparser share its caches keep, 0 for none."""
-    step = int(stereo["frame_step"]) if stereo is not None and step is None else step
-    if not has_stereo_pairs(stereo, split) or not step:
+    if not has_stereo_pairs(stereo, split):
         return []
-    return list(range(0, int(n_frames), int(step)))
+    step = int(stereo["frame_step"] if step is None else step)
+    return list(range(0, int(n_frames), step)) if step else []
 
 
 def read_image(path: Path) -> np.ndarray:

@@ -26,7 +26,7 @@ from deepfepe.train.motion_augment import augment_motion, motion_augment_on
 from deepfepe.train.checkpoint import config_hash, end_of_step, finite_step, learning_rate, validate_start, start_or_resume, step_generators, summary
 from deepfepe.checkpoint_files import device, save_checkpoint
 from deepfepe.geometry import pose_errors
-from deepfepe.paths import draws_stereo_pairs, has_stereo_pairs, variant_iterations
+from deepfepe.paths import cache_frame_step, draws_stereo_pairs, has_stereo_pairs, variant_iterations
 from deepfepe.progress import progress_bar
 
 MetricsLogger = Callable[[Mapping[str, float], int], None]
@@ -295,7 +295,7 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0, a
     # phase on a cache stage's train cache that keeps none of its features' (cache_frame_step 0).
     stereo = params["domains"][pe["domain"]].get("stereo")
     if not (has_stereo_pairs(stereo, "train")
-            and (adaptation or int(stereo["cache_frame_step"][v["features"]]) > 0)
+            and (adaptation or cache_frame_step(stereo, v["features"]) > 0)
             and draws_stereo_pairs(str(train.get("stereo_pairs", "none")), str(v["loss"]), adaptation)):
         train.pop("stereo_pairs", None)
     return {**train, "iterations": variant_iterations(params, variant), "seed": int(pe["train"]["seed"]) + int(run_seed),
