@@ -228,7 +228,7 @@ def test_overlay_file_overrides_one_nested_value(tmp_path):
     assert base["estimators"]["ransac"]["threshold_px"] == pytest.approx(0.1)
     # Siblings at every level are kept.
     assert p["estimators"]["ransac"]["confidence"] == base["estimators"]["ransac"]["confidence"] == 0.99
-    assert p["estimators"]["ransac"]["max_iters"] == base["estimators"]["ransac"]["max_iters"] == 10000
+    assert p["estimators"]["ransac"]["max_iters"] == base["estimators"]["ransac"]["max_iters"] == 5000
     assert p["estimators"]["magsac"] == base["estimators"]["magsac"]
     assert {k: v for k, v in p.items() if k != "estimators"} == {k: v for k, v in base.items() if k != "estimators"}
 

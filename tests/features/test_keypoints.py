@@ -7,7 +7,8 @@ import torch
 
 import torch.nn.functional as F
 
-from deepfepe.features.keypoints import extract_keypoints, nms, sample_descriptors, softargmax_refine, window_max
+from deepfepe.features.keypoints import (_greedy_kept_cpu, _greedy_kept_torch, extract_keypoints, nms, sample_descriptors,
+                                         softargmax_refine, window_max)
 
 
 def greedy_nms_reference(heat: np.ndarray, radius: int) -> set[tuple[int, int]]:
@@ -58,6 +59,31 @@ def test_nms_equals_bruteforce_greedy(radius: int, quantise: bool) -> None:
         # Kept pixels keep their score; everything else is 0.
         mask = out[b, 0] > 0
         torch.testing.assert_close(out[b, 0][mask], heat[b, 0][mask])
+
+
+@pytest.mark.parametrize("kept_fn", [_greedy_kept_cpu, _greedy_kept_torch], ids=["opencv", "torch"])
+@pytest.mark.parametrize("radius", [1, 2, 4, 9])
+def test_both_nms_paths_equal_bruteforce_greedy(kept_fn, radius: int) -> None:
+    """The CPU path (OpenCV dilation) and the device path (torch window maxima) each keep exactly
+    the brute-force greedy set, windows larger than the image and exact ties included."""
+    g = torch.Generator().manual_seed(100 + radius)
+    heat = torch.floor(torch.rand(4, 1, 13, 21, generator=g, dtype=torch.float64) * 5) / 5  # ties, 0s
+    heat[2] = 0.0  # an image with no candidate
+    kept = kept_fn(heat, radius)
+    assert kept.dtype == torch.bool and kept.shape == heat.shape
+    for b in range(4):
+        assert {(int(r), int(c)) for r, c in torch.nonzero(kept[b, 0]).tolist()} == greedy_nms_reference(heat[b, 0].numpy(), radius)
+
+
+def test_nms_paths_agree_on_an_extraction_sized_map() -> None:
+    """On a 256 x 832 map like a 2x SuperPoint heatmap (sparse blobs of candidates, quantised
+    scores) the two paths keep the same pixels, so extraction on the CPU gives what it gave."""
+    g = torch.Generator().manual_seed(5)
+    blobs = F.max_pool2d((torch.rand(2, 1, 256, 832, generator=g) > 0.997).float(), 7, stride=1, padding=3)
+    heat = torch.round(torch.rand(2, 1, 256, 832, generator=g) * 200) / 200 * blobs
+    cpu, dev = _greedy_kept_cpu(heat, 4), _greedy_kept_torch(heat, 4)
+    assert int(cpu.sum()) > 500
+    assert torch.equal(cpu, dev)
 
 
 @pytest.mark.parametrize("radius", [1, 3])
