@@ -419,13 +419,12 @@ estimators:
     # 0.1 0.351/3.52 (2000 draws), 0.2 0.256/2.42, 0.25 0.283/2.50, 0.3 0.317/2.86.
     feature_threshold_px: {superpoint: 0.2}
     confidence: 0.99
-    # At these thresholds the adaptive stop rarely triggers, so the cap is about the number of draws.
-    # 2000 left both baselines short; val split, 2000 -> 5000 -> 10000 draws: SIFT 0.138/1.26 ->
-    # 0.123/1.10 -> 0.117/1.01, SuperPoint (0.2 px) 0.334/3.09 -> 0.256/2.60 -> 0.256/2.42. On the
-    # synth-kitti test split 5000 against 10000 draws: Si-Ran 0.115/1.17 against 0.112/1.16, Sp-Ran
-    # 0.311/3.72 against 0.299/3.64, for about 120 s less job time over the four RANSAC evaluations
-    # and Sp-Df-fp-end's diagnosis (SIFT 65 against 105 ms per pair, SuperPoint 70 against 90), which
-    # the 30-minute budget needs. OpenCV's own default is 1000.
+    # At these thresholds the adaptive stop needs many draws, so the cap matters. 2000 left both
+    # baselines short; val split, 2000 -> 5000 -> 10000 draws: SIFT 0.138/1.26 -> 0.123/1.10 ->
+    # 0.117/1.01, SuperPoint (0.2 px) 0.334/3.09 -> 0.256/2.60 -> 0.256/2.42. On the synth-kitti
+    # test split 5000 against 10000 draws: Si-Ran 0.115/1.17 against 0.112/1.16, Sp-Ran 0.311/3.72
+    # against 0.299/3.64, for about 100 s less job time over the four RANSAC evaluations (runs from
+    # clean: 244 s against 342 s), which the 30-minute budget needs. OpenCV's own default is 1000.
     max_iters: 5000
   magsac:                       # findEssentialMat(USAC_MAGSAC) -> recoverPose
     threshold_px: 0.3
