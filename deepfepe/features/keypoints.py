@@ -69,10 +69,11 @@ def nms(heatmap: torch.Tensor, radius: int) -> torch.Tensor:
     if radius < 0:
         raise ValueError(f"radius must be >= 0, got {radius}")
     heat = heatmap.detach()
-    candidate = heat > 0
     if radius == 0 or heat.numel() == 0:
-        return torch.where(candidate, heatmap, torch.zeros_like(heatmap))
-    kept = _greedy_kept_cpu(heat, radius) if heat.device.type == "cpu" else _greedy_kept_torch(heat, radius)
+        return torch.where(heat > 0, heatmap, torch.zeros_like(heatmap))
+    # OpenCV's dilation takes float32 / float64 maps; anything else keeps the torch path.
+    on_cpu = heat.device.type == "cpu" and heat.dtype in (torch.float32, torch.float64)
+    kept = _greedy_kept_cpu(heat, radius) if on_cpu else _greedy_kept_torch(heat, radius)
     return torch.where(kept, heatmap, torch.zeros_like(heatmap))
 
 
