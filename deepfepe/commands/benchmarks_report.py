@@ -8,12 +8,14 @@ from deepfepe.commands.common import load_params
 from deepfepe.errors import UserError
 
 SUMMARY = "per-rule time and memory from Snakemake's benchmark files"
-DESCRIPTION = ("Reads: data/<profile>/benchmarks/**.tsv. Writes: --out (markdown; Snakemake writes it after every run).")
-NEEDS_TORCH = False  # runs no network: torch stays unimported (~2 s per job)
+DESCRIPTION = ("Reads: data/<profile>/benchmarks/**.tsv. Writes: --out (markdown; Snakemake writes it after every run),\n"
+               "with the host's one-thread float32 matrix-product rate measured now (about 3 s; --no-host-reading skips it).")
+NEEDS_TORCH = False  # torch is imported only for the host reading
 
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--out", default="reports/benchmarks.md")
+    sp.add_argument("--no-host-reading", action="store_true", help="leave the host's matrix-product rate out of the report")
 
 
 def run(args: argparse.Namespace) -> None:
@@ -24,8 +26,13 @@ def run(args: argparse.Namespace) -> None:
 
     p = load_params(args)
     bench = Path(data_dir(p)) / "benchmarks"
+    host = None
+    if not args.no_host_reading and any(bench.rglob("*.tsv")):  # no reading for a report that cannot be written
+        from deepfepe.report.host_speed import matmul_gflops
+
+        host = matmul_gflops()
     try:
-        write_text(args.out, benchmarks_markdown(p, bench, Path(args.out).with_name("micro-benchmarks.md")))
+        write_text(args.out, benchmarks_markdown(p, bench, Path(args.out).with_name("micro-benchmarks.md"), host))
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
     print(f"wrote {args.out}")

@@ -43,9 +43,12 @@ def span_s(jobs: pd.DataFrame) -> float:
     return float(jobs["end"].max() - (jobs["end"] - jobs["wall_s"]).min()) if len(jobs) else 0.0
 
 
-def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path, micro: str | Path | None = None) -> str:
+def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path, micro: str | Path | None = None,
+                        host_gflops: float | None = None) -> str:
     """The report: totals against the budgets, per stage and per job, then the micro-benchmarks
-    file ``micro`` (written by benchmarks/run_all.py) when it exists."""
+    file ``micro`` (written by benchmarks/run_all.py) when it exists. ``host_gflops``: the host's
+    one-thread float32 matrix-product rate (:func:`deepfepe.report.host_speed.matmul_gflops`),
+    printed beside the wall time when given."""
     jobs = job_table(bench_dir)
     if jobs.empty:
         raise FileNotFoundError(f"no benchmark files under {bench_dir}: run the pipeline first")
@@ -59,6 +62,9 @@ def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path, micro:
              f"- Wall time, first job start to last job end: {span:.0f} s ({span / 60:.1f} min; budget {WALL_BUDGET_S / 60:.0f} min "
              "for the default profile on 2 cores). This is the pipeline's wall time for a run from clean; when the files come "
              "from several runs it spans them all.",
+             *([f"- Host: one-thread float32 matrix products at {host_gflops:.1f} GFLOP/s, read after the run "
+                "(1024 x 1024, best of 5). The stages are mostly such arithmetic, so the same work takes longer on a host "
+                "that reads lower: compare two runs' times together with their readings."] if host_gflops is not None else []),
              f"- Largest peak memory: {peak['max_rss_mb']:.0f} MB ({peak['job']}; budget {RSS_BUDGET_MB} MB per job).", "",
              "## Per stage", "", fmt(st), "", "## Per job", "",
              fmt(jobs.drop(columns=["end"]).set_index("job").sort_values("wall_s", ascending=False)), ""]

@@ -156,7 +156,11 @@ def test_benchmarks_report_uses_each_jobs_last_run(tmp_path):
     md = benchmarks_markdown({"profile": "default"}, tmp_path)
     assert "Jobs: 3; job time 122 s" in md and "210 s (3.5 min" in md and "900 MB (pe_train/Si-Df-f" in md
     assert "| pe_train | 1 | 100.0 | 100.0 | 95.0 | 900.0 |" in md
-    assert "Micro-benchmarks" not in md
+    assert "Micro-benchmarks" not in md and "Host:" not in md
+    with_host = benchmarks_markdown({"profile": "default"}, tmp_path, host_gflops=71.26)
+    assert "- Host: one-thread float32 matrix products at 71.3 GFLOP/s, read after the run" in with_host
+    host_line = next(line for line in with_host.splitlines() if line.startswith("- Host:"))
+    assert with_host.replace(host_line + "\n", "", 1) == md  # one line more, nothing else
     micro = tmp_path / "micro.md"
     micro.write_text("## Micro-benchmarks\n\nSuperPoint inference: 12.0 images/s\n")
     md2 = benchmarks_markdown({"profile": "default"}, tmp_path, micro)
