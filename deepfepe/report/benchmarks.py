@@ -8,6 +8,8 @@ from typing import Any, Mapping
 
 import pandas as pd
 
+from deepfepe.report import host_speed  # torch is imported only when a reading is taken
+
 # Budgets of the default profile on a 2-core CPU (DESIGN.md, the issues): whole pipeline and per job.
 WALL_BUDGET_S = 30 * 60
 RSS_BUDGET_MB = 4096
@@ -63,7 +65,7 @@ def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path, micro:
              "for the default profile on 2 cores). This is the pipeline's wall time for a run from clean; when the files come "
              "from several runs it spans them all.",
              *([f"- Host: one-thread float32 matrix products at {host_gflops:.1f} GFLOP/s, read after the run "
-                "(1024 x 1024, best of 5). The stages are mostly such arithmetic, so the same work takes longer on a host "
+                f"({host_speed.SIZE} x {host_speed.SIZE}, best of {host_speed.REPEATS}). The stages are mostly such arithmetic, so the same work takes longer on a host "
                 "that reads lower: compare two runs' times together with their readings."] if host_gflops is not None else []),
              f"- Largest peak memory: {peak['max_rss_mb']:.0f} MB ({peak['job']}; budget {RSS_BUDGET_MB} MB per job).", "",
              "## Per stage", "", fmt(st), "", "## Per job", "",

@@ -11,7 +11,12 @@ import time
 from typing import Callable
 
 
-def matmul_gflops(n: int = 1024, repeats: int = 5, min_seconds: float = 0.2,
+# The reading's settings, which reports/benchmarks.md names beside it.
+SIZE = 1024
+REPEATS = 5
+
+
+def matmul_gflops(n: int = SIZE, repeats: int = REPEATS, min_seconds: float = 0.2,
                   clock: Callable[[], float] = time.perf_counter) -> float:
     """Best of ``repeats`` timings of one-thread float32 ``(n, n) @ (n, n)`` products, in GFLOP/s.
 
