@@ -17,6 +17,15 @@ of the labelled sequences at the priority of MagicPoint, they went first and Mag
 after 74 s instead of 20: the renders are needed only once MagicPoint is trained, so they rank
 just below it.
 
+At the end of a run the diagnoses are the long jobs (an end-to-end variant's runs RANSAC over
+the test split, about 2 min), and each waits on the test caches of its domain, the RANSAC
+evaluation whose inlier sets it reads and, for an end-to-end variant, its own test cache. Ranked
+with the other evaluations, those waited behind them: in the run from clean at c4b2649 the
+Sp-Ran evaluation started 3.5 min after its cache, `Sp-Df-fp-end`'s diagnosis then ran alone on
+one core for the last 70 s, and the test caches the end-to-end caches copy from waited for every
+training. So the diagnoses' inputs rank just below the trainings, and the diagnoses above the
+other end-to-end caches, whose only followers are short evaluations.
+
 Priorities change only the order of jobs, never their outputs.
 """
 from __future__ import annotations
@@ -25,15 +34,16 @@ from functools import lru_cache
 from typing import Any, Mapping
 
 from deepfepe.config import sequences
-from deepfepe.paths import uses_superpoint
+from deepfepe.paths import diagnosed_variants, ransac_baseline, uses_superpoint
 
 FE_HEAD = 65  # the synthetic shapes and MagicPoint: the chain's first 7-8 minutes
 FE_CHAIN = 60  # homography adaptation, SuperPoint, and the renders the labels wait for
 FE_CACHE = 55  # the SuperPoint caches DeepF trains and validates on
 TRAINING = 40  # a training with nothing downstream but evaluation; + STEP per job waiting on it
 STEP = 5
+DIAGNOSE_INPUT = 32  # what a diagnosis waits on: its domain's test caches, its RANSAC evaluation, its own test cache
+DIAGNOSE = 31  # the longest job after the caches (a RANSAC pass over the test split)
 E2E_CACHE = 30  # an end-to-end variant's test caches
-DIAGNOSE = 25  # the longest job after the caches (a RANSAC pass over the test split)
 OTHER_CACHE = 20
 DEFAULT = 0
 
@@ -61,6 +71,22 @@ def labelled_sequences(params: Mapping[str, Any]) -> set[tuple[str, str]]:
     return {(ad["domain"], s) for split in ad["splits"] for s in sequences(params, ad["domain"], split)}
 
 
+def feeds_a_diagnosis(params: Mapping[str, Any], rule: str, wildcards: Mapping[str, str]) -> bool:
+    """Whether a cache, end-to-end cache or evaluation job is an input of a diagnose job: the test
+    caches of the diagnosed domain (report.source_domain), the evaluations there of the RANSAC
+    baselines of the diagnosed variants, and those variants' own end-to-end test caches."""
+    if wildcards.get("domain") != params["report"]["source_domain"]:
+        return False
+    diagnosed = diagnosed_variants(params)
+    if rule == "cache":
+        return wildcards["split"] == "test"
+    if rule == "e2e_cache":
+        return wildcards["split"] == "test" and wildcards["variant"] in diagnosed
+    if rule == "evaluate":
+        return wildcards["variant"] in {ransac_baseline(params, v) for v in diagnosed}
+    return False
+
+
 def priority(params: Mapping[str, Any], rule: str, wildcards: Mapping[str, str]) -> int:
     """Snakemake ``priority:`` of a job of ``rule`` with these wildcards (higher starts first)."""
     if rule in ("shapes", "magicpoint"):
@@ -72,11 +98,15 @@ def priority(params: Mapping[str, Any], rule: str, wildcards: Mapping[str, str])
         return FE_CHAIN if labelled else DEFAULT
     if rule == "cache":
         pe_split = wildcards["domain"] == params["pe"]["domain"] and wildcards["split"] in ("train", "val")
-        return FE_CACHE if wildcards["features"] == "superpoint" and pe_split else OTHER_CACHE
+        if wildcards["features"] == "superpoint" and pe_split:
+            return FE_CACHE
+        return DIAGNOSE_INPUT if feeds_a_diagnosis(params, rule, wildcards) else OTHER_CACHE
     if rule in ("pe_train", "e2e_train"):
         return TRAINING + STEP * downstream_depth(params, wildcards["variant"])
     if rule == "e2e_cache":
-        return E2E_CACHE
+        return DIAGNOSE_INPUT if feeds_a_diagnosis(params, rule, wildcards) else E2E_CACHE
+    if rule == "evaluate":
+        return DIAGNOSE_INPUT if feeds_a_diagnosis(params, rule, wildcards) else DEFAULT
     if rule == "diagnose":
         return DIAGNOSE
     return DEFAULT

@@ -43,7 +43,31 @@ def test_chain_jobs_outrank_the_jobs_beside_them(default_params):
     # Among the trainings ready together after those caches, Sp-Df-f (the longest chain) first.
     assert train("Sp-Df-f") > train("Sp-Df-p") > train("Si-Df-p")
     assert train("Sp-Df-fp") > p("e2e_train", variant="Sp-Df-fp-end", seed="0") > train("Si-Df-fp")
-    assert p("diagnose", variant="Sp-Df-fp-end", domain="synth-kitti", seed="0") > p("evaluate", variant="Si-Ran", domain="synth-kitti", seed="0")
+    assert p("diagnose", variant="Sp-Df-fp-end", domain="synth-kitti", seed="0") > p("evaluate", variant="Si-MAGSAC", domain="synth-kitti", seed="0")
+
+
+def test_what_the_diagnoses_wait_on_goes_first_at_the_end(default_params):
+    """The diagnoses' inputs (their domain's test caches, the RANSAC evaluations whose inlier sets
+    they read, the diagnosed end-to-end variant's test cache) and then the diagnoses outrank the
+    other end-to-end caches and evaluations, and stay below every training."""
+    p = lambda rule, **w: priority(default_params, rule, w)
+    src, tgt = "synth-kitti", "synth-apollo"
+    assert default_params["report"]["source_domain"] == src
+    inputs = [p("cache", features="superpoint", domain=src, split="test"), p("cache", features="sift", domain=src, split="test"),
+              p("evaluate", variant="Sp-Ran", domain=src, seed="0"), p("evaluate", variant="Si-Ran", domain=src, seed="0"),
+              p("e2e_cache", variant="Sp-Df-fp-end", domain=src, split="test", seed="0")]
+    others = [p("e2e_cache", variant="Sp-Df-f-end", domain=src, split="test", seed="0"),
+              p("e2e_cache", variant="Sp-Df-fp-end", domain=tgt, split="test", seed="0"),
+              p("cache", features="superpoint", domain=tgt, split="test"),
+              p("evaluate", variant="Sp-Ran", domain=tgt, seed="0"), p("evaluate", variant="Si-MAGSAC", domain=src, seed="0"),
+              p("evaluate", variant="Sp-Df-fp-end", domain=src, seed="0")]
+    diagnose = p("diagnose", variant="Sp-Df-fp-end", domain=src, seed="0")
+    lowest_training = min(p("pe_train", variant=v, seed="0") for v in default_params["variants"] if default_params["variants"][v]["pose"] == "deepf")
+    assert lowest_training > min(inputs) and max(inputs) > diagnose > max(others)
+    # Without Sp-Df-fp-end among the diagnosed, its test cache ranks with the other end-to-end ones.
+    default_params["evaluation"]["diagnose"]["variants"] = ["Si-Df-fp"]
+    assert p("e2e_cache", variant="Sp-Df-fp-end", domain=src, split="test", seed="0") == others[0]
+    assert p("evaluate", variant="Sp-Ran", domain=src, seed="0") == 0 < p("evaluate", variant="Si-Ran", domain=src, seed="0")
 
 
 def test_without_superpoint_variants_no_render_is_raised(default_params):
@@ -72,3 +96,6 @@ def test_snakemake_gives_the_jobs_these_priorities(tmp_path):
     assert jobs[("render", "domain=synth-kitti, seq=00")] == 60
     assert jobs[("render", "domain=synth-kitti, seq=09")] == 0
     assert jobs[("magicpoint", "")] == 65
+    assert jobs[("evaluate", "variant=Sp-Ran, domain=synth-kitti, seed=0")] == 32
+    assert jobs[("evaluate", "variant=Sp-Ran, domain=synth-apollo, seed=0")] == 0
+    assert jobs[("diagnose", "variant=Sp-Df-fp-end, domain=synth-kitti, seed=0")] == 31

@@ -21,6 +21,12 @@ from deepfepe.scenes.scene import Scene
 NEAR = 0.05  # metres
 
 
+def _rows(a: np.ndarray) -> np.ndarray:
+    """(n,) view of a C-contiguous (n, 3) float32 array, one opaque 12-byte item per row: row
+    gathers and scatters through it move whole rows at once."""
+    return a.view(np.dtype((np.void, 12))).reshape(-1)
+
+
 @dataclass(frozen=True)
 class Camera:
     """Pinhole camera: image (height, width) and intrinsics (fx, fy, cx, cy) in pixels."""
@@ -84,6 +90,7 @@ class Renderer:
         # (1.7x faster than float64; 1e-7 relative is micrometres at the far plane).
         self.rays = np.stack([(u - self.hi.cx) / self.hi.fx, (v - self.hi.cy) / self.hi.fy, np.ones_like(u)], -1).astype(np.float32)
         self.ray_norm = np.linalg.norm(self.rays, axis=-1)
+        self.ray_xyz = tuple(np.ascontiguousarray(self.rays[..., k]) for k in range(3))
         el = np.deg2rad(appearance.sun_elevation_deg)
         sun = np.array([0.45 * np.cos(el), -np.sin(el), 0.9 * np.cos(el)])  # y is down: the sun is above
         self.sun = sun / np.linalg.norm(sun)
@@ -96,11 +103,15 @@ class Renderer:
         self.uxv = np.cross(scene.U, scene.V)
         self.u2 = (scene.U * scene.U).sum(1)
         self.v2 = (scene.V * scene.V).sum(1)
+        self.u_len32, self.v_len32 = np.sqrt(self.u2).astype(np.float32), np.sqrt(self.v2).astype(np.float32)
+        self.u_offset32 = np.asarray(scene.u_offset).astype(np.float32)
         # Appearance per surface: row 0 the ground, row q + 1 quad q.
         self.surf_texture = np.concatenate([[scene.ground_texture], scene.texture]).astype(np.int64)
         self.surf_tile = np.concatenate([[[scene.ground_tile_m] * 2], scene.tile_m]).astype(np.float32)
         self.surf_tint = np.concatenate([[[1.0, 1.0, 1.0]], scene.tint]).astype(np.float32)
         self.surf_shade = np.concatenate([[self.ground_shade * 0.8], self.shade]).astype(np.float32)
+        self.surf_tile_u, self.surf_tile_v = (np.ascontiguousarray(self.surf_tile[:, k]) for k in range(2))
+        self.surf_gain = self.surf_tint * self.surf_shade[:, None]  # colour factor per surface
         self.radii = 0.5 * np.linalg.norm(scene.U + scene.V, axis=1) + 0.5 * np.linalg.norm(scene.U - scene.V, axis=1)
 
     # --- geometry -----------------------------------------------------------------------
@@ -170,10 +181,15 @@ class Renderer:
         with np.errstate(divide="ignore", invalid="ignore"):
             tg = f32(self.scene.ground_y - c[1]) / dy
         hit = (dy > 1e-9) & (tg > NEAR) & (tg < self.max_depth)
-        depth[hit] = tg[hit]
-        sid[hit] = -1
-        pw = c + tg[hit][:, None].astype(np.float64) * (self.rays[hit] @ R_wc.T.astype(f32))
-        tu[hit], tv[hit] = pw[:, 0], pw[:, 2]
+        # (np.compress and np.copyto: the same values as boolean indexing, several times faster.)
+        flat_hit = hit.ravel()
+        tg_hit = np.compress(flat_hit, tg)
+        np.copyto(depth, tg, where=hit)
+        np.copyto(sid, -1, where=hit)
+        # World x and z of the ground hits (texture coordinates); y is the plane's.
+        dw = np.compress(flat_hit, self.rays.reshape(-1, 3), axis=0) @ R_wc.T.astype(f32)
+        tg64 = tg_hit.astype(np.float64)
+        tu[hit], tv[hit] = c[0] + tg64 * dw[:, 0], c[2] + tg64 * dw[:, 2]
         sc = self.scene
         qs = self._visible_quads(R_cw, c)
         # Every visible quad in camera coordinates at once: origin o, edges U, V, normal n = U x V.
@@ -181,37 +197,50 @@ class Renderer:
         Ns = self.uxv[qs] @ R_wc
         on, ou, ov = (O * Ns).sum(1), (O * Us).sum(1) / self.u2[qs], (O * Vs).sum(1) / self.v2[qs]
         boxes = self._bboxes(np.stack([O, O + Us, O + Us + Vs, O + Vs], axis=1))
-        for k, q in enumerate(qs):
-            box = boxes[k]
-            if box is None:
-                continue
-            r0, r1, c0, c1 = box
-            U, V = Us[k], Vs[k]
-            d = self.rays[r0:r1, c0:c1]
-            # One matmul gives d.n, d.U, d.V per ray; then t = (o.n)/(d.n), a = t d.U/|U|^2 - o.U/|U|^2.
-            dots = d @ np.stack([Ns[k], U / self.u2[q], V / self.v2[q]], axis=1).astype(f32)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = f32(on[k]) / dots[..., 0]
-                a = t * dots[..., 1] - f32(ou[k])
-                b = t * dots[..., 2] - f32(ov[k])
-            dview = depth[r0:r1, c0:c1]
-            m = (t > NEAR) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (t < dview) & (t < self.max_depth)
-            if not m.any():
-                continue
-            # Masked copies of whole-box arrays: the same values as boolean-index assignment, faster.
-            np.copyto(dview, t, where=m)
-            np.copyto(sid[r0:r1, c0:c1], q, where=m)
-            np.copyto(tu[r0:r1, c0:c1], a * f32(np.sqrt(self.u2[q])) + f32(sc.u_offset[q]), where=m)
-            # Texture rows run top-down, b runs along V (upwards on facades): hence the sign.
-            np.copyto(tv[r0:r1, c0:c1], -b * f32(np.sqrt(self.v2[q])), where=m)
+        # Per quad: the (3, 3) matrix whose product with a ray gives d.n, d.U/|U|^2, d.V/|V|^2, and
+        # the float32 constants of its intersection test (the values the loop used to convert).
+        mats = np.stack([Ns, Us / self.u2[qs, None], Vs / self.v2[qs, None]], axis=2).astype(f32)
+        on32, ou32, ov32 = on.astype(f32), ou.astype(f32), ov.astype(f32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for k, q in enumerate(qs):
+                box = boxes[k]
+                if box is None:
+                    continue
+                r0, r1, c0, c1 = box
+                d = self.rays[r0:r1, c0:c1]
+                # One matmul gives d.n, d.U, d.V per ray; then t = (o.n)/(d.n), a = t d.U/|U|^2 - o.U/|U|^2.
+                dots = d @ mats[k]
+                t = on32[k] / dots[..., 0]
+                a = t * dots[..., 1] - ou32[k]
+                b = t * dots[..., 2] - ov32[k]
+                dview = depth[r0:r1, c0:c1]
+                m = t > NEAR
+                m &= a >= 0
+                m &= a <= 1
+                m &= b >= 0
+                m &= b <= 1
+                m &= t < dview
+                m &= t < self.max_depth
+                if not m.any():
+                    continue
+                # Masked copies of whole-box arrays: the same values as boolean-index assignment, faster.
+                np.copyto(dview, t, where=m)
+                np.copyto(sid[r0:r1, c0:c1], q, where=m)
+                np.copyto(tu[r0:r1, c0:c1], a * self.u_len32[q] + self.u_offset32[q], where=m)
+                # Texture rows run top-down, b runs along V (upwards on facades): hence the sign.
+                np.copyto(tv[r0:r1, c0:c1], -b * self.v_len32[q], where=m)
         # Footprint of a pixel on the surface (metres), for mip selection: grows with depth and
         # with grazing incidence (capped so grazing road pixels do not blur to nothing).
-        normals_c = np.zeros((H, W, 3), f32)
-        normals_c[sid == -1] = R_cw[:, 1]
-        qm = sid >= 0
-        if qm.any():
-            normals_c[qm] = sc.normal[sid[qm]] @ R_cw.T
-        cosang = np.abs((self.rays * normals_c).sum(-1)) / self.ray_norm
+        # Normals in camera coordinates per surface, gathered per pixel: row 0 sky (zero), row 1
+        # the ground, row q + 2 quad q.
+        table = np.zeros((len(sc.normal) + 2, 3), f32)
+        table[1] = R_cw[:, 1]
+        if len(sc.normal):
+            table[2:] = sc.normal @ R_cw.T
+        n_x, n_y, n_z = (np.take(col, sid + 2) for col in np.ascontiguousarray(table.T))
+        # d . n summed in the order of a sum over a length-3 axis, (x + y) + z: the same bits.
+        rx, ry, rz = self.ray_xyz
+        cosang = np.abs((rx * n_x + ry * n_y) + rz * n_z) / self.ray_norm
         footprint = depth * self.ray_norm / f32(self.hi.fx) / np.maximum(cosang, f32(0.25))
         return depth, sid, tu, tv, footprint
 
@@ -223,29 +252,35 @@ class Renderer:
         # Sky: a vertical gradient over the world elevation of the ray.
         sky = sid == -2
         if sky.any():
-            dw = self.rays[sky] @ pose[:3, :3].T
+            sky_idx = np.flatnonzero(sky)
+            dw = np.take(self.rays.reshape(-1, 3), sky_idx, axis=0) @ pose[:3, :3].T
             elev = -dw[:, 1] / np.linalg.norm(dw, axis=1)
             t = np.clip(elev, 0, 1)[:, None]
-            img[sky] = (1 - t) * np.array([0.86, 0.88, 0.92]) + t * np.array([0.45, 0.62, 0.9])
+            colour = (1 - t) * np.array([0.86, 0.88, 0.92]) + t * np.array([0.45, 0.62, 0.9])
+            _rows(img.reshape(-1, 3))[sky_idx] = _rows(colour.astype(np.float32))
         f32 = np.float32
         # Surface pixels only (ground and quads), their attributes gathered from per-surface tables.
+        # (np.take and whole-row views: the same gathers as fancy indexing, several times faster.)
         surf_idx = np.flatnonzero(sid.ravel() != -2)
-        s = sid.ravel()[surf_idx] + 1  # 0: ground, q + 1: quad q
-        tile_u, tile_v = self.surf_tile[s, 0], self.surf_tile[s, 1]
+        s = np.take(sid.ravel(), surf_idx) + 1  # 0: ground, q + 1: quad q
+        tile_u, tile_v = np.take(self.surf_tile_u, s), np.take(self.surf_tile_v, s)
         texels_per_m = f32(textures.TILE) / tile_u
-        level = np.floor(np.log2(np.maximum(footprint.ravel()[surf_idx] * texels_per_m, f32(1.0))))
+        level = np.floor(np.log2(np.maximum(np.take(footprint.ravel(), surf_idx) * texels_per_m, f32(1.0))))
         level = np.clip(np.nan_to_num(level, nan=0.0, posinf=0.0), 0, textures.MIP_LEVELS - 1).astype(np.int64)
-        keys = self.surf_texture[s] * textures.MIP_LEVELS + level
-        u_all, v_all = tu.ravel()[surf_idx] / tile_u, tv.ravel()[surf_idx] / tile_v
+        keys = np.take(self.surf_texture, s) * textures.MIP_LEVELS + level
+        u_all, v_all = np.take(tu.ravel(), surf_idx) / tile_u, np.take(tv.ravel(), surf_idx) / tile_v
         cols = np.zeros((len(surf_idx), 3), np.float32)
+        col_rows = _rows(cols)
         # One texture lookup per (texture, mip level): the pixels of each key, in raster order.
-        order = np.argsort(keys, kind="stable")
-        for sel in np.split(order, np.flatnonzero(np.diff(keys[order])) + 1) if len(order) else []:
+        # The keys are small: as int16 the stable sort is a radix sort (the same permutation).
+        order = np.argsort(keys.astype(np.int16) if len(keys) and keys.max() < 2**15 else keys, kind="stable")
+        for sel in np.split(order, np.flatnonzero(np.diff(np.take(keys, order))) + 1) if len(order) else []:
             key = int(keys[sel[0]])
             name = sc.texture_names[key // textures.MIP_LEVELS]
-            cols[sel] = textures.sample(name, key % textures.MIP_LEVELS, u_all[sel], v_all[sel])
-        flat = img.reshape(-1, 3)
-        flat[surf_idx] = cols * (self.surf_tint[s] * self.surf_shade[s, None])
+            rgb = textures.sample(name, key % textures.MIP_LEVELS, np.take(u_all, sel), np.take(v_all, sel))
+            col_rows[sel] = _rows(np.ascontiguousarray(rgb, np.float32))
+        cols *= np.take(self.surf_gain, s, axis=0)
+        _rows(img.reshape(-1, 3))[surf_idx] = col_rows
         return img
 
     def render(self, pose: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -65,6 +65,19 @@ def texture_pyramid(name: str) -> tuple[np.ndarray, ...]:
     return tuple(levels)
 
 
+def _texel_coords(t: np.ndarray, size: int, length: int) -> np.ndarray:
+    """(length,) float32: tile coordinates t (n,) wrapped into [0, 1), as texel coordinates of a
+    ``size``-texel tile (texel centres at integers), zero-padded after the n-th."""
+    # t - floor(t) equals np.mod(t, 1.0) to the bit (both round the exact fraction once) and is
+    # about 20x faster.
+    frac = t - np.floor(t)
+    frac *= size
+    frac -= 0.5
+    out = np.zeros(length, np.float32)
+    out[: len(t)] = frac
+    return out
+
+
 def sample(name: str, level: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Bilinear, wrapped lookup of texture ``name`` at mip ``level``.
 
@@ -80,7 +93,7 @@ def sample(name: str, level: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     # cv2.remap maps must stay below 32767 along each axis: lay the samples out in rows.
     width = 1024
     pad = (-n) % width
-    mx = np.pad(np.mod(u, 1.0) * size - 0.5, (0, pad)).astype(np.float32).reshape(-1, width)
-    my = np.pad(np.mod(v, 1.0) * size - 0.5, (0, pad)).astype(np.float32).reshape(-1, width)
+    mx = _texel_coords(u, size, n + pad).reshape(-1, width)
+    my = _texel_coords(v, size, n + pad).reshape(-1, width)
     out = cv2.remap(tex, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
     return out.reshape(-1, 3)[:n]

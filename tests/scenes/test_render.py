@@ -187,3 +187,112 @@ def test_quad_boxes_at_once_match_the_one_by_one_boxes(ci_params):
     assert batched == single
     kinds = {"none": sum(b is None for b in single), "straddling": int(((corners[..., 2] < 0.05).any(1) & (corners[..., 2] >= 0.05).any(1)).sum())}
     assert kinds["none"] >= 5 and kinds["straddling"] >= 20 and len(single) - kinds["none"] >= 100
+
+
+def _reference_cast(r: Renderer, pose: np.ndarray):
+    """The ray caster in its plain form (boolean indexing, per-pixel normals, a sum over the
+    axis of 3): what Renderer.cast computes with faster gathers."""
+    from deepfepe.scenes.render import NEAR
+
+    f32, sc = np.float32, r.scene
+    H, W = r.hi.height, r.hi.width
+    R_wc, c = pose[:3, :3], pose[:3, 3]
+    R_cw = R_wc.T
+    depth, sid = np.full((H, W), np.inf, f32), np.full((H, W), -2, np.int64)
+    tu, tv = np.zeros((H, W), f32), np.zeros((H, W), f32)
+    dy = r.rays @ R_wc[1].astype(f32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tg = f32(sc.ground_y - c[1]) / dy
+    hit = (dy > 1e-9) & (tg > NEAR) & (tg < r.max_depth)
+    depth[hit], sid[hit] = tg[hit], -1
+    pw = c + tg[hit][:, None].astype(np.float64) * (r.rays[hit] @ R_wc.T.astype(f32))
+    tu[hit], tv[hit] = pw[:, 0], pw[:, 2]
+    qs = r._visible_quads(R_cw, c)
+    O, Us, Vs, Ns = (sc.origin[qs] - c) @ R_wc, sc.U[qs] @ R_wc, sc.V[qs] @ R_wc, r.uxv[qs] @ R_wc
+    on, ou, ov = (O * Ns).sum(1), (O * Us).sum(1) / r.u2[qs], (O * Vs).sum(1) / r.v2[qs]
+    for k, q in enumerate(qs):
+        box = r._bbox(np.stack([O[k], O[k] + Us[k], O[k] + Us[k] + Vs[k], O[k] + Vs[k]]))
+        if box is None:
+            continue
+        r0, r1, c0, c1 = box
+        dots = r.rays[r0:r1, c0:c1] @ np.stack([Ns[k], Us[k] / r.u2[q], Vs[k] / r.v2[q]], axis=1).astype(f32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = f32(on[k]) / dots[..., 0]
+            a = t * dots[..., 1] - f32(ou[k])
+            b = t * dots[..., 2] - f32(ov[k])
+        m = (t > NEAR) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (t < depth[r0:r1, c0:c1]) & (t < r.max_depth)
+        depth[r0:r1, c0:c1][m], sid[r0:r1, c0:c1][m] = t[m], q
+        tu[r0:r1, c0:c1][m] = (a * f32(np.sqrt(r.u2[q])) + f32(sc.u_offset[q]))[m]
+        tv[r0:r1, c0:c1][m] = (-b * f32(np.sqrt(r.v2[q])))[m]
+    normals_c = np.zeros((H, W, 3), f32)
+    normals_c[sid == -1] = R_cw[:, 1]
+    normals_c[sid >= 0] = sc.normal[sid[sid >= 0]] @ R_cw.T
+    cosang = np.abs((r.rays * normals_c).sum(-1)) / r.ray_norm
+    return depth, sid, tu, tv, depth * r.ray_norm / f32(r.hi.fx) / np.maximum(cosang, f32(0.25))
+
+
+def _reference_shade(r: Renderer, depth, sid, tu, tv, footprint, pose) -> np.ndarray:
+    """Renderer._shade in its plain form: fancy indexing and one texture lookup per (texture, mip)."""
+    from deepfepe.scenes import textures
+
+    f32 = np.float32
+    img = np.zeros(sid.shape + (3,), f32)
+    sky = sid == -2
+    dw = r.rays[sky] @ pose[:3, :3].T
+    t = np.clip(-dw[:, 1] / np.linalg.norm(dw, axis=1), 0, 1)[:, None]
+    img[sky] = (1 - t) * np.array([0.86, 0.88, 0.92]) + t * np.array([0.45, 0.62, 0.9])
+    surf = ~sky
+    s = sid[surf] + 1
+    tile = r.surf_tile[s]
+    level = np.floor(np.log2(np.maximum(footprint[surf] * (f32(textures.TILE) / tile[:, 0]), f32(1.0))))
+    level = np.clip(np.nan_to_num(level, nan=0.0, posinf=0.0), 0, textures.MIP_LEVELS - 1).astype(np.int64)
+    keys = r.surf_texture[s] * textures.MIP_LEVELS + level
+    u, v = tu[surf] / tile[:, 0], tv[surf] / tile[:, 1]
+    cols = np.zeros((len(s), 3), f32)
+    for key in np.unique(keys):
+        sel = keys == key
+        tex = textures.texture_pyramid(r.scene.texture_names[key // textures.MIP_LEVELS])[key % textures.MIP_LEVELS]
+        mx = (np.mod(u[sel], 1.0) * tex.shape[0] - 0.5).astype(f32)[None]
+        my = (np.mod(v[sel], 1.0) * tex.shape[0] - 0.5).astype(f32)[None]
+        if mx.shape[1] > 30000:  # cv2.remap's map limit; the renderer lays samples out in rows
+            pytest.skip("reference lookups are one row")
+        cols[sel] = cv2.remap(tex, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1, 3)
+    img[surf] = cols * (r.surf_tint[s] * r.surf_shade[s, None])
+    return img
+
+
+def test_the_fast_gathers_render_what_the_plain_form_renders(ci_params):
+    """Renderer.cast and Renderer._shade (np.take / np.compress gathers, whole-row views, the
+    constants computed per quad at once, t - floor(t) for the wrap) give, to the bit, what the plain
+    boolean-indexing form gives on frames with ground, facades, cars and sky, at a small size so
+    each texture lookup of the reference fits one row."""
+    dom = ci_params["domains"]["synth-kitti"]
+    dom["render"]["image_size"] = [48, 160]
+    dom["render"]["intrinsics"] = [92.6, 92.6, 79.5, 23.5]
+    renderer, poses, _ = make_renderer(dom, "09")
+    seen = set()
+    for pose in poses[:: max(1, len(poses) // 6)]:
+        got = renderer.cast(pose)
+        want = _reference_cast(renderer, pose)
+        for g, w, name in zip(got, want, ("depth", "sid", "tu", "tv", "footprint")):
+            assert g.dtype == w.dtype and g.tobytes() == w.tobytes(), name
+        seen |= set(np.unique(np.sign(got[1])).tolist())
+        img = renderer._shade(*got, pose)
+        assert img.tobytes() == _reference_shade(renderer, *want, pose).tobytes()
+    assert seen == {-1, 1}  # sky or ground (negative ids) and quads were both drawn
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_texel_coordinates_wrap_like_numpy_mod(dtype):
+    """textures._texel_coords equals (np.mod(t, 1) * size - 0.5) as float32, zero-padded, to the
+    bit: negative, integral, signed-zero, tiny and large coordinates."""
+    from deepfepe.scenes.textures import _texel_coords
+
+    rng = np.random.default_rng(5)
+    t = np.concatenate([rng.normal(0, s, 4000) for s in (1e-6, 1e-2, 1.0, 1e2, 1e5)]
+                       + [np.arange(-5, 6), [-0.0, 0.0, -1e-30, 1e-30, -0.5, 0.5, -1.0 + 1e-7]]).astype(dtype)
+    want = np.zeros(len(t) + 7, np.float32)
+    want[: len(t)] = np.mod(t, 1.0) * 64 - 0.5
+    got = _texel_coords(t, 64, len(t) + 7)
+    assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
+    assert (got[: len(t)] >= -0.5).all() and (got[: len(t)] <= 63.5).all()

@@ -20,6 +20,7 @@ rule evaluate:
     benchmark:
         BENCHMARK("evaluate")
     threads: 1
+    priority: PRIORITY("evaluate")
     shell:
         "deepfepe evaluate --configfile {CFG} --threads {threads} --variant {wildcards.variant} --seed {wildcards.seed} "
         "--domain {wildcards.domain} --cache {input.cache} --pairs {output.pairs} --metrics {output.metrics} "
