@@ -39,3 +39,21 @@ def test_a_missing_file_is_left_to_the_loader(tmp_path):
         assert "none.yaml" in str(exc)
     else:
         raise AssertionError("the loader's error was swallowed")
+
+
+def test_dvc_parses_yaml_with_ruamels_c_parser_into_the_same_data():
+    """ruamel.yaml.clib is installed, so the safe loader DVC reads dvc.yaml and dvc.lock with uses
+    the C parser; on the project's own files it gives what the pure-Python parser gives."""
+    from pathlib import Path
+
+    from ruamel.yaml import YAML
+    from ruamel.yaml.clib._ruamel_yaml import CParser
+
+    from dvc.utils.serialize._yaml import parse_yaml
+
+    assert YAML(typ="safe").Parser is CParser
+    root = Path(__file__).resolve().parents[1]
+    for name in ("dvc.yaml", "dvc.lock"):
+        text = (root / name).read_text()
+        fast = parse_yaml(text, name)
+        assert fast == YAML(typ="safe", pure=True).load(text) and len(fast["stages"]) >= 80

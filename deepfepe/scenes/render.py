@@ -197,8 +197,8 @@ class Renderer:
         Ns = self.uxv[qs] @ R_wc
         on, ou, ov = (O * Ns).sum(1), (O * Us).sum(1) / self.u2[qs], (O * Vs).sum(1) / self.v2[qs]
         boxes = self._bboxes(np.stack([O, O + Us, O + Us + Vs, O + Vs], axis=1))
-        # Per quad: the (3, 3) matrix whose product with a ray gives d.n, d.U/|U|^2, d.V/|V|^2, and
-        # the float32 constants of its intersection test (the values the loop used to convert).
+        # Per quad, computed for all at once: the (3, 3) matrix whose product with a ray gives d.n,
+        # d.U/|U|^2 and d.V/|V|^2, and the float32 constants of its intersection test.
         mats = np.stack([Ns, Us / self.u2[qs, None], Vs / self.v2[qs, None]], axis=2).astype(f32)
         on32, ou32, ov32 = on.astype(f32), ou.astype(f32), ov.astype(f32)
         with np.errstate(divide="ignore", invalid="ignore"):
