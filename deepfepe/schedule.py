@@ -34,7 +34,7 @@ from functools import lru_cache
 from typing import Any, Mapping
 
 from deepfepe.config import sequences
-from deepfepe.paths import diagnosed_variants, ransac_baseline, uses_superpoint
+from deepfepe.paths import diagnosed_variants, features_of, ransac_baseline, uses_superpoint
 
 FE_HEAD = 65  # the synthetic shapes and MagicPoint: the chain's first 7-8 minutes
 FE_CHAIN = 60  # homography adaptation, SuperPoint, and the renders the labels wait for
@@ -73,13 +73,14 @@ def labelled_sequences(params: Mapping[str, Any]) -> set[tuple[str, str]]:
 
 def feeds_a_diagnosis(params: Mapping[str, Any], rule: str, wildcards: Mapping[str, str]) -> bool:
     """Whether a cache, end-to-end cache or evaluation job is an input of a diagnose job: the test
-    caches of the diagnosed domain (report.source_domain), the evaluations there of the RANSAC
-    baselines of the diagnosed variants, and those variants' own end-to-end test caches."""
+    caches of the diagnosed variants' features on the diagnosed domain (report.source_domain),
+    which their RANSAC baselines are evaluated on, the evaluations there of those baselines, and
+    the diagnosed end-to-end variants' own test caches."""
     if wildcards.get("domain") != params["report"]["source_domain"]:
         return False
     diagnosed = diagnosed_variants(params)
     if rule == "cache":
-        return wildcards["split"] == "test"
+        return wildcards["split"] == "test" and wildcards["features"] in {features_of(params, v) for v in diagnosed}
     if rule == "e2e_cache":
         return wildcards["split"] == "test" and wildcards["variant"] in diagnosed
     if rule == "evaluate":

@@ -231,13 +231,14 @@ class Renderer:
                 np.copyto(tv[r0:r1, c0:c1], -b * self.v_len32[q], where=m)
         # Footprint of a pixel on the surface (metres), for mip selection: grows with depth and
         # with grazing incidence (capped so grazing road pixels do not blur to nothing).
-        # Normals in camera coordinates per surface, gathered per pixel: row 0 sky (zero), row 1
-        # the ground, row q + 2 quad q.
-        table = np.zeros((len(sc.normal) + 2, 3), f32)
-        table[1] = R_cw[:, 1]
+        # Normals in camera coordinates per surface (x, y, z rows), gathered per pixel: column 0
+        # sky (zero), column 1 the ground, column q + 2 quad q.
+        table = np.zeros((3, len(sc.normal) + 2), f32)
+        table[:, 1] = R_cw[:, 1]
         if len(sc.normal):
-            table[2:] = sc.normal @ R_cw.T
-        n_x, n_y, n_z = (np.take(col, sid + 2) for col in np.ascontiguousarray(table.T))
+            table[:, 2:] = (sc.normal @ R_cw.T).T
+        surface = sid + 2
+        n_x, n_y, n_z = (np.take(row, surface) for row in table)
         # d . n summed in the order of a sum over a length-3 axis, (x + y) + z: the same bits.
         rx, ry, rz = self.ray_xyz
         cosang = np.abs((rx * n_x + ry * n_y) + rz * n_z) / self.ray_norm
