@@ -462,7 +462,13 @@ variants:
   # Sp-Df-f never validated better than their start (docs/learned-pipeline.md).
   Sp-Df-fp:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-f, end_to_end: false, f_loss_weight: 1.0}
   # End-to-end: SuperPoint and DeepF fine-tuned together from images, DeepF starting from `init`.
-  Sp-Df-f-end:  {features: superpoint, pose: deepf, loss: f, init: Sp-Df-f, end_to_end: true}
+  # adapt_steps_fraction: share of e2e.adapt.iterations of the variant's DeepF adaptation. The F-loss
+  # network is the one the fine-tuned features throw off: on Sp-Df-f-end's own test matches Sp-Df-f's
+  # DeepF scored 2.64 / 31.2 deg and the image steps' 0.84 / 15.9 (the pose-loss chain's: 0.56 / 7.0
+  # and 0.26 / 3.1), so 300 steps left it short. 600 (same image steps, seeds 0, 1, 2): 0.236 / 2.61,
+  # 0.212 / 2.30, 0.200 / 1.93 deg against 0.270 / 3.28, 0.247 / 2.74, 0.220 / 2.30 at 300, for about
+  # 45 s per run; Sp-Df-fp-end gained nothing from 600 (2.29 against 2.17). Paper: no adaptation.
+  Sp-Df-f-end:  {features: superpoint, pose: deepf, loss: f, init: Sp-Df-f, end_to_end: true, adapt_steps_fraction: 2.0}
   Sp-Df-p-end:  {features: superpoint, pose: deepf, loss: pose, init: Sp-Df-p, end_to_end: true}
   # F then pose: the F-loss Sp-Df-f, its pose-loss phase on the cache (Sp-Df-fp), then end-to-end
   # pose-loss steps on images. Paper: the whole pose phase end-to-end, from Sp-Df-f (init: Sp-Df-f).

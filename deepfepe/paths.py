@@ -109,6 +109,17 @@ def variant_iterations(params: Mapping[str, Any], variant: str) -> int:
     return max(1, int(round(int(params["pe"]["train"]["iterations"]) * fraction)))
 
 
+def adaptation_iterations(params: Mapping[str, Any], variant: str) -> int:
+    """The DeepF steps an end-to-end variant adapts to its fine-tuned SuperPoint's matches
+    (:mod:`deepfepe.train.adaptation`): ``e2e.adapt.iterations`` times its ``adapt_steps_fraction``
+    (default 1), rounded; 0 when ``e2e.adapt.iterations`` is 0, else at least 1."""
+    base = int(params["e2e"]["adapt"]["iterations"])
+    if base == 0:
+        return 0
+    fraction = float(params["variants"][variant].get("adapt_steps_fraction", 1.0))
+    return max(1, int(round(base * fraction)))
+
+
 def diagnosed_variants(params: Mapping[str, Any]) -> list[str]:
     """The variants the diagnose stage runs for: those of ``evaluation.diagnose.variants`` that are
     configured and estimate with DeepF, in that order."""

@@ -176,6 +176,9 @@ def _check_semantics(p: Mapping[str, Any]) -> list[str]:
             problems.append(f"variants.{name}: a {v['pose']} variant trains nothing: loss and init must be 'none' and end_to_end false")
         if float(v.get("f_loss_weight", 0.0)) > 0 and v["loss"] != "pose":
             problems.append(f"variants.{name}.f_loss_weight: adds the F-loss to a pose-loss; variant {name} trains with loss {v['loss']!r}")
+        if "adapt_steps_fraction" in v and not v["end_to_end"]:
+            problems.append(f"variants.{name}.adapt_steps_fraction: scales the DeepF adaptation of an end-to-end run (e2e.adapt); "
+                            f"variant {name} is not end-to-end")
         if v["pose"] == "deepf":
             if v["loss"] == "none":
                 problems.append(f"variants.{name}.loss: a deepf variant is trained: loss must be 'f' or 'pose'")

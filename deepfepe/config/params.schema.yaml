@@ -166,6 +166,11 @@ $defs:
         type: number
         exclusiveMinimum: 0
         maximum: 10
+      adapt_steps_fraction:
+        description: share of e2e.adapt.iterations this end-to-end variant adapts DeepF to its fine-tuned SuperPoint's matches (absent = 1)
+        type: number
+        exclusiveMinimum: 0
+        maximum: 10
       f_loss_weight:
         description: a pose-loss variant adds this times the F-loss (pe.f_loss) to its pose-loss, in every phase it trains (absent = 0, the pose-loss alone)
         type: number

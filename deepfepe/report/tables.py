@@ -77,6 +77,19 @@ def _n_pairs(metrics: Mapping[str, Any], domain: str) -> int | None:
     return counts.pop() if len(counts) == 1 else None
 
 
+def _adaptation_words(params: Mapping[str, Any], e2e: list[str]) -> str:
+    """The caption's words for the end-to-end variants' DeepF adaptation ("" when none adapts)."""
+    by_steps: dict[int, list[str]] = {}
+    for v in e2e:
+        by_steps.setdefault(paths.adaptation_iterations(params, v), []).append(v)
+    if not any(by_steps):  # e2e.adapt.iterations is 0: none adapts
+        return ""
+    steps = (f"{next(iter(by_steps))} steps" if len(by_steps) == 1
+             else ", ".join(f"{n} steps ({', '.join(vs)})" for n, vs in by_steps.items()))
+    kept = " (kept only where it validated better than the start)" if params["e2e"]["adapt"]["publish"] == "better" else ""
+    return f", then DeepF adapted {steps} on that split's matches of the fine-tuned SuperPoint{kept}"
+
+
 def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     parts = []
     var = params["variants"]
@@ -100,10 +113,7 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
         t = params["e2e"]["train"]
         parts.append(f"{', '.join(e2e)} fine-tuned end to end {t['iterations']} steps of {t['batch_size']} image pairs from their "
                      f"init variant on the {params['pe']['domain']} train split"
-                     + (f", then DeepF adapted {int(params['e2e']['adapt']['iterations'])} steps on that split's matches of the "
-                        f"fine-tuned SuperPoint" + (" (kept only where it validated better than the start)"
-                                                    if params["e2e"]["adapt"]["publish"] == "better" else "")
-                        if int(params["e2e"]["adapt"]["iterations"]) > 0 else ""))
+                     + _adaptation_words(params, e2e))
     if any(var[v]["features"] == "superpoint" for v in variants):
         ha = params["fe"]["adaptation"]
         parts.append(f"SuperPoint trained on homography-adaptation labels of the {ha['domain']} {' and '.join(ha['splits'])} frames")

@@ -4,7 +4,8 @@ The image steps move SuperPoint's keypoints (with ``e2e.keypoint_loss``, towards
 epipolar lines), but a hundred steps of two image pairs barely move DeepF, which still weighs the
 matches as it learned to on the pre-trained SuperPoint's cache. This phase extracts ``pe.domain``'s
 train and val splits with the fine-tuned SuperPoint, with the cache stage's extractor, and continues
-DeepF on them with the variant's loss for ``e2e.adapt.iterations`` steps (``pe.train``'s other
+DeepF on them with the variant's loss for ``e2e.adapt.iterations`` steps, times the variant's
+``adapt_steps_fraction`` (:func:`deepfepe.paths.adaptation_iterations`; ``pe.train``'s other
 settings, its publish rule included). Where the phase draws stereo pairs
 (:func:`deepfepe.paths.draws_stereo_pairs`), its train cache holds every one of the train split's
 stereo pairs (``domains.<d>.stereo.frame_step``), of which the cache stage's train caches keep a
@@ -26,15 +27,16 @@ from typing import Any, Mapping
 
 from deepfepe.features.correspondences import build_cache, same_superpoint
 from deepfepe.io import copy_file, file_digest
+from deepfepe.paths import adaptation_iterations
 from deepfepe.train.deepf import MetricsLogger, read_pairs, train_deepf, uses_stereo_pairs
 from deepfepe.train.deepf import trainer_config as deepf_trainer_config
 
 
 def adaptation_config(params: Mapping[str, Any], variant: str, run_seed: int, features_sha: str) -> dict[str, Any]:
-    """``pe.train`` for the variant's loss with ``e2e.adapt.iterations`` steps; ``features_sha`` (the
-    fine-tuned SuperPoint's file digest) joins the configuration, so a checkpoint of an adaptation
-    to other features is never resumed."""
-    return {**deepf_trainer_config(params, variant, run_seed, adaptation=True), "iterations": int(params["e2e"]["adapt"]["iterations"]),
+    """``pe.train`` for the variant's loss with :func:`deepfepe.paths.adaptation_iterations` steps;
+    ``features_sha`` (the fine-tuned SuperPoint's file digest) joins the configuration, so a
+    checkpoint of an adaptation to other features is never resumed."""
+    return {**deepf_trainer_config(params, variant, run_seed, adaptation=True), "iterations": adaptation_iterations(params, variant),
             "features_sha256": features_sha}
 
 
@@ -59,10 +61,10 @@ def adapt_deepf(params: Mapping[str, Any], variant: str, run_seed: int, e2e_dir:
         base_superpoint: the ``superpoint`` stage's checkpoint the run started from.
         log: per-step metrics logger; names get the prefix ``adapt_``.
     Returns:
-        the DeepF trainer's summary, or None when skipped (``e2e.adapt.iterations`` is 0, or the
+        the DeepF trainer's summary, or None when skipped (its adaptation steps are 0, or the
         run published its start, so that its SuperPoint is ``base_superpoint``).
     """
-    if int(params["e2e"]["adapt"]["iterations"]) == 0:
+    if adaptation_iterations(params, variant) == 0:
         return None
     e2e_dir = Path(e2e_dir)
     sp = e2e_dir / "superpoint.pt"

@@ -34,7 +34,7 @@ from deepfepe.features.matching import mutual_nn_match, shift_averaged_heatmap
 from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
 from deepfepe.features.sift import to_gray
 from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint
-from deepfepe.paths import domain_root
+from deepfepe.paths import adaptation_iterations, domain_root
 from deepfepe.pose.deepf import MIN_POINTS, DeepF
 from deepfepe.pose.deepf_pose import poses_from_fundamentals
 from deepfepe.pose.losses import keypoint_epipolar_loss
@@ -289,7 +289,7 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
             "model": pe["model"], "f_loss": pe["f_loss"], "pose_loss": pe["pose_loss"], "inlier_loss": pe["inlier_loss"],
             "keypoint_loss": e2e["keypoint_loss"],
             # With the adaptation on, the start may compete after it (deepfepe.train.adaptation.choose_publication).
-            "publish": "last" if int(e2e["adapt"]["iterations"]) > 0 else "best",
+            "publish": "last" if adaptation_iterations(params, variant) > 0 else "best",
             "extract": params["fe"]["extract"], "width": params["fe"]["width"],
             "loss": params["variants"][variant]["loss"], **variant_f_loss_weight(params["variants"][variant])}
 
