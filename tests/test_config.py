@@ -117,6 +117,8 @@ BAD_EDITS: list[tuple[str, Callable[[dict], None], str, tuple[str, ...]]] = [
     ("publish-unknown", _set("pe.train.publish", "latest"), "pe.train.publish", ("latest",)),
     ("steps-fraction-zero", _set("variants.Si-Df-fp.steps_fraction", 0.0), "variants.Si-Df-fp.steps_fraction", ("0.0",)),
     ("steps-fraction-string", _set("variants.Si-Df-fp.steps_fraction", "0.5"), "variants.Si-Df-fp.steps_fraction", ("'0.5'",)),
+    ("adapt-steps-fraction-zero", _set("variants.Sp-Df-f-end.adapt_steps_fraction", 0.0), "variants.Sp-Df-f-end.adapt_steps_fraction", ("0.0",)),
+    ("adapt-steps-fraction-string", _set("variants.Sp-Df-f-end.adapt_steps_fraction", "2"), "variants.Sp-Df-f-end.adapt_steps_fraction", ("'2'",)),
     ("feature-threshold-zero", _set("estimators.ransac.feature_threshold_px", {"superpoint": 0.0}), "estimators.ransac.feature_threshold_px.superpoint", ("0.0",)),
     ("image-size-not-div-8", _set("domains.synth-kitti.render.image_size", [130, 416]), "domains.synth-kitti.render.image_size", ("130x416", "divisible by 8")),
     ("init-names-missing-variant", _add_variant_with_missing_init, "variants.Si-Ran2.init", ("'Si-Nope'",)),

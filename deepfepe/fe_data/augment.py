@@ -11,6 +11,7 @@ import copy
 import math
 from typing import Any, Callable, Mapping
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -34,9 +35,12 @@ DEFAULT_PHOTOMETRIC: dict[str, Any] = {
 }
 
 
-def _uniform(g: torch.Generator, low: float, high: float, size: tuple[int, ...] = ()) -> torch.Tensor:
-    """float64 U[low, high) draws on the generator's device."""
-    return low + (high - low) * torch.rand(size, generator=g, device=g.device, dtype=torch.float64)
+def _uniform(g: torch.Generator, low: float, high: float) -> float:
+    """One U[low, high) draw: a float64 ``torch.rand`` of the generator, scaled in double precision.
+
+    Python's float arithmetic gives the bits that ``low + (high - low) * <0-d float64 tensor>``
+    gives, without the two tensor operations (about 60 draws per augmented image)."""
+    return low + (high - low) * torch.rand((), generator=g, device=g.device, dtype=torch.float64).item()
 
 
 def _randint(g: torch.Generator, low: int, high: int) -> int:
@@ -46,20 +50,20 @@ def _randint(g: torch.Generator, low: int, high: int) -> int:
 
 def random_brightness(img: torch.Tensor, g: torch.Generator, max_abs_change: float, **_: Any) -> torch.Tensor:
     """(1, H, W) -> img + delta, delta ~ U[-max_abs_change, max_abs_change]."""
-    return img + float(_uniform(g, -max_abs_change, max_abs_change))
+    return img + _uniform(g, -max_abs_change, max_abs_change)
 
 
 def random_contrast(img: torch.Tensor, g: torch.Generator, strength_range: tuple[float, float], **_: Any) -> torch.Tensor:
     """(1, H, W) -> (img - mean) * f + mean, f ~ U[strength_range] (mean over the image, as tf.image)."""
     mean = img.mean()
-    return (img - mean) * float(_uniform(g, *strength_range)) + mean
+    return (img - mean) * _uniform(g, *strength_range) + mean
 
 
 def additive_gaussian_noise(
     img: torch.Tensor, g: torch.Generator, stddev_range: tuple[float, float], **_: Any
 ) -> torch.Tensor:
     """(1, H, W) -> img + N(0, s^2) per pixel, s ~ U[stddev_range]."""
-    std = float(_uniform(g, *stddev_range))
+    std = _uniform(g, *stddev_range)
     noise = torch.randn(img.shape, generator=g, device=g.device, dtype=img.dtype).to(img.device)
     return img + std * noise
 
@@ -68,7 +72,7 @@ def additive_speckle_noise(
     img: torch.Tensor, g: torch.Generator, prob_range: tuple[float, float], **_: Any
 ) -> torch.Tensor:
     """(1, H, W) -> pixels set to 0 with probability p and to 1 with probability p, p ~ U[prob_range]."""
-    p = float(_uniform(g, *prob_range))
+    p = _uniform(g, *prob_range)
     u = torch.rand(img.shape, generator=g, device=g.device, dtype=img.dtype).to(img.device)
     out = torch.where(u <= p, torch.zeros_like(img), img)
     return torch.where(u >= 1.0 - p, torch.ones_like(img), out)
@@ -103,29 +107,31 @@ def additive_shade(
     """
     _, h, w = img.shape
     min_dim = min(h, w) / 4
-    mask = torch.zeros(h, w, dtype=torch.bool, device=img.device)
+    # The mask is drawn in NumPy: the same float64 operations element by element as in torch (so the
+    # same pixels), at a fraction of the cost of torch's small-tensor calls.
+    mask = np.zeros((h, w), dtype=bool)
     for _i in range(int(nb_ellipses)):
-        ax = max(float(_uniform(g, 0, 1)) * min_dim, min_dim / 5)
-        ay = max(float(_uniform(g, 0, 1)) * min_dim, min_dim / 5)
+        ax = max(_uniform(g, 0, 1) * min_dim, min_dim / 5)
+        ay = max(_uniform(g, 0, 1) * min_dim, min_dim / 5)
         r = int(max(ax, ay))
         cx = _randint(g, r, max(w - r, r + 1))
         cy = _randint(g, r, max(h - r, r + 1))
-        ang = math.radians(float(_uniform(g, 0, 90)))
+        ang = math.radians(_uniform(g, 0, 90))
         # Only the ellipse's bounding square (half-side max(ax, ay), plus a pixel) can be inside it.
         e = int(math.ceil(max(ax, ay))) + 1
         y0, y1, x0, x1 = max(cy - e, 0), min(cy + e + 1, h), max(cx - e, 0), min(cx + e + 1, w)
         if y0 >= y1 or x0 >= x1:
             continue
-        dy = torch.arange(y0, y1, dtype=torch.float64, device=img.device)[:, None] - cy
-        dx = torch.arange(x0, x1, dtype=torch.float64, device=img.device)[None, :] - cx
+        dy = np.arange(y0, y1, dtype=np.float64)[:, None] - cy
+        dx = np.arange(x0, x1, dtype=np.float64)[None, :] - cx
         u = (dx * math.cos(ang) + dy * math.sin(ang)) / ax
         v = (-dx * math.sin(ang) + dy * math.cos(ang)) / ay
         mask[y0:y1, x0:x1] |= u * u + v * v <= 1.0
-    transparency = float(_uniform(g, *transparency_range))
+    transparency = _uniform(g, *transparency_range)
     ksize = _randint(g, int(kernel_size_range[0]), int(kernel_size_range[1]))
     ksize += 1 - ksize % 2  # odd
     k = gaussian_kernel1d(ksize, opencv_sigma(ksize), img.dtype, img.device)
-    m = mask.to(img.dtype)[None, None]
+    m = torch.from_numpy(mask).to(device=img.device, dtype=img.dtype)[None, None]
     pad = ksize // 2
     # Separable blur; replicate padding has no size limit (reflect would need pad < image size).
     m = F.conv2d(F.pad(m, (pad, pad, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))

@@ -1,12 +1,15 @@
 """Photometric augmentation: magnitudes, determinism, range."""
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from deepfepe.fe_data.augment import DEFAULT_PHOTOMETRIC, gaussian_kernel1d, opencv_sigma, photometric_augment
+from deepfepe.fe_data.augment import DEFAULT_PHOTOMETRIC, _uniform, additive_shade, gaussian_kernel1d, opencv_sigma, photometric_augment
 
 B, H, W = 16, 40, 56
 
@@ -127,3 +130,64 @@ def test_gaussian_kernel_is_opencvs(ksize: int, sigma: float | None) -> None:
     got = gaussian_kernel1d(ksize, s, torch.float64, torch.device("cpu")).numpy()
     ref = cv2.getGaussianKernel(ksize, 0 if sigma is None else sigma, ktype=cv2.CV_64F).ravel()
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-15)
+
+
+def _shade_in_torch(img: torch.Tensor, g: torch.Generator, nb_ellipses: int, transparency_range, kernel_size_range, **_) -> torch.Tensor:
+    """additive_shade written with torch tensors throughout: 0-d float64 draws scaled as tensors,
+    the ellipse mask drawn with torch (the form the NumPy mask and float draws must reproduce)."""
+    def uniform(low, high):
+        return float(low + (high - low) * torch.rand((), generator=g, dtype=torch.float64))
+
+    def randint(low, high):
+        return int(torch.randint(low, high, (1,), generator=g).item())
+
+    _, h, w = img.shape
+    min_dim = min(h, w) / 4
+    mask = torch.zeros(h, w, dtype=torch.bool)
+    for _i in range(int(nb_ellipses)):
+        ax = max(uniform(0, 1) * min_dim, min_dim / 5)
+        ay = max(uniform(0, 1) * min_dim, min_dim / 5)
+        r = int(max(ax, ay))
+        cx, cy = randint(r, max(w - r, r + 1)), randint(r, max(h - r, r + 1))
+        ang = math.radians(uniform(0, 90))
+        e = int(math.ceil(max(ax, ay))) + 1
+        y0, y1, x0, x1 = max(cy - e, 0), min(cy + e + 1, h), max(cx - e, 0), min(cx + e + 1, w)
+        if y0 >= y1 or x0 >= x1:
+            continue
+        dy = torch.arange(y0, y1, dtype=torch.float64)[:, None] - cy
+        dx = torch.arange(x0, x1, dtype=torch.float64)[None, :] - cx
+        u = (dx * math.cos(ang) + dy * math.sin(ang)) / ax
+        v = (-dx * math.sin(ang) + dy * math.cos(ang)) / ay
+        mask[y0:y1, x0:x1] |= u * u + v * v <= 1.0
+    t = uniform(*transparency_range)
+    ksize = randint(int(kernel_size_range[0]), int(kernel_size_range[1]))
+    ksize += 1 - ksize % 2
+    k = gaussian_kernel1d(ksize, opencv_sigma(ksize), img.dtype, img.device)
+    m, pad = mask.to(img.dtype)[None, None], ksize // 2
+    m = F.conv2d(F.pad(m, (pad, pad, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))
+    m = F.conv2d(F.pad(m, (0, 0, pad, pad), mode="replicate"), k.view(1, 1, -1, 1))
+    return img * (1.0 - t * m[0])
+
+
+@pytest.mark.parametrize("size", [(120, 160), (128, 416), (33, 47)])
+def test_the_shade_is_the_torch_forms_to_the_bit(size) -> None:
+    """The NumPy ellipse mask and the float draws give the bytes of the all-torch form, and leave the
+    generator where it leaves it (so every later draw of a batch is the same too)."""
+    cfg = DEFAULT_PHOTOMETRIC["additive_shade"]
+    for seed in range(40):
+        img = torch.rand((1, *size), generator=torch.Generator().manual_seed(1000 + seed))
+        g1, g2 = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed)
+        got, want = additive_shade(img, g1, **cfg), _shade_in_torch(img, g2, **cfg)
+        assert got.dtype == want.dtype and torch.equal(got, want), seed
+        assert torch.equal(g1.get_state(), g2.get_state())
+    # Large ellipses cover much of a small image; tiny ones none of a large image: both kinds occur.
+    assert not torch.equal(additive_shade(img, torch.Generator().manual_seed(0), **cfg), img)
+
+
+def test_a_uniform_draw_is_the_tensor_arithmetics_to_the_bit() -> None:
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    for low, high in [(0.0, 1.0), (-75 / 255, 75 / 255), (0.3, 1.8), (-0.5, 0.8), (0.0, 0.0035), (0.0, 90.0)]:
+        for _ in range(200):
+            a = _uniform(g1, low, high)
+            b = low + (high - low) * torch.rand((), generator=g2, dtype=torch.float64)
+            assert isinstance(a, float) and a == float(b) and math.copysign(1.0, a) == math.copysign(1.0, float(b))

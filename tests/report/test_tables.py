@@ -228,6 +228,26 @@ def test_pose_table_caption_gives_each_deepf_variant_its_own_step_count(repo):
     assert f"DeepF (Si-Df-f, Si-Df-p, Si-Df-fp) trained {n} steps of batch" in cap
 
 
+def test_pose_table_caption_gives_each_end_to_end_variant_its_adaptation_steps(repo):
+    """variants.<v>.adapt_steps_fraction: the caption names the DeepF adaptation steps of each
+    end-to-end variant, as the adaptation trains them."""
+    from deepfepe.config import load_params
+    from deepfepe.train.adaptation import adaptation_config
+
+    p = load_params([repo / "params.yaml"])
+    n = int(p["e2e"]["adapt"]["iterations"])
+    m = {v: {"synth-kitti": pose_metrics(0.5, 0.1, 0.1, 0.5, 1.0, 1.0, n_pairs=100)} for v in ("Sp-Ran", "Sp-Df-f-end", "Sp-Df-fp-end")}
+    p["variants"]["Sp-Df-f-end"]["adapt_steps_fraction"] = 2.0
+    p["variants"]["Sp-Df-fp-end"].pop("adapt_steps_fraction", None)
+    assert adaptation_config(p, "Sp-Df-f-end", 0, "x")["iterations"] == 2 * n
+    assert adaptation_config(p, "Sp-Df-fp-end", 0, "x")["iterations"] == n
+    cap = caption(pose_table(p, m, "learned", "synth-kitti", "T.", "tab:x"))
+    assert f"then DeepF adapted {2 * n} steps (Sp-Df-f-end), {n} steps (Sp-Df-fp-end) on that split's matches" in cap
+    p["variants"]["Sp-Df-f-end"].pop("adapt_steps_fraction")
+    cap = caption(pose_table(p, m, "learned", "synth-kitti", "T.", "tab:x"))
+    assert f"then DeepF adapted {n} steps on that split's matches" in cap
+
+
 def test_pose_table_heading_names_both_training_domains_when_they_differ(params, pose):
     p = copy.deepcopy(params)
     p["domains"]["other"] = copy.deepcopy(p["domains"]["synth-kitti"])

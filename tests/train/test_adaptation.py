@@ -15,6 +15,7 @@ from deepfepe.config import validate
 from deepfepe.features.cache import CorrespondenceCache
 from deepfepe.features.correspondences import build_cache
 from deepfepe.features.superpoint import SuperPoint
+from deepfepe.paths import adaptation_iterations
 from deepfepe.pose.deepf import make_model
 from deepfepe.sequences.kitti import write_sequence
 from deepfepe.train.adaptation import adapt_deepf, choose_publication
@@ -136,6 +137,41 @@ def test_zero_iterations_turn_the_adaptation_off(run_dir, default_params, root):
     before = (out / "deepf.pt").read_bytes()
     assert adapt_deepf(_params(default_params, root, 0), "Sp-Df-fp-end", 0, out, base, progress=False) is None
     assert (out / "deepf.pt").read_bytes() == before and not (out / "adapt").exists()
+
+
+@pytest.mark.parametrize("fraction, steps", [(None, 2), (2.0, 4), (0.1, 1)])
+def test_a_variants_adapt_steps_fraction_scales_its_adaptation(run_dir, default_params, root, fraction, steps):
+    """variants.<v>.adapt_steps_fraction: the variant adapts that share of e2e.adapt.iterations
+    (rounded, at least one step), and the trainer runs exactly that many."""
+    out, base = run_dir
+    p = _params(default_params, root, 2)
+    p["variants"]["Sp-Df-f-end"].pop("adapt_steps_fraction", None)
+    if fraction is not None:
+        p["variants"]["Sp-Df-f-end"]["adapt_steps_fraction"] = fraction
+    p = validate(p)
+    assert adaptation_iterations(p, "Sp-Df-f-end") == steps
+    summary = adapt_deepf(p, "Sp-Df-f-end", 0, out, base, progress=False)
+    assert summary is not None and summary["steps"] == steps
+    state = torch.load(out / "adapt" / "last.pt", weights_only=False)["state"]
+    assert int(state["step"]) == steps
+
+
+def test_no_fraction_turns_on_an_adaptation_that_e2e_adapt_turns_off(run_dir, default_params, root):
+    out, base = run_dir
+    p = _params(default_params, root, 0)
+    p["variants"]["Sp-Df-f-end"]["adapt_steps_fraction"] = 2.0
+    p = validate(p)
+    assert adaptation_iterations(p, "Sp-Df-f-end") == 0
+    assert adapt_deepf(p, "Sp-Df-f-end", 0, out, base, progress=False) is None and not (out / "adapt").exists()
+
+
+def test_adapt_steps_fraction_belongs_to_end_to_end_variants(default_params):
+    from deepfepe.config import ConfigError
+
+    p = copy.deepcopy(default_params)
+    p["variants"]["Sp-Df-f"]["adapt_steps_fraction"] = 2.0
+    with pytest.raises(ConfigError, match=r"variants\.Sp-Df-f\.adapt_steps_fraction: .*not end-to-end"):
+        validate(p)
 
 
 def _summary(start_score: float | None) -> dict:

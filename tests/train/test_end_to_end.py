@@ -387,6 +387,8 @@ def test_with_the_adaptation_on_the_image_steps_publish_their_last_step(pairs, i
     off = copy.deepcopy(ci_params)
     off["e2e"]["adapt"]["iterations"] = 0
     assert trainer_config(off, "Sp-Df-fp-end")["publish"] == "best"
+    off["variants"]["Sp-Df-fp-end"]["adapt_steps_fraction"] = 2.0  # a share of no steps is none
+    assert trainer_config(off, "Sp-Df-fp-end")["publish"] == "best"
     cfg = _cfg(ci_params, iterations=2, val_every=1, checkpoint_every=1, validate_start=True)
     assert cfg["publish"] == "last"
     summary = train_end_to_end(cfg, *pairs, ci_params["evaluation"], *inits, tmp_path, progress=False)
