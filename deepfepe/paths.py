@@ -102,11 +102,15 @@ def variant_seeds(params: Mapping[str, Any], variant: str) -> list[int]:
     return seeds if params["variants"][variant]["pose"] == "deepf" else seeds[:1]
 
 
+def _share(steps: int, fraction: float) -> int:
+    """``fraction`` of ``steps``, rounded, at least 1."""
+    return max(1, int(round(steps * fraction)))
+
+
 def variant_iterations(params: Mapping[str, Any], variant: str) -> int:
     """The DeepF steps a variant trains on the cache: ``pe.train.iterations`` times its
     ``steps_fraction`` (default 1), rounded, at least 1."""
-    fraction = float(params["variants"][variant].get("steps_fraction", 1.0))
-    return max(1, int(round(int(params["pe"]["train"]["iterations"]) * fraction)))
+    return _share(int(params["pe"]["train"]["iterations"]), float(params["variants"][variant].get("steps_fraction", 1.0)))
 
 
 def adaptation_iterations(params: Mapping[str, Any], variant: str) -> int:
@@ -116,8 +120,7 @@ def adaptation_iterations(params: Mapping[str, Any], variant: str) -> int:
     base = int(params["e2e"]["adapt"]["iterations"])
     if base == 0:
         return 0
-    fraction = float(params["variants"][variant].get("adapt_steps_fraction", 1.0))
-    return max(1, int(round(base * fraction)))
+    return _share(base, float(params["variants"][variant].get("adapt_steps_fraction", 1.0)))
 
 
 def diagnosed_variants(params: Mapping[str, Any]) -> list[str]:

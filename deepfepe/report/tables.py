@@ -8,7 +8,7 @@ variants each table lists is ``report.tables``; rows appear for the variants tha
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -77,15 +77,25 @@ def _n_pairs(metrics: Mapping[str, Any], domain: str) -> int | None:
     return counts.pop() if len(counts) == 1 else None
 
 
+def _by_steps(variants: Sequence[str], steps_of: Callable[[str], int]) -> dict[int, list[str]]:
+    """The variants grouped by their step count, in first-seen order."""
+    groups: dict[int, list[str]] = {}
+    for v in variants:
+        groups.setdefault(steps_of(v), []).append(v)
+    return groups
+
+
+def _steps_list(groups: Mapping[int, Sequence[str]]) -> str:
+    """``N steps (a, b), M steps (c)`` for the caption."""
+    return ", ".join(f"{n} steps ({', '.join(vs)})" for n, vs in groups.items())
+
+
 def _adaptation_words(params: Mapping[str, Any], e2e: list[str]) -> str:
     """The caption's words for the end-to-end variants' DeepF adaptation ("" when none adapts)."""
-    by_steps: dict[int, list[str]] = {}
-    for v in e2e:
-        by_steps.setdefault(paths.adaptation_iterations(params, v), []).append(v)
-    if not any(by_steps):  # e2e.adapt.iterations is 0: none adapts
+    if int(params["e2e"]["adapt"]["iterations"]) == 0:
         return ""
-    steps = (f"{next(iter(by_steps))} steps" if len(by_steps) == 1
-             else ", ".join(f"{n} steps ({', '.join(vs)})" for n, vs in by_steps.items()))
+    groups = _by_steps(e2e, lambda v: paths.adaptation_iterations(params, v))
+    steps = f"{next(iter(groups))} steps" if len(groups) == 1 else _steps_list(groups)
     kept = " (kept only where it validated better than the start)" if params["e2e"]["adapt"]["publish"] == "better" else ""
     return f", then DeepF adapted {steps} on that split's matches of the fine-tuned SuperPoint{kept}"
 
@@ -99,13 +109,11 @@ def _training_words(params: Mapping[str, Any], variants: Sequence[str]) -> str:
     frozen = [v for v in variants if var[v]["pose"] == "deepf" and not var[v]["end_to_end"]]
     if frozen:
         t = params["pe"]["train"]
-        by_steps: dict[int, list[str]] = {}
-        for v in frozen:
-            by_steps.setdefault(paths.variant_iterations(params, v), []).append(v)
-        if len(by_steps) == 1:
-            words = f"DeepF ({', '.join(frozen)}) trained {next(iter(by_steps))} steps"
+        groups = _by_steps(frozen, lambda v: paths.variant_iterations(params, v))
+        if len(groups) == 1:
+            words = f"DeepF ({', '.join(frozen)}) trained {next(iter(groups))} steps"
         else:
-            words = "DeepF trained " + ", ".join(f"{n} steps ({', '.join(vs)})" for n, vs in by_steps.items())
+            words = "DeepF trained " + _steps_list(groups)
         parts.append(f"{words} of batch {t['batch_size']} on the {params['pe']['domain']} train split, "
                      f"checkpoint chosen on its val split")
     e2e = [v for v in variants if var[v]["end_to_end"]]
