@@ -3,7 +3,7 @@ started by this test, with the tables equal to the local run's.
 
 The cluster: Debian's slurm-wlm and munge (installed when missing; needs root and apt-get), a
 private munge socket and a slurm.conf written under a temporary folder, slurmctld and slurmd in the
-foreground, stopped by PID at the end. Facts behind the configuration: ../shared/SLURM.md.
+foreground, stopped by PID at the end. Why each setting is needed is said beside it.
 
 Skipped where Slurm cannot be set up (not root, no apt-get, apt-get failing, a real slurm.conf in
 the way); DEEPFEPE_TEST_SLURM=1 (set by .ci/run) turns every such skip into a failure. This run from

@@ -60,7 +60,24 @@ class Sift:
         return Keypoints(xy, desc.astype(np.float32))
 
     def match(self, a: Keypoints, b: Keypoints) -> Matches:
-        """Lowe ratio test on the two nearest neighbours (a -> b); one match per keypoint of a."""
+        """Lowe ratio test on the two nearest neighbours (a -> b); one match per keypoint of a.
+
+        The same matches as ``cv2.BFMatcher(NORM_L2).knnMatch(k=2)`` (:meth:`match_opencv`), to
+        the bit, from one matrix product (:func:`two_nearest`) where the descriptors are whole
+        numbers, as OpenCV's SIFT descriptors are: a 2-core job matches a pair in about a quarter of
+        the time (15 ms against 4 ms for 1000 keypoints a frame)."""
+        if len(a.xy) < 2 or len(b.xy) < 2:
+            z = np.zeros((0, 2), np.float32)
+            return Matches(z, z, np.zeros(0, np.float32))
+        if not (_whole(a.desc) and _whole(b.desc)):
+            return self.match_opencv(a, b)
+        ti, d1, d2 = two_nearest(a.desc, b.desc)
+        m, n = d1.astype(np.float64), d2.astype(np.float64)  # OpenCV's float distances, compared as Python floats
+        qi = np.nonzero(m < self.ratio * n)[0]
+        return Matches(a.xy[qi], b.xy[ti[qi]], (m[qi] / np.maximum(n[qi], 1e-12)).astype(np.float32))
+
+    def match_opencv(self, a: Keypoints, b: Keypoints) -> Matches:
+        """:meth:`match` with OpenCV's brute-force 2-NN (the reference of :func:`two_nearest`)."""
         if len(a.xy) < 2 or len(b.xy) < 2:
             z = np.zeros((0, 2), np.float32)
             return Matches(z, z, np.zeros(0, np.float32))
@@ -71,6 +88,45 @@ class Sift:
             return Matches(z, z, np.zeros(0, np.float32))
         qi, ti, r = map(np.array, zip(*rows))
         return Matches(a.xy[qi], b.xy[ti], r.astype(np.float32))
+
+
+# float32 holds every whole number up to 2^24 exactly; a squared distance of two 128-d descriptors
+# with entries in [0, 255] is at most 128 * 255^2 (about 2^23), and so is each partial sum.
+_EXACT_MAX = 255.0
+_ROWS = 2048  # rows of the distance matrix at a time: 2048 x 2000 float32 is 16 MB
+
+
+def _whole(desc: np.ndarray) -> bool:
+    """Whether every entry is a whole number in [0, 255] (where :func:`two_nearest` is exact)."""
+    return desc.dtype == np.float32 and bool(np.all((desc >= 0) & (desc <= _EXACT_MAX) & (desc == np.floor(desc))))
+
+
+def two_nearest(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nearest and second-nearest descriptor of ``b`` for each of ``a``, in L2 distance.
+
+    Args:
+        a (Q, 128), b (T, 128): float32 descriptors with whole-number entries in [0, 255], T >= 2.
+    Returns:
+        idx (Q,) int64 index into ``b`` of the nearest (the first one on ties), d1 (Q,) and d2 (Q,)
+        float32 distances to the nearest and second nearest.
+
+    ``|a|^2 + |b|^2 - 2 a.b`` in float32 is exact here: every product and partial sum is a whole
+    number below 2^24, in whatever order the matrix product adds them. The square root of an exact
+    squared distance, correctly rounded to float32, is what OpenCV's brute-force matcher returns.
+    """
+    sb = np.einsum("ij,ij->i", b, b, dtype=np.float32)[None, :]
+    idx = np.empty(len(a), np.int64)
+    d1 = np.empty(len(a), np.float32)
+    d2 = np.empty(len(a), np.float32)
+    for s in range(0, len(a), _ROWS):
+        q = a[s:s + _ROWS]
+        sq = np.einsum("ij,ij->i", q, q, dtype=np.float32)[:, None] + sb - np.float32(2.0) * (q @ b.T)  # (q, T)
+        rows = np.arange(len(q))
+        i = np.argmin(sq, axis=1)
+        idx[s:s + len(q)], d1[s:s + len(q)] = i, sq[rows, i]
+        sq[rows, i] = np.inf
+        d2[s:s + len(q)] = sq.min(axis=1)
+    return idx, np.sqrt(d1), np.sqrt(d2)
 
 
 def fixed_size(m: Matches, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -86,16 +86,26 @@ class SuperPoint(nn.Module):
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.to(memory_format=self.memory_format)
 
-    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """x (B, 1, H, W) grey in [0, 1] -> dict(logits (B, 65, Hc, Wc), desc_coarse (B, D, Hc, Wc))."""
+    def _features(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 1:
             raise ValueError(f"expected a (B, 1, H, W) image batch, got shape {tuple(x.shape)}")
         if x.shape[2] % CELL or x.shape[3] % CELL:
             raise ValueError(f"H and W must be divisible by {CELL}, got {tuple(x.shape[2:])}")
-        feat = self.encoder(x.contiguous(memory_format=self.memory_format))
+        return self.encoder(x.contiguous(memory_format=self.memory_format))
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """x (B, 1, H, W) grey in [0, 1] -> dict(logits (B, 65, Hc, Wc), desc_coarse (B, D, Hc, Wc))."""
+        feat = self._features(x)
         logits = self.detector(feat)
         desc = F.normalize(self.descriptor(feat), p=2, dim=1)
         return {"logits": logits.contiguous(), "desc_coarse": desc.contiguous()}
+
+    def detector_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """x (B, 1, H, W) -> the logits (B, 65, Hc, Wc) of :meth:`forward`, to the bit, without the
+        descriptor head: for the stages that only detect (homography adaptation, MagicPoint's
+        validation), where that head is about a quarter of an inference pass. In training mode the
+        descriptor head's BatchNorm statistics are then not updated."""
+        return self.detector(self._features(x)).contiguous()
 
 
 class InferenceSuperPoint(nn.Module):
@@ -127,6 +137,10 @@ class InferenceSuperPoint(nn.Module):
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """As :meth:`SuperPoint.forward`; outputs are contiguous (channels-first)."""
         return self.net(x)
+
+    def detector_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """As :meth:`SuperPoint.detector_logits`."""
+        return self.net.detector_logits(x)
 
 
 def heatmap_from_logits(logits: torch.Tensor) -> torch.Tensor:

@@ -3,7 +3,7 @@ r"""Training losses of the DeepF pose-estimation module: the F-loss and the pose
 Conventions: ``X2 = R X1 + t``, ``E = [t]x R``, ``F = K2^-T E K1^-1``, ``x2^T F x1 = 0`` in pixels,
 quaternions ``(w, x, y, z)`` with ``w >= 0`` (see :mod:`deepfepe.geometry`).
 
-F-loss (paper Sec. "Existing Objective", REFERENCE.md item 7)
+F-loss (paper Sec. "Existing Objective")
     :func:`virtual_correspondences` builds GT-exact matches: a ``grid x grid`` lattice at the cell
     centres, ``((i + 1/2) w / grid, (j + 1/2) h / grid)``, used as the initial point in *both*
     images (the reference uses ``(i / grid) w``, which puts a row and a column on the image border
@@ -34,7 +34,7 @@ F-loss (paper Sec. "Existing Objective", REFERENCE.md item 7)
     (:func:`deepfepe.geometry.symmetric_epipolar_distance`), evaluated by default in the ``[-1, 1]``
     coordinates of :mod:`deepfepe.pose.deepf` with clamp 0.02 (the reference), or in pixels.
 
-Pose-loss (paper Sec. "Geometry-based Pose Loss", REFERENCE.md item 8)
+Pose-loss (paper Sec. "Geometry-based Pose Loss")
     :func:`pose_candidates` turns ``F`` into ``E = K2^T F K1`` (rescaled to unit Frobenius norm),
     decomposes it with a guarded SVD and returns the four ``(R, t)`` candidates;
     :func:`select_pose` picks one (rule ``"closest_to_gt"``, the reference code, default; or

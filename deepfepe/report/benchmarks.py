@@ -10,7 +10,7 @@ import pandas as pd
 
 from deepfepe.report import host_speed  # torch is imported only when a reading is taken
 
-# Budgets of the default profile on a 2-core CPU (DESIGN.md, the issues): whole pipeline and per job.
+# Budgets of the default profile on a 2-core CPU (the project's targets): whole pipeline and per job.
 WALL_BUDGET_S = 30 * 60
 RSS_BUDGET_MB = 4096
 

@@ -11,7 +11,9 @@ Two mechanisms are read from the training stages' ``metrics.json`` (best validat
 
 Each is followed by the diagnose stage's numbers for the variant's test cache (its own diagnosis,
 or its init's when it published its start): the oracle weighting, RANSAC's inlier set and the
-network's last pass, i.e. how much of the gap is the network's weighting rather than the solver.
+network's last pass, i.e. how much of the gap is the network's weighting rather than the solver;
+and, for the comparisons the variant lost on the diagnosed domain, whether oracle weights on its own
+matches would have won them (then the network's weighting blocks the claim, else the features).
 """
 from __future__ import annotations
 
@@ -56,6 +58,30 @@ def _diagnosis_line(res: Mapping[str, Any], whose: str) -> str:
             f"on matches beyond {res['oracle_px']:g} px (the oracle's: 0 %). That weighting is what training has not closed.")
 
 
+def _ceiling(res: Mapping[str, Any], comps: Sequence[Mapping[str, Any]]) -> str:
+    """Whether the oracle weighting of a diagnosis would win the median comparisons its variant lost
+    on the diagnosed domain: if so, the network's weighting blocks them, else the features' ceiling."""
+    oracle = next(r for r in res["rows"] if r["weights"].startswith("oracle"))
+    lost = [r for r in comps if r["domain"] == res["domain"] and r["metric"] in ("rot_median", "trans_median")]
+    if not lost:
+        return ""
+    wins = [r for r in lost if oracle[r["metric"]] < r["b_value"]]
+    def fmt(rs: Sequence[Mapping[str, Any]]) -> str:  # "Si-Ran (rot median 0.115, trans median 1.174), ..."
+        by: dict[str, list[str]] = {}
+        for r in rs:
+            by.setdefault(r["b"], []).append(f"{r['metric'].replace('_', ' ')} {r['b_value']:.3f}")
+        return ", ".join(f"{b} ({', '.join(ms)})" for b, ms in by.items())
+    if len(wins) == len(lost):
+        return (f" With oracle weights these matches would beat {fmt(lost)}: what blocks it is the network's weighting, "
+                "not the features.")
+    if not wins:
+        return (f" Even oracle weights on these matches do not beat {fmt(lost)}: what blocks it is the features' ceiling, "
+                "not only the network's weighting.")
+    rest = [r for r in lost if r not in wins]
+    return (f" Oracle weights on these matches would beat {fmt(wins)} but not {fmt(rest)}: the features' ceiling blocks "
+            "the latter, the network's weighting the former.")
+
+
 def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], training: Mapping[str, Sequence[Mapping[str, Any]]],
              diagnostics: Mapping[str, Mapping[str, Any]]) -> list[str]:
     """Summary lines (empty when every claim holds or no trained variant is first in a failing comparison)."""
@@ -86,8 +112,16 @@ def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], t
                      f"{b['rot_median']:.3f} / {b['trans_median']:.2f} deg on the validation pairs), so it is scored as `{init}`"
                      + (" and ties with it." if any(r["b"] == init for r in comps) else "."))
         elif last:
-            text += (f" Its best validation is its last step ({int(runs[seeds.index(last[0])]['steps'])}) at seed(s) "
-                     f"{', '.join(map(str, last))}: it was still improving when training stopped.")
+            r0 = runs[seeds.index(last[0])]
+            ad = r0.get("adapt") if r0.get("published") == "adapted" else None
+            if ad:  # the image steps, then DeepF adapted on their features: both phases' best steps
+                still = int(ad["best_step"]) == int(ad["steps"])
+                text += (f" Its {int(r0['steps'])} image steps validated best at their last at seed(s) {', '.join(map(str, last))}, "
+                         f"and its {int(ad['steps'])} adapted DeepF steps after them at step {int(ad['best_step'])}"
+                         + (": it was still improving when training stopped." if still else "."))
+            else:
+                text += (f" Its best validation is its last step ({int(r0['steps'])}) at seed(s) "
+                         f"{', '.join(map(str, last))}: it was still improving when training stopped.")
         else:
             best = ", ".join(f"{int(r['best_step'])}" for r in runs)
             text += f" Its best validation step (of {int(runs[0]['steps'])}): {best}."
@@ -97,9 +131,9 @@ def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], t
         lines.append(text)
         own = diagnostics.get(v)
         if own is None and start and len(start) == len(seeds) and init in diagnostics:
-            lines.append(_diagnosis_line(diagnostics[init], f"`{init}`'s (which it equals)"))
+            lines.append(_diagnosis_line(diagnostics[init], f"`{init}`'s (which it equals)") + _ceiling(diagnostics[init], comps))
         elif own is not None:
-            lines.append(_diagnosis_line(own, "its"))
+            lines.append(_diagnosis_line(own, "its") + _ceiling(own, comps))
     if not lines:
         return []
     return ["## What blocks the claims that do not hold", "",

@@ -135,7 +135,8 @@ class Comparison:
     domain: str
 
 
-# REFERENCE.md: the claims the paper's tables support, as comparisons of headline metrics.
+# The claims the paper's tables support, as comparisons of headline metrics; the last is its headline
+# (Table II: DeepFEPE 0.048 / 0.504 deg against SIFT + RANSAC's 0.056 / 0.639 on KITTI).
 CLAIMS: tuple[tuple[str, tuple[Comparison, ...]], ...] = (
     ("DeepF beats RANSAC on the same features.",
      (Comparison("Si-Df-fp", "Si-Ran", "rot_median", "source"), Comparison("Si-Df-fp", "Si-Ran", "trans_median", "source"),
@@ -153,6 +154,8 @@ CLAIMS: tuple[tuple[str, tuple[Comparison, ...]], ...] = (
       Comparison("Sp-Df-fp-end", "Sp-Df-p", "trans_median", "target"))),
     ("SIFT + RANSAC stays strongest cross-dataset.",
      tuple(Comparison("Si-Ran", v, m, "target") for v in ("Si-Df-fp", "Sp-Df-fp-end", "Sp-Ran") for m in ("rot_median", "trans_median"))),
+    ("End-to-end DeepFEPE beats SIFT + RANSAC on the source domain (the paper's headline).",
+     (Comparison(OURS, "Si-Ran", "rot_median", "source"), Comparison(OURS, "Si-Ran", "trans_median", "source"))),
 )
 
 _LOWER_BETTER = {"rot_median", "trans_median", "rot_mean", "trans_mean"}

@@ -3,7 +3,7 @@
 Gradients reach SuperPoint only through the Softargmax sub-pixel keypoint coordinates (the
 heatmap-weighted centroid of the 5x5 window around each NMS keypoint): NMS, the descriptor
 sampling and the mutual-nearest-neighbour matching choose *which* points are paired and are not
-differentiable, exactly as in the paper (REFERENCE.md item 9). DeepF gets gradients through its
+differentiable, exactly as in the paper. DeepF gets gradients through its
 weights as in :mod:`deepfepe.train.deepf`; the losses are the same, plus (``e2e.keypoint_loss``)
 the true epipolar distance of the matched keypoints, a direct signal for their coordinates. After
 the image steps, :mod:`deepfepe.train.adaptation` continues DeepF on the fine-tuned features.

@@ -62,7 +62,7 @@ def padded_heatmap(model: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
     ph, pw = -h % CELL, -w % CELL
     if ph or pw:
         x = torch.nn.functional.pad(x, (0, pw, 0, ph), mode="replicate")
-    return heatmap_from_logits(model(x)["logits"])[..., :h, :w]
+    return heatmap_from_logits(model.detector_logits(x))[..., :h, :w]
 
 
 def run_magicpoint(params: Mapping[str, Any], train_h5: str | Path, val_h5: str | Path, out_dir: str | Path,

@@ -73,10 +73,10 @@ def validate(model: SuperPoint, images: np.ndarray, keypoints: list[np.ndarray],
     bs = 16
     for s in range(0, len(images), bs):
         x = _to_tensor(images[s : s + bs], dev)
-        heat = heatmap_from_logits(model(x)["logits"])
+        heat = heatmap_from_logits(model.detector_logits(x))
         pts, _ = extract_keypoints(heat, cfg["nms_radius"], cfg["threshold"], cfg["border"], cfg["top_k"])
         Hs = torch.from_numpy(np.stack([sample_homography(rng, h, w, **cfg["homography"]) for _ in range(len(x))]).astype(np.float32)).to(dev)
-        heat_w = heatmap_from_logits(model(warp_images(x, Hs))["logits"])
+        heat_w = heatmap_from_logits(model.detector_logits(warp_images(x, Hs)))
         pts_w, _ = extract_keypoints(heat_w, cfg["nms_radius"], cfg["threshold"], cfg["border"], cfg["top_k"])
         for b in range(len(x)):
             a, t, n = detection_scores(pts[b].cpu().numpy(), keypoints[s + b], cfg["match_px"])

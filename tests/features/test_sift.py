@@ -10,7 +10,8 @@ import pytest
 import skimage.data
 
 from deepfepe.config import load_params
-from deepfepe.features.sift import Keypoints, Matches, Sift, fixed_size, to_gray
+from deepfepe.features import sift as sift_module
+from deepfepe.features.sift import Keypoints, Matches, Sift, fixed_size, to_gray, two_nearest
 
 PARAMS_FILE = Path(__file__).resolve().parents[2] / "params.yaml"
 PARAMS = load_params([PARAMS_FILE])["features"]["sift"]
@@ -171,6 +172,50 @@ def test_ratio_test_matches_numpy_reference():
     np.testing.assert_array_equal(got[:, :4], exp[:, :4])
     np.testing.assert_allclose(got[:, 4], exp[:, 4], atol=1e-4)
     assert ((r >= ratio) & clear).sum() > 100  # the test does reject candidates here
+
+
+def _same(m1: Matches, m2: Matches) -> bool:
+    return all(np.array_equal(getattr(m1, f), getattr(m2, f)) and getattr(m1, f).dtype == getattr(m2, f).dtype
+               for f in ("pts1", "pts2", "ratio"))
+
+
+def test_matching_gives_opencvs_matches_to_the_bit(monkeypatch):
+    """The matrix-product 2-NN against cv2.BFMatcher.knnMatch: the same matches, in the same order,
+    with the same float32 ratios, on the warped pair and on KITTI-sized crops of two frames; also
+    when the distance matrix is built a few rows at a time."""
+    sift, _, k1, k2, m = warped_pair()
+    assert len(m.ratio) > 300 and _same(m, sift.match_opencv(k1, k2))
+    img = astronaut()
+    for dx in (0, 3, 11):
+        a, b = sift.detect(img[100:228, 40:456]), sift.detect(img[102:230, 40 + dx:456 + dx])
+        assert len(a.xy) > 100 and _same(sift.match(a, b), sift.match_opencv(a, b))
+    monkeypatch.setattr(sift_module, "_ROWS", 7)
+    assert _same(sift.match(k1, k2), m)
+    # Descriptors that are not whole numbers (where the product is not exact) go to OpenCV.
+    frac = Keypoints(k1.xy, k1.desc + np.float32(0.25))
+    assert not sift_module._whole(frac.desc) and sift_module._whole(k1.desc)
+    assert _same(sift.match(frac, k2), sift.match_opencv(frac, k2))
+
+
+def test_two_nearest_against_a_float64_brute_force():
+    """Indices and distances of the two nearest neighbours, ties included (whole-number entries
+    repeat distances), against float64 distances sorted stably."""
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 4, (300, 128)).astype(np.float32)  # small entries: many equal distances
+    b = np.vstack([rng.integers(0, 4, (200, 128)), a[:20]]).astype(np.float32)  # some exact duplicates (distance 0)
+    idx, d1, d2 = two_nearest(a, b)
+    d = np.sqrt(((a.astype(np.float64)[:, None] - b.astype(np.float64)[None]) ** 2).sum(-1))
+    nn = np.argsort(d, axis=1, kind="stable")[:, :2]
+    rows = np.arange(len(a))
+    np.testing.assert_array_equal(idx, nn[:, 0])  # the first of equal nearest ones, as argmin
+    np.testing.assert_array_equal(d1, d[rows, nn[:, 0]].astype(np.float32))
+    np.testing.assert_array_equal(d2, d[rows, nn[:, 1]].astype(np.float32))
+    assert (d1[:20] == 0).all() and len(np.unique(d1)) < len(d1)
+    # The largest entries (255) stay exact: float32 holds the squared distances of 128 of them.
+    big = np.zeros((2, 128), np.float32)
+    big[1] = 255.0
+    _, e1, _ = two_nearest(big[:1], np.vstack([big[1:], big[1:] - 1]))
+    assert e1[0] == np.float32(np.sqrt(128 * 254.0 ** 2))
 
 
 def test_stricter_ratio_gives_subset():

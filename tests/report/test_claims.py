@@ -214,7 +214,7 @@ def test_pick_pairs_rotation_and_translation_dominated():
 def _diag(oracle: tuple[float, float], ransac: tuple[float, float], last: tuple[float, float], mass: float) -> dict:
     row = lambda name, rt, m: {"weights": name, "rot_median": rt[0], "trans_median": rt[1], "rot_inlier": 0.5, "trans_inlier": 0.5,
                                "inlier_mass": m, "effective_points": 80.0}
-    return {"n_pairs": 100, "oracle_px": 1.0, "mean_matches": 240.0, "true_inlier_fraction": 0.6, "rows": [row("uniform", (3.0, 40.0), 0.6), row("oracle (< 1 px)", oracle, 1.0),
+    return {"n_pairs": 100, "oracle_px": 1.0, "domain": "synth-kitti", "mean_matches": 240.0, "true_inlier_fraction": 0.6, "rows": [row("uniform", (3.0, 40.0), 0.6), row("oracle (< 1 px)", oracle, 1.0),
                                                        row("ransac_inliers", ransac, 0.9), row("pass_1", (1.0, 9.0), 0.6),
                                                        row("pass_5", last, mass)]}
 
@@ -291,3 +291,44 @@ def test_an_end_to_end_run_that_published_its_start_after_its_adaptation_says_so
     line = next(l for l in section.splitlines() if l.startswith("- **Sp-Df-p-end**"))
     assert "neither its 100 image steps nor its 300 adapted DeepF steps after them (validation score 0.368)" in line
     assert "`Sp-Df-p` weights" in line and "0.381" in line and "ties with it" in line
+
+
+def test_the_headline_claim_and_what_blocks_it_from_the_diagnosis(default_params):
+    """Sp-Df-fp-end against Si-Ran (the paper's headline): when it loses, its line gives both phases
+    of its end-to-end run and says whether oracle weights on its own matches would have won (the
+    network's weighting blocks it), would not (the features' ceiling), or would in one metric only."""
+    p = copy.deepcopy(default_params)
+    pose = _pose(p, {"Si-Ran", "Si-Df-fp"})
+    pose[OURS] = {d: pose_metrics(0.5, 0.2, 0.5, 0.5, 2.0, 5.0) for d in pose[OURS]}  # beats every variant but Si-Ran
+    headline = [c for c in claim_verdicts(p, pose) if "headline" in c["claim"]]
+    assert len(headline) == 1 and headline[0]["verdict"] == "does not hold"
+    assert [(r["a"], r["b"], r["metric"], r["domain"]) for r in headline[0]["comparisons"]] == [
+        (OURS, "Si-Ran", "rot_median", "synth-kitti"), (OURS, "Si-Ran", "trans_median", "synth-kitti")]
+    si_ran = pose["Si-Ran"]["synth-kitti"]["headline"]  # the medians Sp-Df-fp-end loses to: 0.1 / 1.0
+    assert (si_ran["rot_median"], si_ran["trans_median"]) == (0.1, 1.0)
+    best = {"score": 0.4, "rot_median": 0.2, "trans_median": 2.0}
+    training = {v: [{"best_step": 600, "published_step": 600, "steps": 600, "best": best}] for v in p["variants"]
+                if p["variants"][v]["pose"] == "deepf"}
+    training[OURS] = [{"best_step": 100, "published_step": 100, "steps": 100, "best": best, "published": "adapted",
+                       "adapt": {"best_step": 250, "published_step": 300, "steps": 300, "best": best}}]
+
+    def line(oracle):
+        md = summary_markdown(p, pose, {}, None, {OURS: _diag(oracle, (0.3, 3.0), (0.2, 2.0), 0.8)}, training)
+        section = md.split("## What blocks the claims that do not hold")[1].split("\n## ")[0].splitlines()
+        i = next(k for k, l in enumerate(section) if l.startswith(f"- **{OURS}**"))
+        return section[i], section[i + 1]
+
+    head, diag = line((0.05, 0.5))
+    assert "does not beat" in head and "Si-Ran (rot median on synth-kitti, trans median on synth-kitti)" in head
+    assert "100 image steps validated best at their last" in head and "300 adapted DeepF steps after them at step 250." in head
+    assert "still improving" not in head  # the adaptation's best step (250) is not its last
+    assert "0.050 / 0.50 deg with oracle weights" in diag and "20 % of its weight" in diag
+    assert "would beat Si-Ran (rot median 0.100, trans median 1.000):" in diag and "the network's weighting, not the features" in diag
+    _, diag = line((0.15, 1.5))  # the oracle itself is worse than Si-Ran on both medians
+    assert "Even oracle weights on these matches do not beat Si-Ran (rot median 0.100, trans median 1.000)" in diag
+    assert "the features' ceiling" in diag
+    _, diag = line((0.05, 1.5))  # better in rotation only
+    assert "would beat Si-Ran (rot median 0.100) but not Si-Ran (trans median 1.000)" in diag
+    training[OURS][0]["adapt"]["best_step"] = 300
+    head, _ = line((0.05, 0.5))
+    assert "at step 300: it was still improving when training stopped." in head

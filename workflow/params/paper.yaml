@@ -23,7 +23,7 @@ evaluation:
   vo:
     lengths_m: [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0]
     step_frames: 10
-# Feature extraction at the reference's scale (REFERENCE.md): full-width SuperPoint, 10k shapes
+# Feature extraction at the reference code's scale: full-width SuperPoint, 10k shapes
 # per primitive, 100 homographies for adaptation on every frame, the reference schedules.
 fe:
   width: 1.0
