@@ -84,6 +84,8 @@ class SuperPoint(nn.Module):
         # and torch's channels-first CPU max-pool is about 10x slower than its channels-last one
         # (a training step of MagicPoint or SuperPoint costs 25-30 % less; benchmarks/bench_features.py).
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        # The layout of forward's desc_coarse: channels-first, except in an InferenceSuperPoint.
+        self.desc_format = torch.contiguous_format
         self.to(memory_format=self.memory_format)
 
     def _features(self, x: torch.Tensor) -> torch.Tensor:
@@ -98,7 +100,7 @@ class SuperPoint(nn.Module):
         feat = self._features(x)
         logits = self.detector(feat)
         desc = F.normalize(self.descriptor(feat), p=2, dim=1)
-        return {"logits": logits.contiguous(), "desc_coarse": desc.contiguous()}
+        return {"logits": logits.contiguous(), "desc_coarse": desc.contiguous(memory_format=self.desc_format)}
 
     def detector_logits(self, x: torch.Tensor) -> torch.Tensor:
         """x (B, 1, H, W) -> the logits (B, 65, Hc, Wc) of :meth:`forward`, to the bit, without the
@@ -127,6 +129,9 @@ class InferenceSuperPoint(nn.Module):
                         mod[i] = fuse_conv_bn_eval(mod[i], mod[i + 1])
                         mod[i + 1] = nn.Identity()
         net.memory_format = torch.channels_last
+        # desc_coarse is only sampled at keypoints (grid_sample), which gives the same bits on the
+        # channels-last map, faster, and saves the copy to channels-first (about 3 ms a 2x frame).
+        net.desc_format = torch.channels_last
         self.net = net.to(memory_format=torch.channels_last).requires_grad_(False)
 
     def train(self, mode: bool = True) -> "InferenceSuperPoint":
@@ -135,7 +140,8 @@ class InferenceSuperPoint(nn.Module):
         return super().train(False)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """As :meth:`SuperPoint.forward`; outputs are contiguous (channels-first)."""
+        """As :meth:`SuperPoint.forward`; ``logits`` are contiguous (channels-first), ``desc_coarse``
+        (B, D, Hc, Wc) is channels-last in memory."""
         return self.net(x)
 
     def detector_logits(self, x: torch.Tensor) -> torch.Tensor:

@@ -121,8 +121,9 @@ def test_inference_copy_folds_batchnorm_without_changing_outputs():
     x = torch.rand(2, 1, 48, 72)
     with torch.no_grad():
         ref, got = net(x), fast(x)
+    assert got["logits"].is_contiguous() and ref["desc_coarse"].is_contiguous()
+    assert got["desc_coarse"].is_contiguous(memory_format=torch.channels_last)  # only sampled: no copy
     for k in ("logits", "desc_coarse"):
-        assert got[k].is_contiguous()
         torch.testing.assert_close(got[k], ref[k], atol=1e-5, rtol=1e-4)
     assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())
     # A BatchNorm left in train mode would normalise by batch statistics: clearly different outputs.
@@ -167,3 +168,29 @@ def test_channels_last_training_matches_channels_first():
     torch.testing.assert_close(l2, l1, atol=1e-12, rtol=1e-12)
     for n in g1:
         assert float((g2[n] - g1[n]).abs().max()) <= 1e-7 * float(g1[n].abs().max()), n
+
+
+def test_the_inference_layouts_and_the_detector_alone_give_the_same_bits():
+    """What the speed-ups rest on: descriptors sampled from the channels-last map an
+    InferenceSuperPoint returns equal, to the bit, those sampled from its channels-first copy
+    (bilinear, border padding, several images, keypoints on and beyond the border cells); and
+    ``detector_logits`` equals ``forward``'s logits to the bit, in both networks and both modes."""
+    from deepfepe.features.keypoints import sample_descriptors
+    from deepfepe.features.superpoint import InferenceSuperPoint
+
+    torch.manual_seed(1)
+    net = SuperPoint(width=0.25)
+    fast = InferenceSuperPoint(net.eval())
+    x = torch.rand(3, 1, 64, 208)
+    g = torch.Generator().manual_seed(2)
+    kps = [torch.rand(n, 2, generator=g) * torch.tensor([216.0, 72.0]) - 4.0 for n in (50, 0, 120)]
+    with torch.no_grad():
+        out = fast(x)
+        cl, cf = out["desc_coarse"], out["desc_coarse"].contiguous()
+        assert cl.is_contiguous(memory_format=torch.channels_last) and not cl.is_contiguous()
+        for a, b in zip(sample_descriptors(cl, kps), sample_descriptors(cf, kps)):
+            assert torch.equal(a, b)
+        assert torch.equal(fast.detector_logits(x), out["logits"])
+        for mode in (False, True):
+            net.train(mode)
+            assert torch.equal(net.detector_logits(x), net(x)["logits"])
