@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from deepfepe.features.keypoints import extract_keypoints, sample_descriptors, softargmax_refine
 from deepfepe.features.scaling import resize_images, scaled_pixels, scaled_size, to_frame
-from deepfepe.features.sift import Keypoints, Matches, to_gray
+from deepfepe.features.sift import NO_MATCHES, Keypoints, Matches, to_gray
 from deepfepe.features.superpoint import CELL, InferenceSuperPoint, SuperPoint, heatmap_from_logits
 
 
@@ -161,8 +161,7 @@ class SuperPointExtractor:
     def match(self, a: Keypoints, b: Keypoints) -> Matches:
         """Mutual nearest neighbours a <-> b; ratio = descriptor distance / 2 (lower is better)."""
         if len(a.xy) == 0 or len(b.xy) == 0:
-            z = np.zeros((0, 2), np.float32)
-            return Matches(z, z, np.zeros(0, np.float32))
+            return NO_MATCHES
         d1 = F.normalize(torch.from_numpy(np.ascontiguousarray(a.desc, np.float32)), dim=1)
         d2 = F.normalize(torch.from_numpy(np.ascontiguousarray(b.desc, np.float32)), dim=1)
         i1, i2, dist = mutual_nn_match(d1, d2, self.max_distance)

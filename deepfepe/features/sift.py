@@ -34,6 +34,15 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     raise ValueError(f"expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
 
 
+def _empty(*shape: int) -> np.ndarray:
+    z = np.zeros(shape, np.float32)
+    z.flags.writeable = False  # shared by every empty result
+    return z
+
+
+NO_MATCHES = Matches(_empty(0, 2), _empty(0, 2), _empty(0))  # no keypoints to match, or none passed
+
+
 class Sift:
     """SIFT detector/descriptor plus 2-NN ratio-test matcher.
 
@@ -67,8 +76,7 @@ class Sift:
         numbers, as OpenCV's SIFT descriptors are: a 2-core job matches a pair in about a quarter of
         the time (15 ms against 4 ms for 1000 keypoints a frame)."""
         if len(a.xy) < 2 or len(b.xy) < 2:
-            z = np.zeros((0, 2), np.float32)
-            return Matches(z, z, np.zeros(0, np.float32))
+            return NO_MATCHES
         if not (_whole(a.desc) and _whole(b.desc)):
             return self.match_opencv(a, b)
         ti, d1, d2 = two_nearest(a.desc, b.desc)
@@ -79,13 +87,11 @@ class Sift:
     def match_opencv(self, a: Keypoints, b: Keypoints) -> Matches:
         """:meth:`match` with OpenCV's brute-force 2-NN (the reference of :func:`two_nearest`)."""
         if len(a.xy) < 2 or len(b.xy) < 2:
-            z = np.zeros((0, 2), np.float32)
-            return Matches(z, z, np.zeros(0, np.float32))
+            return NO_MATCHES
         knn = self.matcher.knnMatch(a.desc, b.desc, k=2)
         rows = [(m.queryIdx, m.trainIdx, m.distance / max(n.distance, 1e-12)) for m, n in knn if m.distance < self.ratio * n.distance]
         if not rows:
-            z = np.zeros((0, 2), np.float32)
-            return Matches(z, z, np.zeros(0, np.float32))
+            return NO_MATCHES
         qi, ti, r = map(np.array, zip(*rows))
         return Matches(a.xy[qi], b.xy[ti], r.astype(np.float32))
 

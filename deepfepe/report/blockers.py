@@ -129,11 +129,12 @@ def markdown(params: Mapping[str, Any], verdicts: Sequence[Mapping[str, Any]], t
                 text += (" It publishes its last step (`e2e.adapt.publish` where DeepF is adapted, `e2e.train` otherwise)."
                          if params["variants"][v]["end_to_end"] else " It publishes its last step (`pe.train.publish`).")
         lines.append(text)
-        own = diagnostics.get(v)
-        if own is None and start and len(start) == len(seeds) and init in diagnostics:
-            lines.append(_diagnosis_line(diagnostics[init], f"`{init}`'s (which it equals)") + _ceiling(diagnostics[init], comps))
-        elif own is not None:
-            lines.append(_diagnosis_line(own, "its") + _ceiling(own, comps))
+        # Its own diagnosis, or its init's when every seed published the init (the same matches and network).
+        res, whose = diagnostics.get(v), "its"
+        if res is None and start and len(start) == len(seeds) and init in diagnostics:
+            res, whose = diagnostics[init], f"`{init}`'s (which it equals)"
+        if res is not None:
+            lines.append(_diagnosis_line(res, whose) + _ceiling(res, comps))
     if not lines:
         return []
     return ["## What blocks the claims that do not hold", "",
