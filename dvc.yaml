@@ -30,6 +30,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -75,6 +76,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -124,6 +126,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -168,6 +171,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -214,6 +218,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -261,6 +266,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -312,6 +318,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -358,6 +365,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -626,6 +634,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -675,6 +684,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -724,6 +734,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -773,6 +784,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -822,6 +834,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -871,6 +884,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -1041,6 +1055,7 @@ stages:
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/registry.py
     - deepfepe/sequences/__init__.py
@@ -1129,6 +1144,7 @@ stages:
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/registry.py
     - deepfepe/sequences/__init__.py
@@ -1217,6 +1233,7 @@ stages:
     - deepfepe/pose/deepf.py
     - deepfepe/pose/deepf_pose.py
     - deepfepe/pose/losses.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/registry.py
     - deepfepe/sequences/__init__.py
@@ -2601,6 +2618,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -2656,6 +2674,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -2772,6 +2791,7 @@ stages:
     - deepfepe/paths.py
     - deepfepe/pose/__init__.py
     - deepfepe/pose/classical.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/report/__init__.py
     - deepfepe/report/figures.py
@@ -2827,6 +2847,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/registry.py
     - deepfepe/sequences/__init__.py
@@ -3757,6 +3778,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -3804,6 +3826,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -3851,6 +3874,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/sequences/__init__.py
     - deepfepe/sequences/kitti.py
@@ -4009,6 +4033,7 @@ stages:
     - deepfepe/mlflow_spool.py
     - deepfepe/param_reads.py
     - deepfepe/paths.py
+    - deepfepe/precision.py
     - deepfepe/progress.py
     - deepfepe/registry.py
     - deepfepe/sequences/__init__.py

@@ -136,6 +136,10 @@ features:
 # SuperPoint. Used by variants whose features are `superpoint` (Sp-*).
 fe:
   width: 0.25                     # network width multiplier (1.0 = the reference SuperPoint)
+  # SuperPoint's convolutions (MagicPoint, the labels, SuperPoint, extraction, end-to-end) in
+  # bfloat16 where the CPU or GPU multiplies it natively (AVX512-BF16, AMX, recent GPUs), float32
+  # elsewhere; the paper trains in float32. Logits, descriptors, losses and weights stay float32.
+  precision: auto                 # auto | float32 | bfloat16
   shapes:
     seed: 7
     image_size: [120, 160]        # height, width (reference: drawn at 4x, blurred, downsampled)

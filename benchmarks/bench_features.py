@@ -4,7 +4,7 @@
 
 Reports: SuperPoint inference images/s and achieved GFLOP/s at the domain's resolution next to
 what a plain float32 matmul reaches (the practical ceiling); MagicPoint and SuperPoint training
-steps/s at the profile's batch sizes; homography adaptation seconds per frame; shapes images/s.
+steps/s at the profile's batch sizes, in float32 and in bfloat16 (``fe.precision``); homography adaptation seconds per frame; shapes images/s.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import torch
 
 from deepfepe.config import load_params
 from deepfepe.memory import keep_freed_memory
+from deepfepe.precision import native_bfloat16
 from deepfepe.fe_data.homography import sample_homographies
 from deepfepe.fe_data.shapes import generate_split
 from deepfepe.features.adaptation import homography_adaptation
@@ -60,6 +61,8 @@ def main() -> None:
             m.running_mean.uniform_(-0.5, 0.5)
             m.running_var.uniform_(0.5, 2.0)
     fast = InferenceSuperPoint(net)
+    fast_bf16 = InferenceSuperPoint(net)
+    fast_bf16.net.precision = "bfloat16"
     s = float(fe["extract"].get("scale", 1.0))
     for label, (hh, ww) in (("frame", (h, w)), (f"extraction x{s:g}", scaled_size(h, w, s))):
         hh, ww = hh + (-hh % 8), ww + (-ww % 8)
@@ -67,11 +70,14 @@ def main() -> None:
         gf = flops_per_image(net, hh, ww) / 1e9
         with torch.inference_mode():
             diff = max(float((a - b).abs().max()) for a, b in zip(net(x).values(), fast(x).values()))
-            for name, model in (("SuperPoint", net), ("InferenceSuperPoint (BN folded, channels-last)", fast)):
+            diff_bf16 = max(float((a - b).abs().max()) for a, b in zip(fast(x).values(), fast_bf16(x).values()))
+            for name, model in (("SuperPoint", net), ("InferenceSuperPoint (BN folded, channels-last)", fast),
+                                ("InferenceSuperPoint in bfloat16", fast_bf16)):
                 dt = timed(lambda: model(x), args.repeat)
                 print(f"{name} inference {ww}x{hh} ({label}): {1 / dt:.1f} images/s, {dt * 1000:.1f} ms, "
                       f"{gf:.2f} GFLOP/image -> {gf / dt:.1f} GFLOP/s")
-        print(f"  largest output difference of the folded copy: {diff:.2e}")
+        print(f"  largest output difference of the folded copy: {diff:.2e}; of its bfloat16 run: {diff_bf16:.2e} "
+              f"(bfloat16 native here: {native_bfloat16(torch.device('cpu'))})")
 
     t0 = time.perf_counter()
     shapes = generate_split(20, tuple(fe["shapes"]["image_size"]), 0, "train")
@@ -81,8 +87,9 @@ def main() -> None:
     frames = (np.random.default_rng(0).random((8, h, w)) * 255).astype(np.uint8)
     kps = [np.random.default_rng(i).random((200, 2)).astype(np.float32) * [w - 1, h - 1] for i in range(8)]
     sp_cfg = trainer_config(p, "superpoint")
-    for layout, channels_last in (("channels-last", True), ("channels-first", False)):
-        model = SuperPoint(width=float(fe["width"]), channels_last=channels_last).train()
+    for layout, channels_last, precision in (("channels-last", True, "float32"), ("channels-last, bfloat16", True, "bfloat16"),
+                                             ("channels-first", False, "float32")):
+        model = SuperPoint(width=float(fe["width"]), channels_last=channels_last, precision=precision).train()
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
         step = [0]
 

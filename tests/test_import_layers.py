@@ -13,7 +13,7 @@ from tests.conftest import REPO
 PACKAGE = REPO / "deepfepe"
 # Lowest first. A module may import its own room and any lower layer.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("deepfepe", "errors", "io", "memory", "progress", "paths", "config", "checkpoint_files", "param_reads", "mlflow_spool", "tracking", "stages"),
+    ("deepfepe", "errors", "io", "memory", "progress", "paths", "config", "checkpoint_files", "precision", "param_reads", "mlflow_spool", "tracking", "stages"),
     ("geometry", "scenes", "sequences", "fe_data"),
     ("features", "pose"),
     ("train", "evaluate", "report"),

@@ -9,7 +9,8 @@ from deepfepe.errors import UserError
 
 SUMMARY = "per-rule time and memory from Snakemake's benchmark files"
 DESCRIPTION = ("Reads: data/<profile>/benchmarks/**.tsv. Writes: --out (markdown; Snakemake writes it after every run),\n"
-               "with the host's one-thread float32 matrix-product rate measured now (about 3 s; --no-host-reading skips it).")
+               "with the host's one-thread float32 matrix-product rate measured now (about 3 s; --no-host-reading skips it)\n"
+               "and the precision `fe.precision` runs SuperPoint in on this host.")
 NEEDS_TORCH = False  # torch is imported only for the host reading
 
 
@@ -26,13 +27,16 @@ def run(args: argparse.Namespace) -> None:
 
     p = load_params(args)
     bench = Path(data_dir(p)) / "benchmarks"
-    host = None
+    host = fe_dtype = None
     if not args.no_host_reading and any(bench.rglob("*.tsv")):  # no reading for a report that cannot be written
+        from deepfepe.checkpoint_files import device
+        from deepfepe.precision import compute_dtype, dtype_name
         from deepfepe.report.host_speed import matmul_gflops
 
         host = matmul_gflops()
+        fe_dtype = dtype_name(compute_dtype(p["fe"]["precision"], device()))
     try:
-        write_text(args.out, benchmarks_markdown(p, bench, Path(args.out).with_name("micro-benchmarks.md"), host))
+        write_text(args.out, benchmarks_markdown(p, bench, Path(args.out).with_name("micro-benchmarks.md"), host, fe_dtype))
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
     print(f"wrote {args.out}")

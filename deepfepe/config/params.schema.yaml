@@ -245,9 +245,10 @@ $defs:
   fe:
     type: object
     additionalProperties: false
-    required: [width, shapes, homography, photometric, magicpoint, adaptation, superpoint, extract]
+    required: [width, precision, shapes, homography, photometric, magicpoint, adaptation, superpoint, extract]
     properties:
       width: {type: number, exclusiveMinimum: 0, maximum: 4}
+      precision: {type: string, enum: [auto, float32, bfloat16], description: "SuperPoint's convolutions in bfloat16 (auto: where the device multiplies bfloat16 natively)"}
       shapes:
         type: object
         additionalProperties: false

@@ -19,11 +19,11 @@ FEATURES = ("sift", "superpoint")
 
 
 def feature_params(params: Mapping[str, Any], features: str) -> dict[str, Any]:
-    """The parameters an extractor reads: ``features.sift``, or ``fe.extract`` (+ width) for SuperPoint."""
+    """The parameters an extractor reads: ``features.sift``, or ``fe.extract`` (+ width and precision) for SuperPoint."""
     if features == "sift":
         return dict(params["features"]["sift"])
     if features == "superpoint":
-        return {**params["fe"]["extract"], "width": params["fe"]["width"]}
+        return {**params["fe"]["extract"], "width": params["fe"]["width"], "precision": params["fe"]["precision"]}
     raise ValueError(f"unknown features {features!r}; available: {FEATURES}")
 
 
@@ -37,7 +37,7 @@ def make_extractor(params: Mapping[str, Any], features: str, model: str | Path |
     from deepfepe.features.matching import SuperPointExtractor
     from deepfepe.features.superpoint import load_superpoint
 
-    net = load_superpoint(model, float(fp["width"]))
+    net = load_superpoint(model, float(fp["width"]), str(fp["precision"]))
     return SuperPointExtractor(net, {**fp, "device": str(next(net.parameters()).device)})
 
 

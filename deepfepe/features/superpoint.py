@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from deepfepe.checkpoint_files import device, load_checkpoint
+from deepfepe.precision import compute_dtype
 
 CELL = 8  # stride of the coarse grid; one cell covers CELL x CELL pixels
 N_CELL = CELL * CELL  # 64 position channels, plus one "no keypoint" dustbin = 65 logits
@@ -61,9 +62,14 @@ class SuperPoint(nn.Module):
         descriptor_dim: D, the descriptor size.
         channels_last: run weights and activations channels-last (the outputs are channels-first
             either way; the same values up to float rounding). False only for benchmarks.
+        precision: ``fe.precision`` (:mod:`deepfepe.precision`): the encoder and both heads' 3x3
+            layers run in bfloat16 under ``torch.autocast`` where it resolves to bfloat16 on the
+            input's device. The heads' last 1x1 convolutions, and so the logits and descriptors,
+            stay float32: the keypoints' sub-pixel positions come from differences of those logits.
     """
 
-    def __init__(self, width: float = 1.0, descriptor_dim: int = 256, channels_last: bool = True):
+    def __init__(self, width: float = 1.0, descriptor_dim: int = 256, channels_last: bool = True,
+                 precision: str = "float32"):
         super().__init__()
         if width <= 0:
             raise ValueError(f"width must be positive, got {width}")
@@ -86,7 +92,13 @@ class SuperPoint(nn.Module):
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         # The layout of forward's desc_coarse: channels-first, except in an InferenceSuperPoint.
         self.desc_format = torch.contiguous_format
+        compute_dtype(precision, torch.device("cpu"))  # a bad name fails here, not at the first forward
+        self.precision = precision
         self.to(memory_format=self.memory_format)
+
+    def _autocast(self, x: torch.Tensor) -> torch.autocast:
+        dtype = compute_dtype(self.precision, x.device)
+        return torch.autocast(x.device.type, dtype=dtype, enabled=dtype != torch.float32)
 
     def _features(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 1:
@@ -97,9 +109,11 @@ class SuperPoint(nn.Module):
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """x (B, 1, H, W) grey in [0, 1] -> dict(logits (B, 65, Hc, Wc), desc_coarse (B, D, Hc, Wc))."""
-        feat = self._features(x)
-        logits = self.detector(feat)
-        desc = F.normalize(self.descriptor(feat), p=2, dim=1)
+        with self._autocast(x):
+            feat = self._features(x)
+            det_hidden, desc_hidden = self.detector[0](feat), self.descriptor[0](feat)
+        logits = self.detector[1](det_hidden.to(x.dtype))
+        desc = F.normalize(self.descriptor[1](desc_hidden.to(x.dtype)), p=2, dim=1)
         return {"logits": logits.contiguous(), "desc_coarse": desc.contiguous(memory_format=self.desc_format)}
 
     def detector_logits(self, x: torch.Tensor) -> torch.Tensor:
@@ -107,7 +121,9 @@ class SuperPoint(nn.Module):
         descriptor head: for the stages that only detect (homography adaptation, MagicPoint's
         validation), where that head is about a quarter of an inference pass. In training mode the
         descriptor head's BatchNorm statistics are then not updated."""
-        return self.detector(self._features(x)).contiguous()
+        with self._autocast(x):
+            hidden = self.detector[0](self._features(x))
+        return self.detector[1](hidden.to(x.dtype)).contiguous()
 
 
 class InferenceSuperPoint(nn.Module):
@@ -204,8 +220,8 @@ def flops_per_image(model: nn.Module, height: int, width: int) -> int:
     return int(total)
 
 
-def load_superpoint(path: str | Path, width: float) -> SuperPoint:
+def load_superpoint(path: str | Path, width: float, precision: str = "float32") -> SuperPoint:
     """A SuperPoint/MagicPoint checkpoint on the training device, in eval mode."""
-    m = SuperPoint(width=width)
+    m = SuperPoint(width=width, precision=precision)
     load_checkpoint(path, m)
     return m.to(device()).eval()

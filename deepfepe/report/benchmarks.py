@@ -46,11 +46,12 @@ def span_s(jobs: pd.DataFrame) -> float:
 
 
 def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path, micro: str | Path | None = None,
-                        host_gflops: float | None = None) -> str:
+                        host_gflops: float | None = None, fe_dtype: str | None = None) -> str:
     """The report: totals against the budgets, per stage and per job, then the micro-benchmarks
     file ``micro`` (written by benchmarks/run_all.py) when it exists. ``host_gflops``: the host's
     one-thread float32 matrix-product rate (:func:`deepfepe.report.host_speed.matmul_gflops`),
-    printed beside the wall time when given."""
+    printed beside the wall time when given; ``fe_dtype``: what ``fe.precision`` resolves to on
+    this host (:func:`deepfepe.precision.compute_dtype`), printed when given."""
     jobs = job_table(bench_dir)
     if jobs.empty:
         raise FileNotFoundError(f"no benchmark files under {bench_dir}: run the pipeline first")
@@ -67,6 +68,8 @@ def benchmarks_markdown(params: Mapping[str, Any], bench_dir: str | Path, micro:
              *([f"- Host: one-thread float32 matrix products at {host_gflops:.1f} GFLOP/s, read after the run "
                 f"({host_speed.SIZE} x {host_speed.SIZE}, best of {host_speed.REPEATS}). The stages are mostly such arithmetic, so the same work takes longer on a host "
                 "that reads lower: compare two runs' times together with their readings."] if host_gflops is not None else []),
+             *([f"- SuperPoint's convolutions run in {fe_dtype} on this host (`fe.precision: {params['fe']['precision']}`; "
+                "`auto` is bfloat16 where the processor multiplies it natively)."] if fe_dtype is not None else []),
              f"- Largest peak memory: {peak['max_rss_mb']:.0f} MB ({peak['job']}; budget {RSS_BUDGET_MB} MB per job).", "",
              "## Per stage", "", fmt(st), "", "## Per job", "",
              fmt(jobs.drop(columns=["end"]).set_index("job").sort_values("wall_s", ascending=False)), ""]

@@ -27,7 +27,7 @@ from deepfepe.features.keypoints import detection_scores  # noqa: E402
 def magicpoint_detections(model_path: str | Path, image: np.ndarray, params: Mapping[str, Any]) -> np.ndarray:
     """MagicPoint keypoints (K, 2) (x, y) of one (H, W) uint8 grey image with ``fe.magicpoint`` settings."""
     mp = params["fe"]["magicpoint"]
-    model = load_superpoint(model_path, float(params["fe"]["width"]))
+    model = load_superpoint(model_path, float(params["fe"]["width"]), str(params["fe"]["precision"]))
     x = torch.from_numpy(image.astype(np.float32) / 255.0)[None, None]
     with torch.no_grad():
         heat = heatmap_from_logits(model(x.to(next(model.parameters()).device))["logits"])

@@ -206,7 +206,7 @@ class EndToEnd(nn.Module):
 
 def build_model(cfg: Mapping[str, Any], superpoint_init: str | Path, deepf_init: str | Path) -> EndToEnd:
     """EndToEnd from the ``superpoint`` stage's and the init variant's checkpoints."""
-    sp = SuperPoint(width=float(cfg["width"]))
+    sp = SuperPoint(width=float(cfg["width"]), precision=str(cfg["precision"]))
     load_checkpoint(superpoint_init, sp)
     df = make_model(cfg)
     load_checkpoint(deepf_init, df)
@@ -290,7 +290,7 @@ def trainer_config(params: Mapping[str, Any], variant: str, run_seed: int = 0) -
             "keypoint_loss": e2e["keypoint_loss"],
             # With the adaptation on, the start may compete after it (deepfepe.train.adaptation.choose_publication).
             "publish": "last" if adaptation_iterations(params, variant) > 0 else "best",
-            "extract": params["fe"]["extract"], "width": params["fe"]["width"],
+            "extract": params["fe"]["extract"], "width": params["fe"]["width"], "precision": params["fe"]["precision"],
             "loss": params["variants"][variant]["loss"], **variant_f_loss_weight(params["variants"][variant])}
 
 
@@ -354,7 +354,7 @@ def export_parts(cfg: Mapping[str, Any], out_dir: str | Path, cfg_hash: str) -> 
     """Split ``best.pt`` into ``superpoint.pt`` and ``deepf.pt`` (one network each, read by the
     cache and evaluate stages like the pre-trained checkpoints)."""
     out_dir = Path(out_dir)
-    model = EndToEnd(SuperPoint(width=float(cfg["width"])), make_model(cfg), cfg["extract"])
+    model = EndToEnd(SuperPoint(width=float(cfg["width"]), precision=str(cfg["precision"])), make_model(cfg), cfg["extract"])
     state = load_checkpoint(out_dir / "best.pt", model)
     save_checkpoint(out_dir / "superpoint.pt", model.superpoint, None, state, cfg_hash)
     save_checkpoint(out_dir / "deepf.pt", model.deepf, None, state, cfg_hash)

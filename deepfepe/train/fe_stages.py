@@ -44,7 +44,7 @@ def trainer_config(params: Mapping[str, Any], stage: str) -> dict[str, Any]:
     """``fe.<stage>`` plus the shared width and the stage's homography and photometric settings."""
     fe = params["fe"]
     homography, photometric = stage_homography(fe, stage), stage_photometric(fe, stage)
-    return {**fe[stage], "width": fe["width"], "homography": homography, "photometric": photometric}
+    return {**fe[stage], "width": fe["width"], "precision": fe["precision"], "homography": homography, "photometric": photometric}
 
 
 def run_shapes(params: Mapping[str, Any], split: str, out: str | Path) -> int:
@@ -94,7 +94,7 @@ def run_ha_labels(params: Mapping[str, Any], domain: str, split: str, model_path
     scale = float(ha["scale"])
     homography = stage_homography(params["fe"], "adaptation")
     # BatchNorm folded into the convolutions: 0.20 s instead of 0.30 s per frame at K = 8.
-    model = InferenceSuperPoint(load_superpoint(model_path, float(params["fe"]["width"])))
+    model = InferenceSuperPoint(load_superpoint(model_path, float(params["fe"]["width"]), str(params["fe"]["precision"])))
     dev = device()
     detector = lambda x: padded_heatmap(model, x)
     root = paths.domain_root(params, domain)

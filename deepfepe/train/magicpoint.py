@@ -113,7 +113,7 @@ def train_magicpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     out_dir = Path(out_dir)
     h = config_hash(dict(cfg))
 
-    model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"])).to(dev), cfg, out_dir / "last.pt", h)
+    model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"]), precision=str(cfg["precision"])).to(dev), cfg, out_dir / "last.pt", h)
     model.train()
     bar = progress_bar(int(cfg["iterations"]), "magicpoint", enabled=progress, initial=state.step)
     while state.step < int(cfg["iterations"]):

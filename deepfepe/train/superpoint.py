@@ -123,7 +123,7 @@ def train_superpoint(cfg: Mapping[str, Any], train: tuple[np.ndarray, list[np.nd
     out_dir = Path(out_dir)
     h = config_hash(dict(cfg))
 
-    model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"])).to(dev), cfg, out_dir / "last.pt", h, init)
+    model, opt, state = start_or_resume(lambda: SuperPoint(width=float(cfg["width"]), precision=str(cfg["precision"])).to(dev), cfg, out_dir / "last.pt", h, init)
     model.train()
     desc_kw = {k: cfg[k] for k in ("n_pos", "n_neg", "pos_margin", "neg_margin")}
     bar = progress_bar(int(cfg["iterations"]), "superpoint", enabled=progress, initial=state.step)

@@ -161,6 +161,10 @@ def test_benchmarks_report_uses_each_jobs_last_run(tmp_path):
     assert "- Host: one-thread float32 matrix products at 71.3 GFLOP/s, read after the run" in with_host
     host_line = next(line for line in with_host.splitlines() if line.startswith("- Host:"))
     assert with_host.replace(host_line + "\n", "", 1) == md  # one line more, nothing else
+    with_dtype = benchmarks_markdown({"profile": "default", "fe": {"precision": "auto"}}, tmp_path, fe_dtype="bfloat16")
+    dtype_line = next(line for line in with_dtype.splitlines() if line.startswith("- SuperPoint's convolutions"))
+    assert "run in bfloat16 on this host (`fe.precision: auto`" in dtype_line
+    assert with_dtype.replace(dtype_line + "\n", "", 1) == md
     micro = tmp_path / "micro.md"
     micro.write_text("## Micro-benchmarks\n\nSuperPoint inference: 12.0 images/s\n")
     md2 = benchmarks_markdown({"profile": "default"}, tmp_path, micro)

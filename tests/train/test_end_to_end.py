@@ -238,7 +238,9 @@ def test_no_gradient_path_is_an_error(ci_params, over, words):
 
 def test_validation_describes_each_frame_once_and_scores_like_per_pair_matching(pairs, inits, ci_params):
     """Pairs of one sequence share frames; validation's per-frame features give the same scores as
-    extracting both images of every pair (the training path), with half the SuperPoint passes."""
+    extracting both images of every pair (the training path), with half the SuperPoint passes.
+    In float32: validation's BatchNorm-folded copy rounds differently from the training network in
+    bfloat16 (``fe.precision``), which moves keypoints by hundredths of a pixel."""
     from deepfepe.pose.deepf_pose import poses_from_fundamentals
     from deepfepe.train.deepf import pose_scores
     from deepfepe.train.end_to_end import validate_e2e, with_correspondences
@@ -247,7 +249,7 @@ def test_validation_describes_each_frame_once_and_scores_like_per_pair_matching(
     n = 5
     seq = ImagePairs(src.images[:n + 1], torch.arange(n), torch.arange(1, n + 1), src.K[:n], src.R[:n], src.t[:n],
                      src.image_size[:n], ["00"] * n, list(range(n)))
-    cfg = _cfg(ci_params)
+    cfg = _cfg(ci_params, precision="float32")
     model = build_model(cfg, *inits).eval()
     calls = []
     model.superpoint.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
@@ -312,11 +314,12 @@ def _cache_pairs(pairs: ImagePairs, sp_path, extract: dict, width: float = 0.25)
 def test_start_validation_on_the_frozen_cache_scores_what_the_images_give(pairs, inits, ci_params, tmp_path):
     """At step 0 the end-to-end model's matches are the cache's (same pairs, same order, float
     rounding apart), so scoring the starting networks on the val cache (start_val) gives the
-    score that running SuperPoint on the frames gives; the run records it as its step 0."""
+    score that running SuperPoint on the frames gives; the run records it as its step 0. In
+    float32: in bfloat16 the cache's BatchNorm-folded copy rounds differently from the model."""
     from deepfepe.train.deepf import validate
     from deepfepe.train.end_to_end import validate_e2e
 
-    cfg = _cfg(ci_params, iterations=2, val_every=2, validate_start=True)
+    cfg = _cfg(ci_params, iterations=2, val_every=2, validate_start=True, precision="float32")
     _, val = pairs
     cache = _cache_pairs(val, inits[0], cfg["extract"])
     model = build_model(cfg, *inits).eval()

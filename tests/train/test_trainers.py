@@ -15,7 +15,7 @@ from deepfepe.checkpoint_files import load_checkpoint
 from deepfepe.features.superpoint import SuperPoint
 from deepfepe.train import magicpoint, superpoint
 
-COMMON = dict(width=0.25, batch_size=2, lr=1.0e-3, seed=1, homography={}, photometric=DEFAULT_PHOTOMETRIC,
+COMMON = dict(width=0.25, precision="bfloat16", batch_size=2, lr=1.0e-3, seed=1, homography={}, photometric=DEFAULT_PHOTOMETRIC,
               photometric_probability=0.5, nms_radius=4, threshold=0.015, border=4, top_k=100, match_px=3.0, max_grad_norm=10.0,
               select_by="matching_accuracy")
 

@@ -27,6 +27,7 @@ evaluation:
 # per primitive, 100 homographies for adaptation on every frame, the reference schedules.
 fe:
   width: 1.0
+  precision: float32              # the reference trains in float32
   shapes:
     n_per_primitive: {train: 10000, val: 200, test: 500}
   magicpoint:
