@@ -229,6 +229,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.stereo.splits
@@ -277,6 +278,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.stereo.splits
@@ -329,6 +331,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.train
     - domains.synth-kitti.stereo.splits
@@ -376,6 +379,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.val
     - domains.synth-kitti.stereo.splits
@@ -645,6 +649,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.stereo.splits
@@ -695,6 +700,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.stereo.splits
@@ -745,6 +751,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.stereo.splits
@@ -795,6 +802,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.stereo.splits
@@ -845,6 +853,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-apollo.source
     - domains.synth-apollo.splits.test
     - domains.synth-apollo.stereo.splits
@@ -895,6 +904,7 @@ stages:
     params:
     - fe.extract
     - fe.width
+    - fe.precision
     - domains.synth-kitti.source
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.stereo.splits
@@ -1074,6 +1084,7 @@ stages:
     - e2e
     - fe.extract
     - fe.width
+    - fe.precision
     - pe.domain
     - pe.model
     - pe.train
@@ -1163,6 +1174,7 @@ stages:
     - e2e
     - fe.extract
     - fe.width
+    - fe.precision
     - pe.domain
     - pe.model
     - pe.train
@@ -1252,6 +1264,7 @@ stages:
     - e2e
     - fe.extract
     - fe.width
+    - fe.precision
     - pe.domain
     - pe.model
     - pe.train
@@ -2633,6 +2646,7 @@ stages:
     - workflow/rules/features.smk
     params:
     - fe.width
+    - fe.precision
     - fe.homography
     - fe.adaptation
     - fe.magicpoint.seed
@@ -2689,6 +2703,7 @@ stages:
     - workflow/rules/features.smk
     params:
     - fe.width
+    - fe.precision
     - fe.homography
     - fe.adaptation
     - fe.magicpoint.seed
@@ -2807,6 +2822,7 @@ stages:
     - features.sift
     - fe.extract
     - fe.width
+    - fe.precision
     - fe.magicpoint
     - domains.synth-kitti.splits.test
     - domains.synth-kitti.source
@@ -2863,6 +2879,7 @@ stages:
     - workflow/rules/features.smk
     params:
     - fe.width
+    - fe.precision
     - fe.homography
     - fe.photometric
     - fe.magicpoint
@@ -4049,6 +4066,7 @@ stages:
     - workflow/rules/features.smk
     params:
     - fe.width
+    - fe.precision
     - fe.homography
     - fe.photometric
     - fe.superpoint

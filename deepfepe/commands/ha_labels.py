@@ -6,7 +6,7 @@ import argparse
 from deepfepe.commands.common import check_choice, load_params, stage_run, unrecorded
 
 SUMMARY = "homography-adaptation pseudo-labels for the frames of a split"
-DESCRIPTION = ("Reads: --model (MagicPoint), the domain's frames, params fe.adaptation, fe.homography.\n"
+DESCRIPTION = ("Reads: --model (MagicPoint), the domain's frames, params fe.adaptation, fe.homography, fe.precision.\n"
                "Writes: --out (HDF5: keypoints per frame).")
 
 

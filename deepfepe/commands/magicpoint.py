@@ -8,7 +8,7 @@ from deepfepe.commands.common import load_params, stage_run
 from deepfepe.commands.training_runs import record_detector_training
 
 SUMMARY = "train MagicPoint (detector only) on synthetic shapes"
-DESCRIPTION = ("Reads: --train / --val shapes files, params fe.magicpoint, fe.homography, fe.photometric, fe.width.\n"
+DESCRIPTION = ("Reads: --train / --val shapes files, params fe.magicpoint, fe.homography, fe.photometric, fe.width, fe.precision.\n"
                "Writes: --out-dir/best.pt (best validation F1), last.pt (resume), metrics.json. Resumes from last.pt.")
 
 

@@ -8,7 +8,7 @@ from deepfepe.commands.common import load_params, stage_run
 from deepfepe.commands.training_runs import record_detector_training
 
 SUMMARY = "train SuperPoint (detector + descriptor) on pseudo-labelled frame pairs"
-DESCRIPTION = ("Reads: --train / --val pseudo-label files (and their frames), --init (MagicPoint), params fe.superpoint.\n"
+DESCRIPTION = ("Reads: --train / --val pseudo-label files (and their frames), --init (MagicPoint), params fe.superpoint, fe.precision.\n"
                "Writes: --out-dir/best.pt (best validation fe.superpoint.select_by), last.pt (resume), metrics.json.")
 
 
