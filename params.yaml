@@ -139,6 +139,8 @@ fe:
   # SuperPoint's convolutions (MagicPoint, the labels, SuperPoint, extraction, end-to-end) in
   # bfloat16 where the CPU or GPU multiplies it natively (AVX512-BF16, AMX, recent GPUs), float32
   # elsewhere; the paper trains in float32. Logits, descriptors, losses and weights stay float32.
+  # On a 2-core AVX512-BF16 host it saved about 230 s of job time per run (MagicPoint 254 s
+  # against 344 s); keypoints move by about 0.01 px.
   precision: auto                 # auto | float32 | bfloat16
   shapes:
     seed: 7
