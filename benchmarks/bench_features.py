@@ -4,7 +4,8 @@
 
 Reports: SuperPoint inference images/s and achieved GFLOP/s at the domain's resolution next to
 what a plain float32 matmul reaches (the practical ceiling); MagicPoint and SuperPoint training
-steps/s at the profile's batch sizes, in float32 and in bfloat16 (``fe.precision``); homography adaptation seconds per frame; shapes images/s.
+steps/s at the profile's batch sizes, in float32 and in bfloat16 (``fe.precision``); homography
+adaptation seconds per frame; shapes images/s.
 """
 from __future__ import annotations
 

@@ -11,6 +11,10 @@ from typing import Any, Callable, Mapping
 Wildcards = Mapping[str, str]
 
 
+# What builds a SuperPoint network: every stage that runs one reads both.
+SUPERPOINT_NETWORK = ("fe.width", "fe.precision")
+
+
 def _stereo(p: Mapping[str, Any], domain: str, keys: tuple[str, ...] = ()) -> list[str]:
     """A domain's stereo settings (only ``keys`` of them where given), where it has them (absent:
     no stereo pairs)."""
@@ -35,7 +39,7 @@ def _render(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _cache(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
-    feat = [f"features.{w['features']}"] if w["features"] == "sift" else ["fe.extract", "fe.width", "fe.precision"]
+    feat = [f"features.{w['features']}"] if w["features"] == "sift" else ["fe.extract", *SUPERPOINT_NETWORK]
     keys = feat + [f"{d}.source", f"{d}.splits.{w['split']}", *_stereo(p, w["domain"], ("splits", f"cache_frame_step.{w['features']}"))]
     if w["split"] == "train" and "stereo" in p["domains"][w["domain"]]:
         keys.append("pe.train.stereo_pairs")  # whether a train cache holds its stereo pairs (deepfepe.paths.cache_stage_stereo)
@@ -78,7 +82,7 @@ def _figures(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _keypoint_figure(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     src = p["report"]["source_domain"]
-    keys = ["report.source_domain", "features.sift", "fe.extract", "fe.width", "fe.precision", "fe.magicpoint",
+    keys = ["report.source_domain", "features.sift", "fe.extract", *SUPERPOINT_NETWORK, "fe.magicpoint",
             f"domains.{src}.splits.test", f"domains.{src}.source"]
     if p["domains"][src]["source"] == "disk":
         keys.append(f"domains.{src}.root")
@@ -90,7 +94,7 @@ def _shapes(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 
 def _magicpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
-    return ["fe.width", "fe.precision", "fe.homography", "fe.photometric", "fe.magicpoint"]
+    return [*SUPERPOINT_NETWORK, "fe.homography", "fe.photometric", "fe.magicpoint"]
 
 
 def _domain_location(p: Mapping[str, Any], domain: str) -> list[str]:
@@ -101,14 +105,14 @@ def _domain_location(p: Mapping[str, Any], domain: str) -> list[str]:
 
 def _ha_labels(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{w['domain']}"
-    return ["fe.width", "fe.precision", "fe.homography", "fe.adaptation", "fe.magicpoint.seed", f"{d}.splits.{w['split']}",
+    return [*SUPERPOINT_NETWORK, "fe.homography", "fe.adaptation", "fe.magicpoint.seed", f"{d}.splits.{w['split']}",
             *_domain_location(p, w["domain"])]
 
 
 def _superpoint(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     # The frames come from the adaptation domain (the labels files name their sequences).
     dom = p["fe"]["adaptation"]["domain"]
-    return ["fe.width", "fe.precision", "fe.homography", "fe.photometric", "fe.superpoint", "fe.adaptation.domain", *_domain_location(p, dom)]
+    return [*SUPERPOINT_NETWORK, "fe.homography", "fe.photometric", "fe.superpoint", "fe.adaptation.domain", *_domain_location(p, dom)]
 
 
 def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
@@ -119,7 +123,7 @@ def _pe_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
 
 def _e2e_train(p: Mapping[str, Any], w: Wildcards) -> list[str]:
     d = f"domains.{p['pe']['domain']}"
-    keys = ["e2e", "fe.extract", "fe.width", "fe.precision", "pe.domain", "pe.model", "pe.train", "pe.f_loss", "pe.pose_loss", "pe.inlier_loss",
+    keys = ["e2e", "fe.extract", *SUPERPOINT_NETWORK, "pe.domain", "pe.model", "pe.train", "pe.f_loss", "pe.pose_loss", "pe.inlier_loss",
             f"variants.{w['variant']}",
             f"{d}.source", f"{d}.splits.train", f"{d}.splits.val", *_stereo(p, p["pe"]["domain"]), "evaluation.rotation_threshold_deg",
             "evaluation.translation_threshold_deg", "evaluation.failure_error_deg"]
