@@ -305,16 +305,16 @@ pe:
     # 0.204 / 2.12 deg, against its start's 0.132 / 1.34). Paper: the last step.
     validate_start: true
     # best.pt: the best validated step's weights (best), the last step's (last, the paper's choice;
-    # validation is still run and recorded), or the last step's for a variant with an `init` (the
-    # pose-loss phases Si-Df-fp and Sp-Df-fp) and the best validated step's for a run from scratch
-    # (last_if_init). The 159 validation pairs select a fine-tuning phase poorly: scored on the test
-    # split at seeds 0, 1, 2 (1200 steps), Sp-Df-fp's last step 0.220 / 2.55, 0.267 / 2.95,
-    # 0.221 / 2.81 against its published 0.225 / 2.98, start (0.272 / 3.08), start (0.285 / 3.25);
-    # Si-Df-fp's 0.100 / 0.98, 0.098 / 1.01, 0.090 / 0.94 against 0.102 / 1.01, 0.096 / 1.02,
-    # 0.092 / 0.95. With `last` for the runs from scratch as well (seed 0, run at 828f6aa) Sp-Df-f
-    # scored 0.240 / 2.81 (validated: 0.252 / 3.16) and the Sp-Df-fp started from it 0.247 / 2.82,
-    # losing to it; from the validated Sp-Df-f it wins at every seed.
-    publish: last_if_init
+    # validation is still run and recorded), or the last step's for a variant with an `init` and the
+    # best validated step's for a run from scratch (last_if_init). The 159 validation pairs select
+    # poorly. With last_if_init (seeds 0-2, c2dfea0), 8 of the 12 runs from scratch validated best
+    # before their last step; on the test split the last step won at 6 of those 8 (translation):
+    # Sp-Df-f 0.274 / 3.39 against 0.289 / 3.64 on the mean (seed 1: 3.41 against 4.26, behind
+    # Sp-Ran's 3.83), Sp-Df-p 3.31 against 4.74, Si-Df-f 1.06 against 1.17. With `last` (seeds 0-2)
+    # the pose-loss phases started from them gained too: Sp-Df-fp 2.75 against 2.91, Sp-Df-fp-end
+    # 2.40 against 2.60, Si-Df-fp 0.97 against 1.01. Sp-Df-p-end did not: 3.58 against 3.36, now
+    # behind its better start Sp-Df-p (docs/learned-pipeline.md, "Three seeds at c2dfea0").
+    publish: last
     # Each training step keeps a random 384 of a pair's valid matches. Chosen when SIFT pairs had
     # 600-1000 (a step cost about half; Si-Df-f scored 0.111 / 1.05 deg on the test split against
     # 0.112 / 1.04 with every match); today's have 141-549 (median 341), so it trims only the larger
