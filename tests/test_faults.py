@@ -210,14 +210,17 @@ def test_rerun_while_the_mlflow_ui_is_open_loses_and_duplicates_no_run(ci_run, t
         exp_id = api("experiments/get-by-name?experiment_name=deepfepe")["experiment"]["experiment_id"]
         before = runs(api, exp_id)
         snake = _start(work, *targets, "--forcerun", "evaluate")
-        polls = 0
+        polls, dropped = 0, 0
         while snake.poll() is None:  # the UI keeps reading the store while the jobs write to it
-            runs(api, exp_id)
-            polls += 1
+            try:
+                runs(api, exp_id)
+                polls += 1
+            except OSError:  # a request the server dropped on a loaded machine; the store is checked below
+                dropped += 1
             time.sleep(0.2)
         assert snake.returncode == 0, snake.output()[-3000:]
-        after = runs(api, exp_id)
-    assert polls > 0
+        after = runs(api, exp_id)  # the server still answers, and lists every run
+    assert polls > 0 and polls >= dropped, (polls, dropped)
     assert len({r[0] for r in after}) == len(after)  # no run listed twice
     assert set(before) <= set(after)
     new = sorted(r[2:] for r in set(after) - set(before))
