@@ -300,9 +300,11 @@ pe:
     checkpoint_every: 100
     max_grad_norm: 10.0
     # The starting weights (a variant's `init`, e.g. Si-Df-f for Si-Df-fp) are validated too and
-    # compete for best.pt, as in e2e.train: pose-loss fine-tuning of Si-Df-f seed 1 fell from a
-    # validation score of 0.648 to 0.40 at step 100 and recovered only to 0.538 by step 600 (test:
-    # 0.204 / 2.12 deg, against its start's 0.132 / 1.34). Paper: the last step.
+    # recorded (the summary says when a phase validated best at its start); with `publish: best`
+    # they compete for best.pt, as in e2e.train. Chosen when that was the default: pose-loss
+    # fine-tuning of Si-Df-f seed 1 fell from a validation score of 0.648 to 0.40 at step 100 and
+    # recovered only to 0.538 by step 600 (test: 0.204 / 2.12 deg, against its start's 0.132 /
+    # 1.34). Paper: no start validation.
     validate_start: true
     # best.pt: the best validated step's weights (best), the last step's (last, the paper's choice;
     # validation is still run and recorded), or the last step's for a variant with an `init` and the
